@@ -1,0 +1,1 @@
+"""accelgw dbc: the gateway's CAN database and its cantools codec."""

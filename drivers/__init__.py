@@ -1,0 +1,1 @@
+"""accelgw drivers: channel sources, scale-factor stores and simulated devices (no fdir)."""

@@ -1,0 +1,1 @@
+"""accelgw gateway: composition of fdir, drivers and dbc; daemon and CLI."""

@@ -1,0 +1,63 @@
+"""The ``accelgw`` command line: one module per subcommand under gateway.commands.
+
+Bad input never produces a traceback: the problem goes to stderr as one line and the exit
+code is 2 (argparse's convention for usage errors).
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+from typing import NoReturn
+
+from fdir.errors import FdirError
+
+#: Subcommand modules, in the order ``accelgw --help`` lists them.
+COMMANDS: tuple[str, ...] = ("analyze", "synthesize", "demo", "bench")
+
+EXIT_USAGE = 2
+
+
+class UsageError(Exception):
+    """A command-line argument outside its admissible range."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error (no usage dump) and exit code 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="accelgw",
+        description="Fault-tolerant, self-calibrating accelerometer module on a CAN bus.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    for name in COMMANDS:
+        module = importlib.import_module(f"gateway.commands.{name}")
+        module.register(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        result: int = args.func(args)
+    except (UsageError, FdirError) as error:
+        print(f"accelgw {args.command}: error: {error}", file=sys.stderr)
+        return EXIT_USAGE
+    except BrokenPipeError:  # output piped into head: not an error of ours
+        return 0
+    except KeyboardInterrupt:
+        return 130
+    return result
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,1 @@
+"""One module per accelgw subcommand; each exposes register(subparsers)."""
