@@ -3,7 +3,7 @@
 Every error names the field, the value and the limit that was broken::
 
     FdirError
-     +-- GeometryError (also ValueError)      bad sensor layout: zero axis, rank < 3, duplicate label
+     +-- GeometryError (also ValueError)      bad layout: zero axis, rank < 3, duplicate label
      +-- UnknownPresetError (also KeyError)   a preset name that does not exist
      +-- ConfigurationError (also ValueError) bad option given to an fdir object
 """

@@ -148,15 +148,15 @@ class SensorArray:
         """
         a = np.array(angles_deg, dtype=np.float64)
         if a.ndim != 2 or a.shape[1] != 2:
-            raise GeometryError(f"angles: expected shape (n, 2) of (azimuth, elevation), got {a.shape}")
+            raise GeometryError(
+                f"angles: expected shape (n, 2) of (azimuth, elevation), got {a.shape}"
+            )
         for i, row in enumerate(a):
             label = labels[i] if i < len(labels) else str(i)
             if not np.all(np.isfinite(row)):
                 raise GeometryError(f"sensor {label!r}: angles {row.tolist()} are not finite")
             if abs(row[1]) > 90.0:
-                raise GeometryError(
-                    f"sensor {label!r}: elevation {row[1]:g} deg outside [-90, 90]"
-                )
+                raise GeometryError(f"sensor {label!r}: elevation {row[1]:g} deg outside [-90, 90]")
         az, el = np.radians(a[:, 0]), np.radians(a[:, 1])
         v = np.column_stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
         return cls(labels, v, scale_factors, name)
@@ -169,7 +169,7 @@ class SensorArray:
         return len(self.labels)
 
     @property
-    def H(self) -> FloatArray:  # noqa: N802  (the maths letter)
+    def H(self) -> FloatArray:  # the maths letter
         """Measurement matrix, shape (n, 3): ``m = H a + noise``."""
         return self.axes
 

@@ -83,6 +83,4 @@ def preset_array(name: str) -> SensorArray:
         labels = ["x", "y", "z", *(f"A{i + 1}" for i in range(len(skew)))]
         axes = np.vstack([np.eye(3), np.array(skew, dtype=np.float64)])
         return SensorArray.from_vectors(labels, axes, name=name)
-    raise UnknownPresetError(
-        f"preset {name!r}: unknown; choose one of {', '.join(PRESET_NAMES)}"
-    )
+    raise UnknownPresetError(f"preset {name!r}: unknown; choose one of {', '.join(PRESET_NAMES)}")

@@ -20,7 +20,9 @@ def register(sub: Any) -> None:
         target = targets.add_parser(name, help=(module.__doc__ or "").strip().splitlines()[0])
         module.add_arguments(target)
         target.set_defaults(func=module.run)
-    everything = targets.add_parser("all", help="every benchmark in its quick form, one after another")
+    everything = targets.add_parser(
+        "all", help="every benchmark in its quick form, one after another"
+    )
     everything.set_defaults(func=run_all)
 
 
