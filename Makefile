@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install demo test lint typecheck unit bench clean
+.PHONY: install demo test lint typecheck unit test-vcan vcan-tools bench clean
 
 install: $(STAMP)
 
@@ -26,12 +26,29 @@ typecheck: install
 	$(BIN)/mypy fdir drivers dbc gateway
 
 unit: install
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --ignore=tests/vcan
 
 test: lint typecheck unit
+
+# The vcan tier needs SocketCAN; where the kernel lacks it, a virtme-ng VM provides it.
+test-vcan: install vcan-tools
+	tests/vcan/run-tier.sh
+
+# Tools for the vcan VM (qemu, a distribution kernel, virtme-ng in its own venv). Needs root
+# for apt-get; does nothing when everything is already there.
+vcan-tools:
+	@if [ -d /sys/module/can ] || modprobe -q vcan 2>/dev/null; then exit 0; fi; \
+	if ! command -v qemu-system-x86_64 >/dev/null || ! ls /boot/vmlinuz-* >/dev/null 2>&1; then \
+		echo "installing qemu and a kernel image for the vcan VM"; \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
+			qemu-system-x86 linux-image-amd64 busybox-static iproute2 >/dev/null; \
+	fi; \
+	if ! command -v vng >/dev/null && [ ! -x .venv-vcan/bin/vng ]; then \
+		$(PYTHON) -m venv .venv-vcan && .venv-vcan/bin/python -m pip install --quiet virtme-ng; \
+	fi
 
 bench: install
 	$(BIN)/accelgw bench all
 
 clean:
-	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache build *.egg-info
+	rm -rf $(VENV) .venv-vcan .pytest_cache .mypy_cache .ruff_cache build *.egg-info

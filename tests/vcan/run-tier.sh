@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# The vcan tier: the drivers on real SocketCAN (the kernel's vcan), in separate processes.
+#
+# Where the kernel has SocketCAN and we may create vcan0, the tests run here. Otherwise (a
+# container kernel without CAN, as on the project's CI machines) they run inside a throwaway VM
+# booted with virtme-ng on the distribution kernel, software emulation only (KVM is not used:
+# it hangs on the machines this project is developed on). The VM sees this tree read-only.
+#
+# Usage: tests/vcan/run-tier.sh [PYTEST ARGS...]
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+root=$(pwd)
+python="$root/.venv/bin/python"
+pytest_cmd="PYTHONDONTWRITEBYTECODE=1 $python -m pytest -p no:cacheprovider -q tests/vcan $*"
+setup_vcan='modprobe vcan 2>/dev/null || true; ip link show vcan0 >/dev/null 2>&1 || ip link add dev vcan0 type vcan; ip link set up vcan0'
+
+if [ -d /sys/module/can ] || modprobe -q vcan 2>/dev/null; then
+    if sh -c "$setup_vcan" 2>/dev/null; then
+        echo "vcan tier: SocketCAN available on this kernel, running here"
+        exec sh -c "$pytest_cmd"
+    fi
+fi
+
+vng_bin=$(command -v vng || true)
+[ -n "$vng_bin" ] || vng_bin="$root/.venv-vcan/bin/vng"
+kernel=$(ls -1 /boot/vmlinuz-* 2>/dev/null | sort -V | tail -n 1 || true)
+if [ ! -x "$vng_bin" ] || [ -z "$kernel" ] || ! command -v qemu-system-x86_64 >/dev/null; then
+    echo "vcan tier: no SocketCAN here and no VM tooling (run 'make vcan-tools' as root)" >&2
+    exit 3
+fi
+echo "vcan tier: booting $(basename "$kernel") under virtme-ng (software emulation)"
+export PATH="$(dirname "$vng_bin"):$PATH"
+exec timeout 900 "$vng_bin" --disable-kvm --memory 2G --cpus 2 --run "$kernel" --cwd "$root" -- \
+    "$setup_vcan && cd $root && $pytest_cmd"
