@@ -1,0 +1,534 @@
+"""Self-calibration of one sensor against the healthy set (the document's eq. 6).
+
+A sensor j whose scale factor has moved gets a new one from the healthy sensors G: they give
+the specific force ``a_hat_G(t)``, hence the input the sensor should have seen,
+``u_t = h_j . a_hat_G(t)``; its raw output ``f_t = K_j u_t + b_j + noise`` is then fitted by
+least squares over a window::
+
+    K_j = sum f u / sum u^2                                  (no bias term)
+    K_j = sum (f - f_bar)(u - u_bar) / sum (u - u_bar)^2      (with a bias term)
+
+Per sample this is the document's ``1/K_j = h_j . a_hat / f_j``; the window makes it robust.
+``u`` is itself noisy (the healthy set's noise seen along h_j, variance ``sigma_u^2``), which
+biases the plain fit towards zero by ``sigma_u^2 / rms(u)^2``; the sums are corrected for it
+(errors in variables with a known variance).
+
+A new scale factor is accepted only when every test of FDIR.md passes:
+
+1. enough samples and enough excitation (the RMS and the integral of ``u`` along the axis);
+2. the corrected residuals ``f/K_j - u`` pass the relations: their RMS is within a factor of
+   the noise expected for a healthy sensor (a noisy or spiking sensor fails here);
+3. the standard error of ``K_j`` is a small fraction of the admissible error;
+4. ``K_j > 0`` and ``|K_j / Kh_j - 1|`` within the plausibility limit (a stuck or sign-flipped
+   sensor fails here), the fitted bias within its limit (a large bias is another fault).
+
+The first test that fails gives the reason of the refusal.
+
+`SelfCalibrator` keeps six running sums in two banks (O(1) per sample, nothing grows): the
+window holds between ``max_window/2`` and ``max_window`` samples. `CalibrationWindow` is the
+operator's manual path: open it for a sensor now, read the report, apply only on request.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from fdir.errors import ConfigurationError, FdirError
+from fdir.geometry import FloatArray
+
+logger = logging.getLogger(__name__)
+
+__all__ = [
+    "CalibrationRefused",
+    "CalibrationWindow",
+    "SelfCalConfig",
+    "SelfCalResult",
+    "SelfCalibrator",
+    "reference_row",
+]
+
+
+class CalibrationRefused(FdirError, RuntimeError):
+    """A calibration that was asked to be applied but does not pass its acceptance tests."""
+
+
+def _check_positive(name: str, value: float, upper: float = math.inf) -> None:
+    if not (math.isfinite(value) and 0.0 < value <= upper):
+        limit = f"in (0, {upper:g}]" if math.isfinite(upper) else "finite and > 0"
+        raise ConfigurationError(f"{name}: {value!r} must be {limit}")
+
+
+@dataclass(frozen=True)
+class SelfCalConfig:
+    """Acceptance rules and window of the eq. 6 self-calibration.
+
+    Parameters
+    ----------
+    rate_hz : float
+        Sample rate (converts the window and the excitation integral to samples).
+    admissible_error : float
+        ``eps_adm``, the admissible relative scale-factor error (FDIR.md default 1e-3).
+    std_fraction : float
+        The standard error of ``K_j / Kh_j`` must not exceed ``std_fraction * admissible_error``.
+    plausibility : float
+        Largest accepted ``|K_j / Kh_j - 1|``.
+    max_bias : float
+        Largest accepted fitted bias, in m/s^2 (only with ``fit_bias``).
+    max_noise_ratio : float
+        Largest accepted RMS of the corrected residuals over the RMS a healthy sensor gives.
+    min_samples : int
+        Fewest samples in the window before any decision.
+    min_excitation_rms : float
+        Smallest RMS of ``u`` (centred when fitting a bias) along the sensor axis, m/s^2.
+    min_excitation : float
+        Smallest excitation integral ``sum u^2 dt`` (centred when fitting a bias), (m/s^2)^2 s.
+    max_window_s : float
+        Longest window, s (the window holds between half of it and all of it).
+    fit_bias : bool
+        Fit ``f = K u + b`` rather than ``f = K u``.
+    correct_eiv : bool
+        Remove the noise of ``u`` from ``sum u^2`` (errors in variables).
+    """
+
+    rate_hz: float = 200.0
+    admissible_error: float = 1e-3
+    std_fraction: float = 0.025
+    plausibility: float = 0.05
+    max_bias: float = 0.02
+    max_noise_ratio: float = 1.5
+    min_samples: int = 400
+    min_excitation_rms: float = 0.1
+    min_excitation: float = 1.0
+    max_window_s: float = 120.0
+    fit_bias: bool = True
+    correct_eiv: bool = True
+
+    def __post_init__(self) -> None:
+        _check_positive("rate_hz", self.rate_hz, 100_000.0)
+        _check_positive("admissible_error", self.admissible_error, 0.5)
+        _check_positive("std_fraction", self.std_fraction, 1.0)
+        _check_positive("plausibility", self.plausibility, 0.9)
+        _check_positive("max_bias", self.max_bias)
+        if not (math.isfinite(self.max_noise_ratio) and self.max_noise_ratio >= 1.0):
+            raise ConfigurationError(f"max_noise_ratio: {self.max_noise_ratio!r} must be >= 1")
+        if not (isinstance(self.min_samples, int) and self.min_samples >= 10):
+            raise ConfigurationError(f"min_samples: {self.min_samples!r} must be an int >= 10")
+        _check_positive("min_excitation_rms", self.min_excitation_rms)
+        _check_positive("min_excitation", self.min_excitation)
+        _check_positive("max_window_s", self.max_window_s, 86_400.0)
+        if self.max_window_samples < 2 * self.min_samples:
+            raise ConfigurationError(
+                f"max_window_s: {self.max_window_s!r} s holds {self.max_window_samples} samples, "
+                f"fewer than twice min_samples ({2 * self.min_samples})"
+            )
+
+    @property
+    def max_window_samples(self) -> int:
+        """Longest window in samples."""
+        return round(self.max_window_s * self.rate_hz)
+
+    @property
+    def max_rel_std(self) -> float:
+        """Largest accepted relative standard error of the new scale factor."""
+        return self.std_fraction * self.admissible_error
+
+
+@dataclass(frozen=True)
+class SelfCalResult:
+    """The state of one eq. 6 fit.
+
+    Attributes
+    ----------
+    sensor : int
+        Index of the sensor.
+    k_old : float
+        The scale factor believed when the window opened (``Kh_j``).
+    k : float
+        The fitted scale factor (NaN while nothing could be fitted).
+    bias : float
+        The fitted bias in m/s^2 (0 when no bias term is fitted).
+    std_error : float
+        Standard error of ``k`` (raw units per m/s^2).
+    rel_change : float
+        ``k / k_old - 1``.
+    rel_std : float
+        ``std_error / k``: the confidence reported with a recalibration.
+    samples : int
+        Samples in the window.
+    excitation : float
+        ``sum u^2 dt`` (centred with a bias term, noise removed), (m/s^2)^2 s.
+    excitation_rms : float
+        RMS of ``u`` on the same basis, m/s^2.
+    noise_ratio : float
+        RMS of the corrected residuals over the expected healthy RMS.
+    accepted : bool
+        True when every acceptance test passes.
+    reason : str
+        Why it is refused (empty when accepted).
+    """
+
+    sensor: int
+    k_old: float
+    k: float
+    bias: float
+    std_error: float
+    rel_change: float
+    rel_std: float
+    samples: int
+    excitation: float
+    excitation_rms: float
+    noise_ratio: float
+    accepted: bool
+    reason: str
+
+
+def reference_row(
+    h: npt.ArrayLike,
+    healthy: Sequence[int] | npt.NDArray[np.bool_],
+    sensor: int,
+    sigma: float | npt.ArrayLike = 1.0,
+) -> tuple[FloatArray, float]:
+    """Row g with ``u = g . m = h_j . a_hat_G`` and the noise sigma of that ``u``.
+
+    ``a_hat_G`` is the weighted least-squares specific force from the healthy set G:
+    ``a_hat_G = (H_G^T S_G H_G)^-1 H_G^T S_G m_G`` with ``S = diag(1/sigma^2)``, so
+    ``g_G = h_j (H_G^T S_G H_G)^-1 H_G^T S_G`` and ``var u = sum_i g_i^2 sigma_i^2``.
+
+    Parameters
+    ----------
+    h : array_like, shape (n, 3)
+        Measurement matrix.
+    healthy : sequence of int or bool array of shape (n,)
+        The healthy set G (must not contain ``sensor`` and must span 3-D).
+    sensor : int
+        The sensor j being calibrated.
+    sigma : float or array_like of shape (n,)
+        Noise sigma of each measurement ``m_i``, m/s^2.
+
+    Returns
+    -------
+    g : ndarray, shape (n,)
+        Zero outside G.
+    sigma_u : float
+        Noise sigma of ``u``, m/s^2.
+    """
+    hm = np.asarray(h, dtype=np.float64)
+    if hm.ndim != 2 or hm.shape[1] != 3:
+        raise ConfigurationError(f"h: expected shape (n, 3), got {hm.shape}")
+    n = hm.shape[0]
+    if not (0 <= sensor < n):
+        raise ConfigurationError(f"sensor: {sensor!r} outside 0..{n - 1}")
+    hv = np.asarray(healthy)
+    if hv.dtype == np.bool_:
+        if hv.shape != (n,):
+            raise ConfigurationError(f"healthy: expected {n} flags, got shape {hv.shape}")
+        idx = np.flatnonzero(hv)
+    else:
+        idx = np.unique(hv.astype(np.int64).reshape(-1))
+        if idx.size and (idx[0] < 0 or idx[-1] >= n):
+            raise ConfigurationError(f"healthy: indices {idx.tolist()} outside 0..{n - 1}")
+    if sensor in idx:
+        raise ConfigurationError(f"healthy: contains the sensor being calibrated ({sensor})")
+    sig = np.broadcast_to(np.asarray(sigma, dtype=np.float64), (n,))
+    if not np.all(np.isfinite(sig) & (sig > 0.0)):
+        raise ConfigurationError(f"sigma: {sig.tolist()} must be finite and > 0")
+    hg = hm[idx]
+    wg = 1.0 / sig[idx] ** 2
+    normal = hg.T @ (wg[:, None] * hg)
+    if idx.size < 3 or np.linalg.matrix_rank(normal) < 3:
+        raise ConfigurationError(
+            f"healthy: sensors {idx.tolist()} do not span 3-D, no reference for sensor {sensor}"
+        )
+    g = np.zeros(n)
+    g[idx] = np.linalg.solve(normal, hm[sensor]) @ (hg.T * wg)
+    sigma_u = float(np.sqrt(np.sum(g[idx] ** 2 * sig[idx] ** 2)))
+    return g, sigma_u
+
+
+class SelfCalibrator:
+    """Running eq. 6 fit for one sensor: ``f = K u (+ b)`` over a bounded window.
+
+    Parameters
+    ----------
+    sensor : int
+        Index of the sensor (reported back).
+    k_old : float
+        The believed scale factor ``Kh_j`` (raw units per m/s^2); the sums are kept relative
+        to it (``r = f - Kh_j u``) for numerical precision.
+    sensor_sigma : float
+        Noise sigma of the sensor's measurement ``f / K``, m/s^2.
+    reference_sigma : float
+        Noise sigma of ``u`` (from `reference_row`), m/s^2.
+    config : SelfCalConfig, optional
+        Acceptance rules and window.
+    """
+
+    def __init__(
+        self,
+        sensor: int,
+        k_old: float,
+        sensor_sigma: float,
+        reference_sigma: float,
+        config: SelfCalConfig | None = None,
+    ) -> None:
+        _check_positive("k_old", k_old)
+        _check_positive("sensor_sigma", sensor_sigma)
+        if not (math.isfinite(reference_sigma) and reference_sigma >= 0.0):
+            raise ConfigurationError(f"reference_sigma: {reference_sigma!r} must be finite, >= 0")
+        self.sensor = int(sensor)
+        self.k_old = float(k_old)
+        self.sensor_sigma = float(sensor_sigma)
+        self.reference_sigma = float(reference_sigma)
+        self.config = config if config is not None else SelfCalConfig()
+        self._bank = max(1, self.config.max_window_samples // 2)
+        self.reset()
+
+    def reset(self) -> None:
+        """Empty the window."""
+        # Sums of the current bank and of the previous (full) one:
+        # n, sum u, sum u^2, sum r, sum r u, sum r^2 with r = f - k_old u.
+        self._cur = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        self._old = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        self.rejected_samples = 0
+
+    @property
+    def samples(self) -> int:
+        """Samples in the window."""
+        return int(self._cur[0] + self._old[0])
+
+    def add(self, u: float, f: float) -> bool:
+        """Add one sample: ``u = h_j . a_hat_G`` (m/s^2) and the raw output ``f``.
+
+        Non-finite values are skipped (counted in ``rejected_samples``). Returns True when the
+        sample was used.
+        """
+        if not (math.isfinite(u) and math.isfinite(f)):
+            self.rejected_samples += 1
+            return False
+        c = self._cur
+        r = f - self.k_old * u
+        c[0] += 1.0
+        c[1] += u
+        c[2] += u * u
+        c[3] += r
+        c[4] += r * u
+        c[5] += r * r
+        if c[0] >= self._bank:
+            self._old = c
+            self._cur = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        return True
+
+    def add_many(self, u: npt.ArrayLike, f: npt.ArrayLike) -> int:
+        """Add a sequence of samples (shape (N,) each); returns how many were used."""
+        ua = np.asarray(u, dtype=np.float64).reshape(-1)
+        fa = np.asarray(f, dtype=np.float64).reshape(-1)
+        if ua.shape != fa.shape:
+            raise ConfigurationError(f"f: expected shape {ua.shape} like u, got {fa.shape}")
+        used = 0
+        for ui, fi in zip(ua.tolist(), fa.tolist(), strict=True):
+            used += self.add(ui, fi)
+        return used
+
+    def result(self) -> SelfCalResult:
+        """The current fit and its acceptance (O(1))."""
+        cfg = self.config
+        n, su, suu, sr, sru, srr = (a + b for a, b in zip(self._cur, self._old, strict=True))
+        k0 = self.k_old
+        s2u = self.reference_sigma**2
+        dt = 1.0 / cfg.rate_hz
+        nan = math.nan
+        if n < 3:
+            return self._refused(n, nan, 0.0, nan, 0.0, 0.0, nan, f"only {int(n)} samples")
+        if cfg.fit_bias:
+            # Centred sums: S_xy = sum (x - x_bar)(y - y_bar).
+            cuu = suu - su * su / n
+            cru = sru - sr * su / n
+            crr = srr - sr * sr / n
+            dof = n - 2.0
+            eiv = (n - 1.0) * s2u
+        else:
+            cuu, cru, crr, dof, eiv = suu, sru, srr, n - 1.0, n * s2u
+        # Errors in variables: E[sum u^2] = sum u_true^2 + N sigma_u^2 (centred: N - 1), and
+        # E[sum r u] = (K - Kh) sum u_true^2 - Kh N sigma_u^2, so both get the noise put back.
+        uu = cuu - eiv if cfg.correct_eiv else cuu
+        ru = cru + k0 * eiv if cfg.correct_eiv else cru
+        if uu <= 0.0:
+            return self._refused(
+                n, nan, 0.0, nan, 0.0, 0.0, nan, "axis not excited: no signal above the noise"
+            )
+        delta = ru / uu  # K - Kh
+        k = k0 + delta
+        # Residual of the fit with the measured u: RSS = S_rr - 2 d S_ru + d^2 S_uu.
+        rss = max(crr - 2.0 * delta * cru + delta * delta * cuu, 0.0)
+        s2_fit = rss / dof
+        k_abs = abs(k) if k != 0.0 else k0
+        s2_pred = k_abs * k_abs * (self.sensor_sigma**2 + s2u)
+        noise_ratio = math.sqrt(s2_fit / s2_pred)
+        std = math.sqrt(max(s2_fit, s2_pred) / uu)
+        if cfg.fit_bias:
+            bias_raw = (sr - delta * su) / n
+            bias = bias_raw / k_abs
+        else:
+            bias = 0.0
+        excitation = uu * dt
+        rms = math.sqrt(uu / n)
+        rel_change = k / k0 - 1.0
+        rel_std = std / k_abs
+
+        def refuse(reason: str) -> SelfCalResult:
+            return self._refused(n, k, bias, std, excitation, rms, noise_ratio, reason)
+
+        if n < cfg.min_samples:
+            return refuse(f"only {int(n)} samples, {cfg.min_samples} needed")
+        if rms < cfg.min_excitation_rms:
+            return refuse(
+                f"axis not excited: rms specific force along the axis {rms:.3g} m/s^2 "
+                f"< {cfg.min_excitation_rms:g}"
+            )
+        if excitation < cfg.min_excitation:
+            return refuse(
+                f"not enough excitation: {excitation:.3g} (m/s^2)^2 s < {cfg.min_excitation:g}"
+            )
+        if noise_ratio > cfg.max_noise_ratio:
+            return refuse(
+                f"corrected residuals fail the relations: rms {noise_ratio:.2f} times the "
+                f"expected noise > {cfg.max_noise_ratio:g}"
+            )
+        if rel_std > cfg.max_rel_std:
+            return refuse(
+                f"standard error {rel_std * 1e6:.1f} ppm > {cfg.max_rel_std * 1e6:.1f} ppm "
+                f"(excitation {excitation:.3g} (m/s^2)^2 s)"
+            )
+        if k <= 0.0 or abs(rel_change) > cfg.plausibility:
+            return refuse(
+                f"implausible scale factor {k:.6g} (change {rel_change:+.3%}, "
+                f"limit {cfg.plausibility:.1%}): not a scale-factor fault"
+            )
+        if abs(bias) > cfg.max_bias:
+            return refuse(
+                f"bias {bias:.3g} m/s^2 beyond {cfg.max_bias:g}: not a scale-factor fault"
+            )
+        return SelfCalResult(
+            sensor=self.sensor,
+            k_old=k0,
+            k=k,
+            bias=bias,
+            std_error=std,
+            rel_change=rel_change,
+            rel_std=rel_std,
+            samples=int(n),
+            excitation=excitation,
+            excitation_rms=rms,
+            noise_ratio=noise_ratio,
+            accepted=True,
+            reason="",
+        )
+
+    def _refused(
+        self,
+        n: float,
+        k: float,
+        bias: float,
+        std: float,
+        excitation: float,
+        rms: float,
+        noise_ratio: float,
+        reason: str,
+    ) -> SelfCalResult:
+        return SelfCalResult(
+            sensor=self.sensor,
+            k_old=self.k_old,
+            k=k,
+            bias=bias,
+            std_error=std,
+            rel_change=k / self.k_old - 1.0 if math.isfinite(k) else math.nan,
+            rel_std=std / abs(k) if math.isfinite(k) and k != 0.0 else math.nan,
+            samples=int(n),
+            excitation=excitation,
+            excitation_rms=rms,
+            noise_ratio=noise_ratio,
+            accepted=False,
+            reason=reason,
+        )
+
+
+class CalibrationWindow:
+    """The operator's manual calibration of one sensor: open now, report, apply on request.
+
+    Feed it with `add` on every sample (the pipeline does); `report` gives the fit and why it
+    would be refused; `apply` returns the new scale factor once, and only when the fit is
+    accepted (or when forced, which still refuses a non-positive or non-finite value).
+
+    Parameters
+    ----------
+    calibrator : SelfCalibrator
+        The fit (its ``sensor`` and ``k_old`` name the sensor and its belief).
+    t_open : float
+        Time the window was opened, s.
+    label : str, optional
+        Sensor label for messages.
+    """
+
+    def __init__(self, calibrator: SelfCalibrator, t_open: float, label: str = "") -> None:
+        if not math.isfinite(t_open):
+            raise ConfigurationError(f"t_open: {t_open!r} must be finite")
+        self.calibrator = calibrator
+        self.t_open = float(t_open)
+        self.t_last = float(t_open)
+        self.label = label or str(calibrator.sensor)
+        self.applied: SelfCalResult | None = None
+
+    @property
+    def sensor(self) -> int:
+        """Index of the sensor."""
+        return self.calibrator.sensor
+
+    @property
+    def is_open(self) -> bool:
+        """True until the result has been applied."""
+        return self.applied is None
+
+    @property
+    def duration(self) -> float:
+        """Seconds between opening and the last sample."""
+        return self.t_last - self.t_open
+
+    def add(self, t: float, u: float, f: float) -> bool:
+        """One sample (ignored once applied)."""
+        if self.applied is not None:
+            return False
+        if math.isfinite(t) and t > self.t_last:
+            self.t_last = float(t)
+        return self.calibrator.add(u, f)
+
+    def report(self) -> SelfCalResult:
+        """The current estimate, its confidence and its acceptance."""
+        return self.applied if self.applied is not None else self.calibrator.result()
+
+    def apply(self, force: bool = False) -> SelfCalResult:
+        """Take the result: returns it (``k`` is the new scale factor); the window closes.
+
+        Raises
+        ------
+        CalibrationRefused
+            When the fit is not accepted (and not forced), or has no usable value at all.
+        """
+        if self.applied is not None:
+            raise CalibrationRefused(f"sensor {self.label}: calibration window already applied")
+        res = self.calibrator.result()
+        if not (math.isfinite(res.k) and res.k > 0.0):
+            raise CalibrationRefused(
+                f"sensor {self.label}: no usable scale factor ({res.reason or 'no fit'})"
+            )
+        if not res.accepted and not force:
+            raise CalibrationRefused(f"sensor {self.label}: refused: {res.reason}")
+        if not res.accepted:
+            logger.warning("sensor %s: forced calibration despite: %s", self.label, res.reason)
+        self.applied = res
+        return res
