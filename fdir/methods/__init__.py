@@ -1,0 +1,86 @@
+"""Diagnosis methods, chosen by name: the registry.
+
+``METHODS`` maps a name to a `fdir.methods.base.DiagnosisMethod` subclass; a module registers
+its class with the `register_method` decorator and is listed in `MODULES`, which `method_class`
+imports on first use (so importing ``fdir`` stays cheap and free of cycles).
+
+Built-in names:
+
+- ``relations``: the document's logical diagnosis table over minimal relations (eq. 4).
+- ``glt``: per-sample parity chi-square detection, generalised likelihood test isolation of up
+  to two faults.
+- ``sequential``: windowed scale-factor GLR plus a CUSUM for slow drift.
+- ``combined`` (the default): ``glt`` for gross faults, ``sequential`` for drifts.
+"""
+
+from __future__ import annotations
+
+import importlib
+from collections.abc import Callable
+
+from fdir.errors import ConfigurationError
+from fdir.methods.base import DiagnosisMethod
+
+#: name -> method class (filled by `register_method`)
+METHODS: dict[str, type[DiagnosisMethod]] = {}
+
+#: Modules that define methods; imported by `load_methods`. Add yours here.
+MODULES: tuple[str, ...] = ()
+
+#: The method a Pipeline uses when none is named.
+DEFAULT_METHOD = "combined"
+
+_loaded = False
+
+
+def register_method(name: str) -> Callable[[type[DiagnosisMethod]], type[DiagnosisMethod]]:
+    """Class decorator: register a DiagnosisMethod subclass under ``name``."""
+    if not name or not name.replace("-", "").replace("_", "").isalnum():
+        raise ConfigurationError(f"method name {name!r}: use letters, digits, '-' and '_'")
+
+    def decorate(cls: type[DiagnosisMethod]) -> type[DiagnosisMethod]:
+        if not (isinstance(cls, type) and issubclass(cls, DiagnosisMethod)):
+            raise ConfigurationError(f"method {name!r}: {cls!r} is not a DiagnosisMethod")
+        existing = METHODS.get(name)
+        if existing is not None and existing is not cls:
+            raise ConfigurationError(
+                f"method {name!r}: already registered by {existing.__module__}.{existing.__name__}"
+            )
+        cls.name = name
+        METHODS[name] = cls
+        return cls
+
+    return decorate
+
+
+def load_methods() -> dict[str, type[DiagnosisMethod]]:
+    """Import every module of `MODULES` (once) and return the registry."""
+    global _loaded
+    if not _loaded:
+        for module in MODULES:
+            importlib.import_module(module)
+        _loaded = True
+    return METHODS
+
+
+def method_class(name: str) -> type[DiagnosisMethod]:
+    """The class registered as ``name``; ConfigurationError naming the choices otherwise."""
+    methods = load_methods()
+    try:
+        return methods[name]
+    except KeyError:
+        raise ConfigurationError(
+            f"method: {name!r} is not a diagnosis method; "
+            f"choose one of {', '.join(sorted(methods)) or '(none registered)'}"
+        ) from None
+
+
+__all__ = [
+    "DEFAULT_METHOD",
+    "METHODS",
+    "MODULES",
+    "DiagnosisMethod",
+    "load_methods",
+    "method_class",
+    "register_method",
+]
