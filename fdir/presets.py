@@ -31,7 +31,44 @@ CATALOGUE: dict[str, tuple[float, float, float]] = {
 
 #: Skew axes chosen by the synthesis optimiser, recorded (see module docstring).
 #: Keys are preset names; values are the free axes added to x, y, z in order.
-OPTIMISED_SKEW_AXES: dict[str, list[tuple[float, float, float]]] = {}
+#: Made by ``accelgw synthesize N`` (fdir.synthesis.optimise_layout, default settings: 32
+#: starts, seed 20261212, subset margin 0.1, precision within 4% of its bound), rounded to
+#: 6 decimals; ``preset_array`` renormalises them.
+OPTIMISED_SKEW_AXES: dict[str, list[tuple[float, float, float]]] = {
+    "opt-4": [
+        (0.577350, 0.577350, 0.577350),
+    ],
+    "opt-5": [
+        (0.432950, 0.766336, -0.474640),
+        (0.423105, -0.469283, 0.775084),
+    ],
+    "opt-6": [
+        (0.605509, 0.605509, -0.516447),
+        (0.605509, -0.516447, 0.605509),
+        (-0.516447, 0.605509, 0.605509),
+    ],
+    "opt-7": [
+        (0.700879, -0.470523, 0.536075),
+        (0.397960, 0.481625, 0.780811),
+        (-0.561102, -0.346066, 0.751933),
+        (-0.591333, 0.610006, 0.527464),
+    ],
+    "opt-8": [
+        (0.872196, 0.489156, 0.000000),
+        (0.650744, -0.434915, 0.622399),
+        (0.650744, -0.434915, -0.622399),
+        (0.457758, 0.609298, 0.647467),
+        (-0.457758, -0.609298, 0.647467),
+    ],
+    "opt-9": [
+        (0.778714, -0.559380, -0.284076),
+        (0.715098, -0.205456, 0.668149),
+        (0.666260, 0.606836, -0.433415),
+        (0.424850, 0.885440, 0.188409),
+        (0.141067, -0.676675, 0.722642),
+        (-0.343351, 0.648064, 0.679797),
+    ],
+}
 
 #: The document's S4 and S5 (for seed-5) are the optimised free axes of opt-5.
 _SEED5_FROM = "opt-5"
