@@ -30,7 +30,12 @@ import numpy.typing as npt
 
 from fdir import parity, theory
 from fdir.geometry import FloatArray, SensorArray, matrix_rank
-from fdir.relations import RelationSet, select_relations, table_isolable_faults
+from fdir.relations import (
+    RelationSet,
+    minimal_relations,
+    select_relations,
+    table_isolable_faults,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -86,9 +91,11 @@ class LayoutAnalysis:
     detectable_faults, isolable_faults : int
         Additive model, any magnitudes.
     table_isolable_faults : int
-        The binary diagnosis table of ``relations``.
-    relations : RelationSet
-        The relations chosen for the table (fdir.relations.select_relations).
+        The binary diagnosis table of every minimal relation (at most four sensors): the most
+        any table of the document's kind isolates for this geometry.
+    relations : RelationSet or None
+        The relations chosen for a table that isolates up to two faults as well as the full
+        one (fdir.relations.select_relations); None without a parity space.
     scale_factor_detectable_faults, scale_factor_isolable_faults : int
         Scale-factor model under 3-D excitation (the D H = H M test).
     scale_factor_ambiguity : tuple of int
@@ -244,6 +251,18 @@ def scale_factor_fault_counts(h: npt.ArrayLike) -> tuple[int, int, tuple[int, ..
     return s - 1, (s - 1) // 2, u
 
 
+def best_table_isolable_faults(h: npt.ArrayLike, max_support: int = 4) -> int:
+    """Faults the binary table of every minimal relation isolates (the best any table reaches).
+
+    Adding a relation never merges syndromes, so no diagnosis table built from relations of at
+    most ``max_support`` sensors isolates more.
+    """
+    rels = minimal_relations(h, max_support)
+    if not rels:
+        return 0
+    return table_isolable_faults(np.vstack([r.coefficients for r in rels]) != 0.0)
+
+
 # -- the report --------------------------------------------------------------------------------
 
 
@@ -278,7 +297,7 @@ def analyze(array: SensorArray) -> LayoutAnalysis:
     n = array.n
     directions = len(direction_groups(h))
     relations = select_relations(h) if n > 3 else None
-    table_iso = table_isolable_faults(relations.table) if relations is not None else 0
+    table_iso = best_table_isolable_faults(h) if n > 3 else 0
     sf_det, sf_iso, sf_set = scale_factor_fault_counts(h)
     iso = parity.isolable_faults(h)
     result = LayoutAnalysis(

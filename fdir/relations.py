@@ -196,10 +196,12 @@ def _columns(table: BoolArray) -> list[int]:
     ]
 
 
-def _table_isolable_from_columns(cols: Sequence[int]) -> int:
+def _table_isolable_from_columns(cols: Sequence[int], cap: int | None = None) -> int:
+    """Largest f <= cap (default n) with distinct syndromes for all fault sets of size <= f."""
     n = len(cols)
+    top = n if cap is None else min(cap, n)
     seen: set[int] = {0}  # the empty fault set
-    for size in range(1, n + 1):
+    for size in range(1, top + 1):
         for combo in itertools.combinations(cols, size):
             s = 0
             for c in combo:
@@ -207,7 +209,7 @@ def _table_isolable_from_columns(cols: Sequence[int]) -> int:
             if s in seen:
                 return size - 1
             seen.add(s)
-    return n
+    return top
 
 
 def _check_table(table: npt.ArrayLike) -> BoolArray:
@@ -375,30 +377,46 @@ class RelationSet:
         return DiagnosisTable(self.table, max_faults)
 
 
-def _isolation_score(cols: Sequence[int]) -> tuple[int, int, int]:
-    """(table-isolable faults, distinct non-empty columns, distinct syndromes of <= 2 faults)."""
-    tif = _table_isolable_from_columns(cols)
+def _isolation_score(cols: Sequence[int], max_faults: int) -> tuple[int, int, int]:
+    """Isolation of fault sets of at most ``max_faults`` sensors by a table with these columns.
+
+    (table-isolable faults capped at max_faults, distinct non-empty columns, distinct
+    syndromes among all fault sets of at most max_faults sensors).
+    """
+    tif = _table_isolable_from_columns(cols, cap=max_faults)
     distinct_cols = len({c for c in cols if c})
-    pairs = {a | b for a, b in itertools.combinations(cols, 2)}
-    distinct_small = len(pairs | set(cols) | {0})
-    return tif, distinct_cols, distinct_small
+    syndromes: set[int] = {0}
+    for size in range(1, min(max_faults, len(cols)) + 1):
+        for combo in itertools.combinations(cols, size):
+            s = 0
+            for c in combo:
+                s |= c
+            syndromes.add(s)
+    return tif, distinct_cols, len(syndromes)
 
 
-def select_relations(h: npt.ArrayLike | SensorArray, max_support: int = 4) -> RelationSet:
+def select_relations(
+    h: npt.ArrayLike | SensorArray, max_support: int = 4, max_faults: int = 2
+) -> RelationSet:
     """A set of minimal relations that spans the parity space and maximises isolation.
 
     Adding a row to the table never merges two syndromes, so the set of all minimal relations
-    reaches the best isolation score: (table-isolable faults, distinct columns, distinct
-    syndromes of fault sets of at most two sensors). Starting from it, relations are dropped,
-    largest support first, whenever the rest still spans the parity space (rank n - 3) and keeps
-    that score. The result prefers small supports, as the document does, and no relation can be
-    removed without losing rank or isolation.
+    reaches the best isolation score for fault sets of at most ``max_faults`` sensors:
+    (table-isolable faults up to max_faults, distinct columns, distinct syndromes of those
+    fault sets). Starting from it, relations are dropped, largest support first, whenever the
+    rest still spans the parity space (rank n - 3) and keeps that score. The result prefers
+    small supports, as the document does, and no relation can be removed without losing rank
+    or isolation of up to max_faults faults.
 
     Parameters
     ----------
     h : array_like, shape (n, 3), or SensorArray
     max_support : int
         Largest relation support allowed (the document asks for at most three sensors).
+    max_faults : int
+        Largest fault set the isolation score looks at (>= 1). Without a cap a layout in general
+        position keeps nearly every relation (each one is the only witness separating some
+        pair of large fault sets) and the selection costs grow combinatorially.
 
     Raises
     ------
@@ -408,6 +426,8 @@ def select_relations(h: npt.ArrayLike | SensorArray, max_support: int = 4) -> Re
     hm = _as_h(h)
     n = hm.shape[0]
     need = n - 3
+    if isinstance(max_faults, bool) or not isinstance(max_faults, int) or max_faults < 1:
+        raise ConfigurationError(f"max_faults: {max_faults!r} must be an integer >= 1")
     candidates = minimal_relations(hm, max_support)
     if need <= 0:
         raise ConfigurationError(f"H: {n} sensors leave no parity space (n - 3 = {need})")
@@ -424,12 +444,12 @@ def select_relations(h: npt.ArrayLike | SensorArray, max_support: int = 4) -> Re
         return [sum(1 << pos for pos, r in enumerate(rows) if i in supports[r]) for i in range(n)]
 
     chosen = list(range(len(candidates)))
-    target = _isolation_score(cols_of(chosen))
+    target = _isolation_score(cols_of(chosen), max_faults)
     for r in reversed(range(len(candidates))):
         trial = [x for x in chosen if x != r]
         if not trial or matrix_rank(c_all[trial]) < need:
             continue
-        if _isolation_score(cols_of(trial)) == target:
+        if _isolation_score(cols_of(trial), max_faults) == target:
             chosen = trial
     logger.debug(
         "select_relations: n=%d candidates=%d chosen=%d score=%s",

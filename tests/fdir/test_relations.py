@@ -156,7 +156,7 @@ def test_max_support_limits_and_validation() -> None:
 # -- the relation set ------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("name", SEEDS)
+@pytest.mark.parametrize("name", [*SEEDS, "opt-7", "opt-9"])
 def test_selected_set_spans_parity_space_and_keeps_best_isolation(name: str) -> None:
     a = SensorArray.preset(name)
     rs = select_relations(a)
@@ -165,7 +165,8 @@ def test_selected_set_spans_parity_space_and_keeps_best_isolation(name: str) -> 
     assert np.array_equal(rs.table, rs.C != 0)
     assert np.allclose(rs.noise_gain, np.linalg.norm(rs.C, axis=1))
     every = np.vstack([r.coefficients for r in minimal_relations(a.H)]) != 0
-    assert naive_table_isolable(rs.table) == naive_table_isolable(every)
+    # the score looks at fault sets of at most max_faults = 2 sensors
+    assert min(naive_table_isolable(rs.table), 2) == min(naive_table_isolable(every), 2)
     # no duplicated relation
     assert len({r.support for r in rs.relations}) == len(rs.relations)
 
@@ -175,6 +176,20 @@ def test_seed_9_needs_only_the_document_small_relations() -> None:
     rs = select_relations(SensorArray.preset("seed-9"))
     assert max(len(r.support) for r in rs.relations) <= 3
     assert table_isolable_faults(rs.table) == 2
+
+
+def test_select_max_faults_caps_the_score() -> None:
+    # opt-9 (general position): the full table isolates 5; a cap keeps far fewer relations
+    h = SensorArray.preset("opt-9").H
+    every = np.vstack([r.coefficients for r in minimal_relations(h)]) != 0
+    assert table_isolable_faults(every) >= 3
+    two = select_relations(h)
+    three = select_relations(h, max_faults=3)
+    assert table_isolable_faults(two.table) >= 2
+    assert table_isolable_faults(three.table) >= 3
+    assert len(two.relations) <= len(three.relations) < every.shape[0]
+    with pytest.raises(ConfigurationError, match="max_faults"):
+        select_relations(h, max_faults=0)
 
 
 def test_select_needs_enough_support() -> None:
