@@ -29,6 +29,7 @@ import numpy as np
 import numpy.typing as npt
 
 from fdir import parity, theory
+from fdir.errors import ConfigurationError
 from fdir.geometry import FloatArray, SensorArray, matrix_rank
 from fdir.relations import (
     RelationSet,
@@ -66,6 +67,10 @@ JSON_KEYS: tuple[str, ...] = (
 MDB_P_FA: dict[str, float] = {"1e-3": 1e-3, "1e-5": 1e-5, "1e-7": 1e-7}
 #: Missed-detection probability of the minimum detectable bias.
 MDB_P_MD = 1e-3
+
+#: Largest layout analysed: the diagnosis-table count enumerates fault sets (2^n at worst);
+#: 20 sensors take a few seconds.
+MAX_SENSORS = 20
 
 #: |h_i . h_j| above 1 - this: the same measuring direction (parallel or anti-parallel).
 PARALLEL_TOLERANCE = 1e-9
@@ -169,6 +174,31 @@ def redundancy_kind(n: int, directions: int) -> str:
     if directions == n:
         return "functional"
     return "mixed"
+
+
+def largest_plane(h: npt.ArrayLike) -> int:
+    """Most sensors whose axes lie in one plane through the origin (at least 2 for n >= 2)."""
+    hm = np.asarray(h, dtype=np.float64)
+    best: int = min(2, int(hm.shape[0]))
+    for i, j in itertools.combinations(range(hm.shape[0]), 2):
+        normal = np.cross(hm[i], hm[j])
+        norm = float(np.linalg.norm(normal))
+        if norm < 1e-9:
+            continue
+        best = max(best, int(np.sum(np.abs(hm @ (normal / norm)) < PLANE_TOLERANCE)))
+    return best
+
+
+def additive_fault_counts(h: npt.ArrayLike) -> tuple[int, int]:
+    """(detectable, isolable) additive faults from the largest coplanar set of p sensors.
+
+    Every subset of n - f sensors spans 3-D iff no plane holds n - f of them, i.e. iff
+    f < n - p: detectable = n - p - 1, isolable = floor((n - p - 1) / 2). Same answers as the
+    subset enumeration of fdir.parity (checked in the tests), in O(n^3) instead of 2^n.
+    """
+    hm = np.asarray(h, dtype=np.float64)
+    det = max(hm.shape[0] - largest_plane(hm) - 1, 0)
+    return det, det // 2
 
 
 # -- the scale-factor ambiguity test -----------------------------------------------------------
@@ -290,23 +320,33 @@ def analyze(array: SensorArray) -> LayoutAnalysis:
     Returns
     -------
     LayoutAnalysis
+
+    Raises
+    ------
+    ConfigurationError
+        For more than MAX_SENSORS sensors.
     """
     from fdir.claims import evaluate_claims
 
     h = array.H
     n = array.n
+    if n > MAX_SENSORS:
+        raise ConfigurationError(
+            f"layout {array.name}: {n} sensors, the analysis enumerates fault sets; "
+            f"at most {MAX_SENSORS}"
+        )
     directions = len(direction_groups(h))
     relations = select_relations(h) if n > 3 else None
     table_iso = best_table_isolable_faults(h) if n > 3 else 0
     sf_det, sf_iso, sf_set = scale_factor_fault_counts(h)
-    iso = parity.isolable_faults(h)
+    det, iso = additive_fault_counts(h)
     result = LayoutAnalysis(
         array=array,
         directions=directions,
         redundancy=redundancy_kind(n, directions),
         spare=n - 3,
         bases=parity.count_bases(h),
-        detectable_faults=parity.detectable_faults(h),
+        detectable_faults=det,
         isolable_faults=iso,
         table_isolable_faults=table_iso,
         relations=relations,

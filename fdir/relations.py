@@ -42,6 +42,9 @@ STATUSES: tuple[str, ...] = ("none", "isolated", "unisolated", "inconsistent")
 #: Two axes count as orthogonal when |h_i . h_j| is below this.
 ORTHOGONAL_TOLERANCE = 1e-9
 
+#: Eigenvalues of C^T C below this (relative to the largest) count as zero for rank.
+GRAM_TOLERANCE = 1e-9
+
 #: No minimal dependent subset of 3-D vectors has more than rank + 1 = 4 members.
 LARGEST_CIRCUIT = 4
 
@@ -438,19 +441,28 @@ def select_relations(
             f"max_support: relations of at most {max_support} sensors span rank {got} "
             f"of the parity space, n - 3 = {need} needed"
         )
-    supports = [set(r.support) for r in candidates]
-
-    def cols_of(rows: Sequence[int]) -> list[int]:
-        return [sum(1 << pos for pos, r in enumerate(rows) if i in supports[r]) for i in range(n)]
-
-    chosen = list(range(len(candidates)))
-    target = _isolation_score(cols_of(chosen), max_faults)
+    # Column i of the table as a bit mask over candidate rows (bit r = candidate r); dropping
+    # candidate r clears bit r. Rank through the Gram matrix G = C^T C (n x n): dropping row c_r
+    # gives G - c_r c_r^T, and rank(C) = rank(G).
+    cols = [0] * n
+    for r, rel in enumerate(candidates):
+        for i in rel.support:
+            cols[i] |= 1 << r
+    gram = c_all.T @ c_all
+    target = _isolation_score(cols, max_faults)
+    chosen = set(range(len(candidates)))
     for r in reversed(range(len(candidates))):
-        trial = [x for x in chosen if x != r]
-        if not trial or matrix_rank(c_all[trial]) < need:
+        if len(chosen) == 1:
+            break
+        trial_cols = [c & ~(1 << r) for c in cols]
+        if _isolation_score(trial_cols, max_faults) != target:
             continue
-        if _isolation_score(cols_of(trial), max_faults) == target:
-            chosen = trial
+        trial_gram = gram - np.outer(c_all[r], c_all[r])
+        eig = np.linalg.eigvalsh(trial_gram)
+        if int(np.sum(eig > GRAM_TOLERANCE * max(1.0, float(eig[-1])))) < need:
+            continue
+        chosen.discard(r)
+        cols, gram = trial_cols, trial_gram
     logger.debug(
         "select_relations: n=%d candidates=%d chosen=%d score=%s",
         n,
@@ -458,4 +470,4 @@ def select_relations(
         len(chosen),
         target,
     )
-    return RelationSet.from_relations([candidates[r] for r in chosen])
+    return RelationSet.from_relations([candidates[r] for r in sorted(chosen)])

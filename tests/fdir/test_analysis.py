@@ -25,8 +25,9 @@ from fdir.claims import (
     MODEL_TABLE,
     k_range_claims,
 )
+from fdir.errors import ConfigurationError
 from fdir.geometry import SensorArray
-from fdir.parity import parity_matrix
+from fdir.parity import detectable_faults, isolable_faults, parity_matrix
 from fdir.presets import CATALOGUE
 from fdir.relations import select_relations, syndrome
 
@@ -160,16 +161,21 @@ def test_bases_hand_counts(name: str, hand: int) -> None:
     assert analyze(a).bases == hand == triple_product_bases(a.H)
 
 
-@pytest.mark.parametrize("seed", range(4))
+@pytest.mark.parametrize("seed", [*range(4), *range(200, 208)])
 def test_bases_and_rank_conditions_random(seed: int) -> None:
     rng = np.random.default_rng(seed)
-    a = catalogue_layout(rng, int(rng.integers(5, 9)))
+    a = (
+        catalogue_layout(rng, int(rng.integers(5, 9)))
+        if seed < 200
+        else catalogue_only_layout(seed)
+    )
     r = analyze(a)
     assert r.bases == triple_product_bases(a.H)
-    # every n - f sensors span iff no plane holds n - f of them
+    # the plane count of the analysis against fdir.parity's enumeration of subsets
+    assert r.detectable_faults == detectable_faults(a.H)
+    assert r.isolable_faults == isolable_faults(a.H)
     p = largest_plane(a.H)
     assert r.detectable_faults == a.n - p - 1
-    assert r.isolable_faults == (a.n - p - 1) // 2
 
 
 def test_directions_and_redundancy() -> None:
@@ -373,6 +379,12 @@ def test_mdb_reference_values_dodecahedron(layout: SensorArray) -> None:
     assert r.precision_index == pytest.approx(9 / 6, rel=1e-5)
     assert r.isolable_faults == 1
     assert r.detectable_faults == 3
+
+
+def test_too_many_sensors_is_refused() -> None:
+    h = np.random.default_rng(2).normal(size=(21, 3))
+    with pytest.raises(ConfigurationError, match=r"21 sensors.*at most 20"):
+        analyze(SensorArray.from_vectors([f"s{i}" for i in range(21)], h))
 
 
 def test_precision_index_and_angle_hand_values() -> None:
