@@ -189,7 +189,8 @@ LEGEND = """\
 Columns: n, redundancy, spare (m = n - 3) and dirs (measuring directions) are the document's
 Table 3. bases: independent sensor triples. det / iso: additive faults (any magnitude) that are
 detectable / isolable (every n - f, resp. n - 2f, sensors span 3-D). table: faults the binary
-diagnosis table isolates (generic magnitudes). sf-det / sf-iso: scale-factor faults under 3-D
+diagnosis table of all minimal relations isolates (generic magnitudes: no two faults cancel in
+one relation). sf-det / sf-iso: scale-factor faults under 3-D
 excitation (no D H = H M ambiguity on f, resp. 2f, sensors); * = limited only by the common
 drift of all n sensors, which no relation can observe. k-add / k-sf: fault-tolerance
 coefficient k = iso / n and sf-iso / n. PI: precision index trace((H^T H)^-1), optimum 9/n.
