@@ -65,11 +65,20 @@ class SdoAbortError(DeviceError):
     meaning : str
         The code's text ("Value range of parameter exceeded", ...), or "unknown abort code".
     operation : str
-        What the driver was doing ("read", "write", "store", ...).
+        What the driver was doing ("read", "write scale", "store", ...).
+    detail : str
+        What had already been done before this step (empty when nothing).
     """
 
     def __init__(
-        self, node_id: int, index: int, subindex: int, code: int, meaning: str, operation: str
+        self,
+        node_id: int,
+        index: int,
+        subindex: int,
+        code: int,
+        meaning: str,
+        operation: str,
+        detail: str = "",
     ) -> None:
         self.node_id = node_id
         self.index = index
@@ -77,9 +86,11 @@ class SdoAbortError(DeviceError):
         self.code = code
         self.meaning = meaning
         self.operation = operation
+        self.detail = detail
+        suffix = f"; {detail}" if detail else ""
         super().__init__(
             f"node {node_id}: SDO {operation} of 0x{index:04X}:{subindex:02X} aborted with "
-            f"code 0x{code:08X} ({meaning})"
+            f"code 0x{code:08X} ({meaning}){suffix}"
         )
 
 

@@ -14,15 +14,14 @@ File format::
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import os
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from drivers.atomic import atomic_write_text
 from drivers.calibration import Calibration
 from drivers.errors import DriverConfigError, StoreFileError, VerificationError
 
@@ -173,41 +172,10 @@ class FileScaleStore:
             "version": _VERSION,
             "channels": [{"scale": c.scale, "bias": c.bias} for c in calibrations],
         }
-        text = json.dumps(document, indent=1) + "\n"
-        directory = self._path.parent
-        try:
-            fd, tmp = tempfile.mkstemp(prefix=f".{self._path.name}.", suffix=".tmp", dir=directory)
-        except OSError as error:
-            raise StoreFileError(
-                f"{self._path}: cannot create a temporary file: {error}"
-            ) from error
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as handle:
-                handle.write(text)
-                handle.flush()
-                os.fsync(handle.fileno())
-            os.replace(tmp, self._path)
-        except OSError as error:
-            with contextlib.suppress(OSError):
-                os.unlink(tmp)
-            raise StoreFileError(f"{self._path}: cannot write: {error}") from error
-        _fsync_directory(directory)
+        atomic_write_text(self._path, json.dumps(document, indent=1) + "\n")
 
 
 def _number(field: str, value: Any) -> float:
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise DriverConfigError(f"{field}: expected a number, got {value!r}")
     return float(value)
-
-
-def _fsync_directory(directory: Path) -> None:
-    try:
-        fd = os.open(directory, os.O_RDONLY)
-    except OSError as error:
-        raise StoreFileError(f"{directory}: cannot open directory to sync: {error}") from error
-    try:
-        os.fsync(fd)
-    except OSError as error:
-        raise StoreFileError(f"{directory}: cannot sync directory: {error}") from error
-    finally:
-        os.close(fd)

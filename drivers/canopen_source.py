@@ -1,0 +1,971 @@
+"""The nine-channel source over CANopen: SYNC, TPDO1 decoding, heartbeat supervision.
+
+Works on any python-can bus (socketcan, slcan, virtual, ...). One cycle per SYNC:
+
+1. the source sends SYNC (producer mode, default 200 Hz) or sees someone else's (follower);
+   the SYNC carries a counter byte 1..``sync_counter_max`` (CiA 301) unless that is 0;
+2. each node answers with TPDO1 ``<raw REAL32, status, SYNC echo>`` (see drivers.profile);
+   the receive thread decodes it with one ``struct.unpack`` and files it in the open cycle when
+   the echo matches the cycle's counter, the payload is well formed and finite, and the
+   device's fault bit is clear;
+3. the cycle closes when every channel that is not OFFLINE has answered, or at the deadline;
+   a channel without an answer is absent from that sample (raw NaN, present False);
+4. one :class:`drivers.sample.Sample` per cycle goes to a bounded queue (oldest dropped and
+   counted when the reader falls behind) and to an optional callback.
+
+Supervision: a channel goes OFFLINE after ``offline_after_misses`` consecutive absent cycles or
+when its heartbeat is not seen for ``heartbeat_timeout_s``; it comes back ONLINE with its next
+good answer. A boot-up message makes a worker thread re-read that node's calibration over SDO
+and start it again (NMT); every such change is a :class:`SourceEvent` in a bounded queue and
+to an optional callback. Nothing on the bus makes the source raise: bad frames are counted.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import enum
+import functools
+import logging
+import math
+import queue
+import struct
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from types import TracebackType
+from typing import Any, cast
+
+import can
+import canopen
+
+from drivers import profile as P
+from drivers.calibration import Calibration
+from drivers.errors import DeviceError, DriverConfigError, SourceStateError
+from drivers.sample import Sample
+from drivers.sdo_store import SdoScaleStore
+
+__all__ = [
+    "CanopenSource",
+    "ChannelState",
+    "EventKind",
+    "SourceConfig",
+    "SourceCounters",
+    "SourceEvent",
+    "open_bus",
+]
+
+logger = logging.getLogger(__name__)
+
+_NAN = float("nan")
+_TPDO_SIZE = P.TPDO1.size
+_unpack_tpdo = P.TPDO1.unpack
+_isfinite = math.isfinite
+_monotonic = time.monotonic
+_CIA_COUNTER_MAX = 240  # largest SYNC counter overflow value (CiA 301, object 0x1019)
+
+
+def open_bus(interface: str, channel: str, **kwargs: Any) -> can.BusABC:
+    """A python-can bus from explicit arguments only (no python-can config files or env vars)."""
+    if not interface:
+        raise DriverConfigError("interface: empty (socketcan, slcan, virtual, ...)")
+    try:
+        bus: can.BusABC = can.Bus(
+            interface=interface, channel=channel, ignore_config=True, **kwargs
+        )
+    except (can.CanError, ValueError, OSError, ImportError) as error:
+        raise DeviceError(f"CAN interface {interface!r} channel {channel!r}: {error}") from error
+    return bus
+
+
+@dataclass(frozen=True)
+class SourceConfig:
+    """Everything the CANopen source can be told.
+
+    Attributes
+    ----------
+    node_ids : tuple of int
+        Node ID of each channel, channel 0 first.
+    sync_rate_hz : float
+        SYNC rate in producer mode; the expected rate in follower mode.
+    sync_producer : bool
+        True: send SYNC. False: follow an external SYNC producer.
+    sync_counter_max : int
+        SYNC counter overflow value (2..240); 0 sends SYNC without a counter, so answers
+        cannot be matched to their SYNC (late ones are then caught only by timing).
+    deadline_s : float or None
+        Time after the SYNC by which answers must be in; two periods when None. It may exceed
+        the period: answers are matched to their SYNC by the counter echo, so several cycles
+        can be open at once (samples still come out in SYNC order).
+    offline_after_misses : int
+        Consecutive absent cycles that make a channel OFFLINE.
+    heartbeat_ms : int or None
+        Producer heartbeat time written to every node (0x1017) at start; None leaves it.
+    heartbeat_timeout_s : float or None
+        Heartbeat silence that makes a channel OFFLINE; 3 heartbeat periods when None and
+        heartbeat_ms is set, otherwise no heartbeat supervision.
+    read_calibration : bool
+        Read scale factor and bias of every node at start and after every boot-up.
+    check_mapping : bool
+        Verify at start that each node's TPDO1 has the profile's mapping and transmission type.
+    start_nodes : bool
+        Send NMT start to the nodes at start and after their boot-up.
+    require_all_nodes : bool
+        Make :meth:`CanopenSource.start` fail when a node does not answer; otherwise such a
+        node begins OFFLINE and is picked up when it boots.
+    sample_queue : int
+        Bound of the sample queue.
+    event_queue : int
+        Bound of the event queue.
+    sdo_timeout_s, sdo_attempts :
+        SDO answer timeout and attempts (see drivers.sdo_store).
+    """
+
+    node_ids: tuple[int, ...] = P.DEFAULT_NODE_IDS
+    sync_rate_hz: float = 200.0
+    sync_producer: bool = True
+    sync_counter_max: int = 240
+    deadline_s: float | None = None
+    offline_after_misses: int = 20
+    heartbeat_ms: int | None = 100
+    heartbeat_timeout_s: float | None = None
+    read_calibration: bool = True
+    check_mapping: bool = True
+    start_nodes: bool = True
+    require_all_nodes: bool = False
+    sample_queue: int = 64
+    event_queue: int = 256
+    sdo_timeout_s: float = 0.1
+    sdo_attempts: int = 3
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "node_ids", P.check_node_ids(list(self.node_ids)))
+        _in_range("sync_rate_hz", self.sync_rate_hz, 0.1, 2000.0)
+        if self.sync_counter_max != 0:
+            _in_range("sync_counter_max", self.sync_counter_max, 2, 240, integer=True)
+        if self.deadline_s is not None:
+            _in_range("deadline_s", self.deadline_s, 1e-4, 10.0)
+        _in_range("offline_after_misses", self.offline_after_misses, 1, 1_000_000, integer=True)
+        if self.heartbeat_ms is not None:
+            _in_range("heartbeat_ms", self.heartbeat_ms, 0, 65535, integer=True)
+        if self.heartbeat_timeout_s is not None:
+            _in_range("heartbeat_timeout_s", self.heartbeat_timeout_s, 0.001, 3600.0)
+        _in_range("sample_queue", self.sample_queue, 1, 1_000_000, integer=True)
+        _in_range("event_queue", self.event_queue, 1, 1_000_000, integer=True)
+        _in_range("sdo_timeout_s", self.sdo_timeout_s, 0.001, 10.0)
+        _in_range("sdo_attempts", self.sdo_attempts, 1, 10, integer=True)
+        if self.sync_counter_max and self.max_open_cycles > self.sync_counter_max // 2:
+            raise DriverConfigError(
+                f"deadline_s: value {self.deadline_s!r} spans {self.max_open_cycles - 1} SYNC "
+                f"periods; at most {self.sync_counter_max // 2 - 1} with sync_counter_max "
+                f"{self.sync_counter_max}"
+            )
+
+    @property
+    def period_s(self) -> float:
+        """SYNC period."""
+        return 1.0 / self.sync_rate_hz
+
+    @property
+    def deadline(self) -> float:
+        """The effective deadline after the SYNC (two periods when not given).
+
+        Without a SYNC counter answers cannot be matched to their SYNC, so a cycle must close
+        before the next SYNC: the deadline is then at most one period.
+        """
+        deadline = self.deadline_s if self.deadline_s is not None else 2.0 * self.period_s
+        return deadline if self.sync_counter_max else min(deadline, self.period_s)
+
+    @property
+    def max_open_cycles(self) -> int:
+        """How many SYNC cycles can be collecting answers at once."""
+        if not self.sync_counter_max:
+            return 1
+        return math.ceil(self.deadline / self.period_s - 1e-9) + 1
+
+    @property
+    def heartbeat_timeout(self) -> float | None:
+        """The effective heartbeat timeout (None: not supervised)."""
+        if self.heartbeat_timeout_s is not None:
+            return self.heartbeat_timeout_s
+        if self.heartbeat_ms:
+            return 3.0 * self.heartbeat_ms / 1000.0
+        return None
+
+
+def _in_range(name: str, value: Any, low: float, high: float, *, integer: bool = False) -> None:
+    kind = int if integer else (int, float)
+    if isinstance(value, bool) or not isinstance(value, kind):
+        raise DriverConfigError(
+            f"{name}: expected {'an integer' if integer else 'a number'}, got {value!r}"
+        )
+    if not low <= value <= high:
+        raise DriverConfigError(f"{name}: value {value!r} outside [{low}, {high}]")
+
+
+class ChannelState(enum.Enum):
+    """Supervision state of one channel."""
+
+    ONLINE = "online"
+    OFFLINE = "offline"
+
+
+class EventKind(enum.Enum):
+    """What happened to a channel."""
+
+    BOOT = "boot"  # boot-up message seen
+    CALIBRATION = "calibration"  # calibration read (start or after boot); see .calibration
+    CALIBRATION_FAILED = "calibration-failed"  # could not read it; see .detail
+    OFFLINE = "offline"
+    ONLINE = "online"
+
+
+@dataclass(frozen=True, slots=True)
+class SourceEvent:
+    """A change the source's user should know about."""
+
+    kind: EventKind
+    channel: int
+    node_id: int
+    t: float
+    detail: str = ""
+    calibration: Calibration | None = None
+
+
+@dataclass(frozen=True, slots=True)
+class SourceCounters:
+    """Counters since start. Per-channel tuples have shape (n_channels,).
+
+    Attributes
+    ----------
+    received : accepted answers.
+    late : well-formed answers that came after their cycle closed (or echoed another SYNC).
+    missing : cycles in which the channel was absent.
+    malformed : answers with a wrong DLC, a non-finite value, or a SYNC echo without SYNC.
+    device_fault : answers with the device's fault bit set (channel absent).
+    duplicate : second answers within one cycle.
+    boots : boot-up messages.
+    heartbeat_errors : heartbeats with a wrong DLC.
+    cycles, complete : cycles closed, and those with every channel present.
+    error_frames, bus_errors : CAN error frames seen, receive errors of the interface.
+    foreign_sync : SYNC frames from someone else while producing SYNC ourselves.
+    bad_sync : SYNC frames with DLC > 1.
+    sync_send_errors : SYNC frames the interface refused.
+    overruns : SYNC slots skipped because the scheduler woke up too late.
+    samples_dropped, events_dropped : items dropped from the bounded queues.
+    internal_errors : exceptions caught in the receive path (should stay 0).
+    """
+
+    received: tuple[int, ...]
+    late: tuple[int, ...]
+    missing: tuple[int, ...]
+    malformed: tuple[int, ...]
+    device_fault: tuple[int, ...]
+    duplicate: tuple[int, ...]
+    boots: tuple[int, ...]
+    heartbeat_errors: tuple[int, ...]
+    cycles: int
+    complete: int
+    error_frames: int
+    bus_errors: int
+    foreign_sync: int
+    bad_sync: int
+    sync_send_errors: int
+    overruns: int
+    samples_dropped: int
+    events_dropped: int
+    internal_errors: int
+
+
+@dataclass
+class _Counts:
+    n: int
+    received: list[int] = field(default_factory=list)
+    late: list[int] = field(default_factory=list)
+    missing: list[int] = field(default_factory=list)
+    malformed: list[int] = field(default_factory=list)
+    device_fault: list[int] = field(default_factory=list)
+    duplicate: list[int] = field(default_factory=list)
+    boots: list[int] = field(default_factory=list)
+    heartbeat_errors: list[int] = field(default_factory=list)
+    cycles: int = 0
+    complete: int = 0
+    error_frames: int = 0
+    bus_errors: int = 0
+    foreign_sync: int = 0
+    bad_sync: int = 0
+    sync_send_errors: int = 0
+    overruns: int = 0
+    samples_dropped: int = 0
+    events_dropped: int = 0
+    internal_errors: int = 0
+
+    def __post_init__(self) -> None:
+        for name in _PER_CHANNEL:
+            setattr(self, name, [0] * self.n)
+
+    def snapshot(self) -> SourceCounters:
+        values: dict[str, Any] = {name: tuple(getattr(self, name)) for name in _PER_CHANNEL}
+        for name in _GLOBAL:
+            values[name] = getattr(self, name)
+        return SourceCounters(**values)
+
+
+_PER_CHANNEL = (
+    "received",
+    "late",
+    "missing",
+    "malformed",
+    "device_fault",
+    "duplicate",
+    "boots",
+    "heartbeat_errors",
+)
+_GLOBAL = (
+    "cycles",
+    "complete",
+    "error_frames",
+    "bus_errors",
+    "foreign_sync",
+    "bad_sync",
+    "sync_send_errors",
+    "overruns",
+    "samples_dropped",
+    "events_dropped",
+    "internal_errors",
+)
+
+
+class _Cycle:
+    """One SYNC's answers being collected."""
+
+    __slots__ = ("counter", "deadline_t", "expected", "got", "present", "raw", "seq", "status", "t")
+
+    def __init__(
+        self, seq: int, counter: int, t: float, deadline_t: float, n: int, expected: int
+    ) -> None:
+        self.seq = seq
+        self.counter = counter
+        self.t = t
+        self.deadline_t = deadline_t
+        self.raw: list[float] = [_NAN] * n
+        self.present: list[bool] = [False] * n
+        self.status: list[int] = [0] * n
+        self.got = 0
+        self.expected = expected
+
+
+class _Listener(can.Listener):
+    """The receive path: one dict lookup per frame, then the frame's own handler."""
+
+    def __init__(self, source: CanopenSource) -> None:
+        self._source = source
+        self._dispatch: dict[int, Callable[[bytearray], None]] = {}
+
+    def on_message_received(self, msg: can.Message) -> None:
+        source = self._source
+        try:
+            if msg.is_error_frame:
+                source._counts.error_frames += 1
+                return
+            if msg.is_remote_frame or msg.is_extended_id:
+                return
+            handler = self._dispatch.get(msg.arbitration_id)
+            if handler is not None:
+                handler(msg.data)
+            else:
+                source._network.notify(msg.arbitration_id, msg.data, msg.timestamp)
+        except Exception:  # the receive thread must survive anything
+            source._counts.internal_errors += 1
+            logger.exception("CANopen source: error handling frame 0x%X", msg.arbitration_id)
+
+    def on_error(self, exc: Exception) -> None:
+        """An interface receive error: count it and keep the notifier thread alive."""
+        self._source._counts.bus_errors += 1
+        logger.warning("CANopen source: receive error: %s", exc)
+        time.sleep(0.01)  # a persistent error must not spin the thread
+
+    def stop(self) -> None:
+        """Nothing to release."""
+
+
+class CanopenSource:
+    """Nine (or n) accelerometer channels over CANopen.
+
+    Parameters
+    ----------
+    bus : can.BusABC
+        Any python-can bus. Shut down on :meth:`close` only when ``own_bus``.
+    config : SourceConfig
+        Node IDs, rates, deadline, supervision, queues.
+    on_sample : callable, optional
+        Called with every :class:`Sample` from the thread that closes the cycle; keep it short.
+    on_event : callable, optional
+        Called with every :class:`SourceEvent` (from the receive, scheduler or worker thread).
+    own_bus : bool
+        Whether :meth:`close` shuts the bus down.
+
+    Examples
+    --------
+    >>> source = CanopenSource(open_bus("socketcan", "can0"), own_bus=True)  # doctest: +SKIP
+    >>> with source:  # doctest: +SKIP
+    ...     sample = source.read(timeout=0.1)
+    """
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        config: SourceConfig | None = None,
+        *,
+        on_sample: Callable[[Sample], None] | None = None,
+        on_event: Callable[[SourceEvent], None] | None = None,
+        own_bus: bool = False,
+    ) -> None:
+        self.config = config or SourceConfig()
+        cfg = self.config
+        self._bus = bus
+        self._own_bus = own_bus
+        self._on_sample = on_sample
+        self._on_event = on_event
+        self._ids = cfg.node_ids
+        n = len(self._ids)
+        self._n = n
+        self._counts = _Counts(n)
+        self._samples: queue.Queue[Sample] = queue.Queue(cfg.sample_queue)
+        self._events: queue.Queue[SourceEvent] = queue.Queue(cfg.event_queue)
+        self._network: Any = cast(Any, canopen.Network(bus))
+        self._network.NOTIFIER_CYCLE = 0.05
+        self._listener = _Listener(self)
+        self._network.listeners = [self._listener]  # replaces canopen's MessageListener
+        self._store: SdoScaleStore | None = None
+        self.calibrations: list[Calibration | None] = [None] * n
+        # cycle state, guarded by _lock: the open cycles, oldest first
+        self._lock = threading.Lock()
+        self._cycles: deque[_Cycle] = deque()
+        self._by_counter: dict[int, _Cycle] = {}
+        self._seq = -1
+        self._max_open = cfg.max_open_cycles
+        # supervision state
+        self._state: list[ChannelState] = [ChannelState.ONLINE] * n
+        self._misses: list[int] = [0] * n
+        self._last_heartbeat: list[float] = [0.0] * n
+        self._hb_state: list[int] = [-1] * n
+        self._restart_asked: list[float] = [0.0] * n
+        # threads
+        self._stop = threading.Event()
+        self._wake = threading.Condition(self._lock)
+        self._delivery = threading.Lock()  # taken under _lock, released after delivery
+        self._deadline = cfg.deadline
+        self._counter_max = cfg.sync_counter_max
+        self._scheduler: threading.Thread | None = None
+        self._worker: threading.Thread | None = None
+        self._jobs: queue.Queue[tuple[int, bool] | None] = queue.Queue(4 * n + 4)
+        self._pending_jobs: set[tuple[int, bool]] = set()
+        self._started = False
+        self._closed = False
+
+    @classmethod
+    def open(
+        cls, interface: str, channel: str, config: SourceConfig | None = None, **kwargs: Any
+    ) -> CanopenSource:
+        """A source on its own bus (``open_bus(interface, channel, **kwargs)``)."""
+        return cls(open_bus(interface, channel, **kwargs), config, own_bus=True)
+
+    # ---------------------------------------------------------------- public API
+    @property
+    def n_channels(self) -> int:
+        """Number of channels."""
+        return self._n
+
+    @property
+    def node_ids(self) -> tuple[int, ...]:
+        """Node ID of each channel."""
+        return self._ids
+
+    @property
+    def store(self) -> SdoScaleStore:
+        """The SDO scale-factor store on this source's network (after :meth:`start`)."""
+        if self._store is None:
+            raise SourceStateError("CANopen source not started: no SDO store yet")
+        return self._store
+
+    @property
+    def network(self) -> Any:
+        """The canopen network (for other SDO or NMT use; never block its callbacks)."""
+        return self._network
+
+    def channel_states(self) -> tuple[ChannelState, ...]:
+        """Supervision state of every channel."""
+        return tuple(self._state)
+
+    def counters(self) -> SourceCounters:
+        """A snapshot of the counters."""
+        return self._counts.snapshot()
+
+    def read(self, timeout: float | None = None) -> Sample | None:
+        """The oldest undelivered sample, waiting up to ``timeout`` s (None: no wait)."""
+        if timeout is not None and not timeout >= 0:
+            raise DriverConfigError(f"timeout: value {timeout!r} must be >= 0")
+        try:
+            if timeout is None:
+                return self._samples.get_nowait()
+            return self._samples.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+    def next_event(self, timeout: float | None = None) -> SourceEvent | None:
+        """The oldest undelivered event, waiting up to ``timeout`` s (None: no wait)."""
+        if timeout is not None and not timeout >= 0:
+            raise DriverConfigError(f"timeout: value {timeout!r} must be >= 0")
+        try:
+            if timeout is None:
+                return self._events.get_nowait()
+            return self._events.get(timeout=timeout)
+        except queue.Empty:
+            return None
+
+    def start(self) -> CanopenSource:
+        """Connect, configure and start the nodes, then start the cycle.
+
+        Raises DeviceError when ``require_all_nodes`` and a node fails its set-up.
+        """
+        if self._closed:
+            raise SourceStateError("CANopen source is closed")
+        if self._started:
+            return self
+        self._started = True
+        cfg = self.config
+        self._install_dispatch()
+        self._network.connect()
+        self._store = SdoScaleStore(
+            self._network, self._ids, timeout_s=cfg.sdo_timeout_s, attempts=cfg.sdo_attempts
+        )
+        now = _monotonic()
+        self._last_heartbeat = [now] * self._n
+        try:
+            for channel in range(self._n):
+                self._set_up(channel)
+        except BaseException:
+            self.close()
+            raise
+        self._worker = threading.Thread(target=self._work, name="canopen-source-sdo", daemon=True)
+        self._worker.start()
+        target = self._produce if cfg.sync_producer else self._supervise
+        self._scheduler = threading.Thread(target=target, name="canopen-source-sync", daemon=True)
+        self._scheduler.start()
+        return self
+
+    def close(self) -> None:
+        """Stop the threads and the notifier; shut the bus down if owned. Safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        self._stop.set()
+        with self._lock:
+            self._wake.notify_all()
+        if self._scheduler is not None:
+            self._scheduler.join(5.0)
+        if self._worker is not None:
+            with contextlib.suppress(queue.Full):
+                self._jobs.put_nowait(None)
+            self._worker.join(5.0)
+        if self._store is not None:
+            self._store.close()
+        notifier = self._network.notifier
+        if notifier is not None:
+            notifier.stop(2.0)
+        if self._own_bus:
+            self._bus.shutdown()
+
+    def __enter__(self) -> CanopenSource:
+        return self.start()
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    # ---------------------------------------------------------------- set-up
+    def _install_dispatch(self) -> None:
+        table = self._listener._dispatch
+        for channel, node_id in enumerate(self._ids):
+            table[P.TPDO1_BASE + node_id] = functools.partial(self._on_tpdo, channel)
+            table[P.HEARTBEAT_BASE + node_id] = functools.partial(self._on_heartbeat, channel)
+            table[P.EMCY_BASE + node_id] = _ignore
+        table[P.SYNC_COB_ID] = self._on_sync
+
+    def _set_up(self, channel: int) -> None:
+        """Heartbeat time, mapping check, calibration, NMT start of one node."""
+        cfg = self.config
+        node_id = self._ids[channel]
+        store = self.store
+        try:
+            if cfg.heartbeat_ms is not None:
+                store.download(
+                    channel, P.IDX_HEARTBEAT_TIME, 0, struct.pack("<H", cfg.heartbeat_ms)
+                )
+            if cfg.check_mapping:
+                self._check_mapping(channel)
+            if cfg.read_calibration:
+                self._read_calibration(channel)
+        except (DeviceError, DriverConfigError) as error:
+            if cfg.require_all_nodes:
+                raise
+            logger.warning("node %d: set-up failed, starting OFFLINE: %s", node_id, error)
+            self._state[channel] = ChannelState.OFFLINE
+            self._emit(EventKind.OFFLINE, channel, f"set-up failed: {error}")
+            return
+        if cfg.start_nodes:
+            self._restart_asked[channel] = _monotonic()
+            self._nmt(P.NMT_CMD_START, node_id)
+
+    def _check_mapping(self, channel: int) -> None:
+        store = self.store
+        node_id = self._ids[channel]
+        count = store.upload(channel, P.IDX_TPDO1_MAP, 0)[:1]
+        entries = tuple(
+            struct.unpack("<I", store.upload(channel, P.IDX_TPDO1_MAP, sub)[:4])[0]
+            for sub in range(1, (count[0] if count else 0) + 1)
+        )
+        kind = store.upload(channel, P.IDX_TPDO1_COMM, 2)[:1]
+        if entries != P.TPDO1_MAPPING or kind != bytes([P.TPDO1_TRANSMISSION_TYPE]):
+            raise DriverConfigError(
+                f"node {node_id}: TPDO1 mapping {[hex(e) for e in entries]} / transmission type "
+                f"{kind.hex()} differ from the profile's {[hex(e) for e in P.TPDO1_MAPPING]} / 01"
+            )
+
+    def _read_calibration(self, channel: int) -> None:
+        calibration = self.store.read(channel)
+        self.calibrations[channel] = calibration
+        self._emit(EventKind.CALIBRATION, channel, "", calibration)
+
+    def _nmt(self, command: int, node_id: int) -> None:
+        try:
+            self._network.send_message(P.NMT_COB_ID, bytes([command, node_id]))
+        except (can.CanError, RuntimeError) as error:
+            logger.warning("node %d: NMT 0x%02X not sent: %s", node_id, command, error)
+
+    # ---------------------------------------------------------------- receive path
+    def _on_tpdo(self, channel: int, data: bytearray) -> None:
+        counts = self._counts
+        if len(data) != _TPDO_SIZE:
+            counts.malformed[channel] += 1
+            return
+        value, status, echo = _unpack_tpdo(data)
+        if not _isfinite(value):
+            counts.malformed[channel] += 1
+            return
+        back_online = False
+        closed: list[tuple[Sample, list[int]]] = []
+        with self._lock:
+            cycle = self._by_counter.get(echo)
+            if cycle is None:
+                if echo > self._counter_max or (echo == 0) != (self._counter_max == 0):
+                    counts.malformed[channel] += 1  # echo of a counter never sent
+                else:
+                    counts.late[channel] += 1
+                    if self._state[channel] is ChannelState.OFFLINE:
+                        back_online = self._mark_online(channel)  # expect it next cycle
+            elif status & P.STATUS_FAULT:
+                counts.device_fault[channel] += 1
+            elif cycle.present[channel]:
+                counts.duplicate[channel] += 1
+            else:
+                counts.received[channel] += 1
+                cycle.raw[channel] = value
+                cycle.present[channel] = True
+                cycle.status[channel] = status
+                cycle.got += 1
+                if self._state[channel] is ChannelState.OFFLINE:
+                    back_online = self._mark_online(channel)
+                    cycle.expected += 1
+                if cycle.got >= cycle.expected and cycle is self._cycles[0]:
+                    self._close_ready_locked(closed, _monotonic())
+            self._hand_off(closed)
+        if back_online:
+            self._emit(EventKind.ONLINE, channel, "answering again")
+        self._finish(closed)
+
+    def _on_heartbeat(self, channel: int, data: bytearray) -> None:
+        if len(data) != 1:
+            self._counts.heartbeat_errors[channel] += 1
+            return
+        state = data[0] & 0x7F
+        now = _monotonic()
+        self._last_heartbeat[channel] = now
+        self._hb_state[channel] = state
+        if state == P.NMT_BOOTUP:
+            self._counts.boots[channel] += 1
+            self._emit(EventKind.BOOT, channel, "boot-up message")
+            self._restart_asked[channel] = now
+            self._queue_job(channel, True)
+        elif (
+            self.config.start_nodes
+            and state in (P.NMT_PRE_OPERATIONAL, P.NMT_STOPPED)
+            and now - self._restart_asked[channel] > 1.0
+        ):
+            # Not running although it should: it may have rebooted without us seeing it.
+            self._restart_asked[channel] = now
+            self._queue_job(channel, False)
+
+    def _on_sync(self, data: bytearray) -> None:
+        if self.config.sync_producer:
+            self._counts.foreign_sync += 1
+            return
+        if len(data) > 1:
+            self._counts.bad_sync += 1
+            return
+        counter = data[0] if data else 0
+        closed: list[tuple[Sample, list[int]]] = []
+        with self._lock:
+            now = _monotonic()
+            if counter == 0:
+                # No counter: answers cannot be told apart, so one cycle at a time.
+                self._counter_max = 0
+                self._close_all_locked(closed)
+            else:
+                self._counter_max = _CIA_COUNTER_MAX
+                stale = self._by_counter.get(counter)
+                if stale is not None or len(self._cycles) >= self._max_open:
+                    self._close_all_locked(closed, keep=0 if stale else self._max_open - 1)
+            self._open_locked(counter, now)
+            self._close_ready_locked(closed, now)
+            self._wake.notify_all()
+            self._hand_off(closed)
+        self._finish(closed)
+
+    # ---------------------------------------------------------------- cycle
+    def _open_locked(self, counter: int, now: float) -> None:
+        self._seq += 1
+        expected = sum(1 for s in self._state if s is ChannelState.ONLINE)
+        cycle = _Cycle(self._seq, counter, now, now + self._deadline, self._n, expected)
+        self._cycles.append(cycle)
+        self._by_counter[counter] = cycle
+
+    def _close_ready_locked(self, out: list[tuple[Sample, list[int]]], now: float) -> None:
+        """Close, oldest first, every cycle that is complete or past its deadline."""
+        cycles = self._cycles
+        while cycles:
+            head = cycles[0]
+            if head.got < head.expected and now < head.deadline_t:
+                return
+            out.append(self._close_locked(cycles.popleft()))
+
+    def _close_all_locked(self, out: list[tuple[Sample, list[int]]], keep: int = 0) -> None:
+        while len(self._cycles) > keep:
+            out.append(self._close_locked(self._cycles.popleft()))
+
+    def _close_locked(self, cycle: _Cycle) -> tuple[Sample, list[int]]:
+        """Close one cycle (already removed from the deque): misses, OFFLINE, its sample.
+
+        Runs under the lock; the caller passes the result to :meth:`_finish` after releasing it.
+        """
+        if self._by_counter.get(cycle.counter) is cycle:
+            del self._by_counter[cycle.counter]
+        counts = self._counts
+        counts.cycles += 1
+        present = cycle.present
+        offline_now: list[int] = []
+        threshold = self.config.offline_after_misses
+        for channel in range(self._n):
+            if present[channel]:
+                self._misses[channel] = 0
+            else:
+                counts.missing[channel] += 1
+                self._misses[channel] += 1
+                if (
+                    self._misses[channel] >= threshold
+                    and self._state[channel] is ChannelState.ONLINE
+                ):
+                    self._state[channel] = ChannelState.OFFLINE
+                    offline_now.append(channel)
+        if cycle.got == self._n:
+            counts.complete += 1
+        sample = Sample(
+            t=cycle.t,
+            raw=tuple(cycle.raw),
+            present=tuple(present),
+            seq=cycle.seq,
+            status=tuple(cycle.status),
+        )
+        return sample, offline_now
+
+    def _hand_off(self, closed: list[tuple[Sample, list[int]]]) -> None:
+        """Under the lock: reserve the delivery turn, so samples leave in SYNC order."""
+        if closed:
+            self._delivery.acquire()
+
+    def _finish(self, closed: list[tuple[Sample, list[int]]]) -> None:
+        """Deliver closed cycles' samples and events (outside the lock, turn reserved)."""
+        if not closed:
+            return
+        try:
+            for sample, offline_now in closed:
+                for channel in offline_now:
+                    self._emit(
+                        EventKind.OFFLINE,
+                        channel,
+                        f"absent for {self.config.offline_after_misses} cycles",
+                    )
+                self._deliver(sample)
+        finally:
+            self._delivery.release()
+
+    def _mark_online(self, channel: int) -> bool:
+        self._state[channel] = ChannelState.ONLINE
+        self._misses[channel] = 0
+        return True
+
+    def _deliver(self, sample: Sample) -> None:
+        try:
+            self._samples.put_nowait(sample)
+        except queue.Full:
+            with contextlib.suppress(queue.Empty):
+                self._samples.get_nowait()
+            self._counts.samples_dropped += 1
+            try:
+                self._samples.put_nowait(sample)
+            except queue.Full:
+                self._counts.samples_dropped += 1
+        if self._on_sample is not None:
+            try:
+                self._on_sample(sample)
+            except Exception:
+                self._counts.internal_errors += 1
+                logger.exception("CANopen source: on_sample callback failed")
+
+    def _emit(
+        self, kind: EventKind, channel: int, detail: str, calibration: Calibration | None = None
+    ) -> None:
+        event = SourceEvent(kind, channel, self._ids[channel], _monotonic(), detail, calibration)
+        logger.info("node %d (channel %d): %s %s", event.node_id, channel, kind.value, detail)
+        try:
+            self._events.put_nowait(event)
+        except queue.Full:
+            with contextlib.suppress(queue.Empty):
+                self._events.get_nowait()
+            self._counts.events_dropped += 1
+            try:
+                self._events.put_nowait(event)
+            except queue.Full:
+                self._counts.events_dropped += 1
+        if self._on_event is not None:
+            try:
+                self._on_event(event)
+            except Exception:
+                self._counts.internal_errors += 1
+                logger.exception("CANopen source: on_event callback failed")
+
+    # ---------------------------------------------------------------- threads
+    def _produce(self) -> None:
+        """Producer mode: SYNC at the configured rate; close cycles at their deadlines."""
+        cfg = self.config
+        period = cfg.period_s
+        counter = 0
+        next_t = _monotonic()
+        sync = can.Message(arbitration_id=P.SYNC_COB_ID, is_extended_id=False, data=b"")
+        closed: list[tuple[Sample, list[int]]] = []
+        while not self._stop.is_set():
+            now = _monotonic()
+            closed.clear()
+            with self._lock:
+                self._close_ready_locked(closed, now)
+                head_deadline = self._cycles[0].deadline_t if self._cycles else math.inf
+                if now >= next_t:
+                    behind = int((now - next_t) / period)
+                    if behind:  # woke up too late: skip the lost slots, never burst
+                        self._counts.overruns += behind
+                        next_t += behind * period
+                    if cfg.sync_counter_max:
+                        counter = counter % cfg.sync_counter_max + 1
+                    if len(self._cycles) >= self._max_open:
+                        self._close_all_locked(closed, keep=self._max_open - 1)
+                    self._open_locked(counter, now)
+                    next_t += period
+                    send = True
+                else:
+                    send = False
+                self._hand_off(closed)
+            self._finish(closed)
+            if send:
+                sync.data = bytearray([counter]) if cfg.sync_counter_max else bytearray()
+                sync.dlc = len(sync.data)
+                try:
+                    with self._network.send_lock:
+                        self._bus.send(sync)
+                except (can.CanError, ValueError) as error:
+                    self._counts.sync_send_errors += 1
+                    logger.debug("SYNC not sent: %s", error)
+                self._check_heartbeats(now)
+                continue
+            self._stop.wait(max(0.0, min(next_t, head_deadline) - _monotonic()))
+
+    def _supervise(self) -> None:
+        """Follower mode: close cycles at their deadlines; watch the heartbeats."""
+        tick = 0.05
+        closed: list[tuple[Sample, list[int]]] = []
+        while not self._stop.is_set():
+            closed.clear()
+            with self._lock:
+                now = _monotonic()
+                self._close_ready_locked(closed, now)
+                if not closed:
+                    wake = self._cycles[0].deadline_t - now if self._cycles else tick
+                    self._wake.wait(min(max(wake, 0.0), tick))
+                self._hand_off(closed)
+            self._finish(closed)
+            self._check_heartbeats(_monotonic())
+
+    def _check_heartbeats(self, now: float) -> None:
+        timeout = self.config.heartbeat_timeout
+        if timeout is None:
+            return
+        lost = []
+        with self._lock:
+            for channel in range(self._n):
+                if (
+                    self._state[channel] is ChannelState.ONLINE
+                    and now - self._last_heartbeat[channel] > timeout
+                ):
+                    self._state[channel] = ChannelState.OFFLINE
+                    lost.append(channel)
+        for channel in lost:
+            self._emit(EventKind.OFFLINE, channel, f"no heartbeat for {timeout:g} s")
+
+    def _queue_job(self, channel: int, reread: bool) -> None:
+        job = (channel, reread)
+        if job in self._pending_jobs:
+            return
+        self._pending_jobs.add(job)
+        try:
+            self._jobs.put_nowait(job)
+        except queue.Full:
+            self._pending_jobs.discard(job)
+            logger.warning("channel %d: re-initialisation queue full", channel)
+
+    def _work(self) -> None:
+        """Worker: after a boot-up, re-read calibration and start the node (SDO may block)."""
+        while True:
+            job = self._jobs.get()
+            if job is None or self._stop.is_set():
+                return
+            self._pending_jobs.discard(job)
+            channel, reread = job
+            node_id = self._ids[channel]
+            if reread and self.config.read_calibration:
+                try:
+                    self._read_calibration(channel)
+                except (DeviceError, DriverConfigError) as error:
+                    logger.warning("node %d: calibration not re-read: %s", node_id, error)
+                    self._emit(EventKind.CALIBRATION_FAILED, channel, str(error))
+                    continue
+            if self.config.start_nodes and not self._stop.is_set():
+                self._nmt(P.NMT_CMD_START, node_id)
+
+
+def _ignore(data: bytearray) -> None:
+    """EMCY and other frames the source does not act on."""

@@ -1,0 +1,80 @@
+"""Acceptance on the virtual bus, one process: nine simulated nodes at 200 Hz for 10 s.
+
+Every sample must have all nine channels present, bit-exact to what each simulated node put
+on the bus, and the source's counters must show nothing late, missing or malformed.
+"""
+
+from __future__ import annotations
+
+import struct
+import time
+from collections.abc import Iterator
+
+import can
+import pytest
+
+from drivers import profile as P
+from drivers.canopen_source import CanopenSource, SourceConfig
+from drivers.sample import Sample
+from drivers.simulated_node import SimulatedRig
+from drivers.testing import LeakCheck
+
+pytestmark = pytest.mark.integration
+
+
+@pytest.fixture(autouse=True)
+def _no_leaks() -> Iterator[None]:
+    check = LeakCheck()
+    yield
+    leaks = check.leaks()
+    if leaks:
+        pytest.fail("resource leak: " + "; ".join(leaks), pytrace=False)
+
+
+def stream(channel: int, k: int) -> float:
+    """Distinct, non-trivial float32 values per channel and SYNC (no two channels alike)."""
+    return ((k * 7919 + channel * 104729) % 200_003) / 1024.0 - 97.0 + channel * 1e-3
+
+
+def test_nine_nodes_200_hz_ten_seconds_bit_exact() -> None:
+    duration_s, rate = 10.0, 200.0
+    rig = SimulatedRig.on_virtual_bus("it-rig-10s", stream)
+    bus = can.Bus(
+        interface="virtual", channel="it-rig-10s", receive_own_messages=False, ignore_config=True
+    )
+    # The simulated devices and the source are threads of one Python process on a shared
+    # machine, where a thread can stall for tens of ms. Answers are matched to their SYNC by
+    # the counter echo, so a 50 ms deadline (ten periods) keeps every cycle complete without
+    # slowing the normal case: a cycle closes as soon as its ninth answer is in.
+    config = SourceConfig(sync_rate_hz=rate, deadline_s=0.05)
+    source = CanopenSource(bus, config, own_bus=True)
+    samples: list[Sample] = []
+    with rig, source:
+        end = time.monotonic() + duration_s
+        while time.monotonic() < end:
+            sample = source.read(0.1)
+            if sample is not None:
+                samples.append(sample)
+    while (sample := source.read()) is not None:
+        samples.append(sample)
+    counters = source.counters()
+
+    assert len(samples) >= 0.95 * duration_s * rate
+    assert [s.seq for s in samples] == list(range(len(samples)))
+    incomplete = [s.seq for s in samples if not s.complete]
+    assert incomplete == [], f"incomplete cycles {incomplete[:10]} of {len(samples)}"
+    for channel, node in enumerate(rig.nodes):
+        sent = node.sent
+        assert len(sent) >= len(samples)
+        for sample in samples:
+            answer = sent[sample.seq]
+            assert answer.k == sample.seq and answer.kind == "normal"
+            # the value the source delivered is the very bit pattern the node sent ...
+            assert struct.pack("<f", sample.raw[channel]) == answer.data[:4]
+            # ... which is the stream's value rounded to float32
+            assert sample.raw[channel] == P.float32(stream(channel, sample.seq))
+    assert counters.late == (0,) * 9
+    assert counters.missing == (0,) * 9
+    assert counters.malformed == (0,) * 9
+    assert counters.samples_dropped == 0 and counters.internal_errors == 0
+    assert counters.complete == counters.cycles >= len(samples)
