@@ -58,6 +58,10 @@ class CalibrationRefused(FdirError, RuntimeError):
     """A calibration that was asked to be applied but does not pass its acceptance tests."""
 
 
+#: Fit models of `SelfCalConfig.model`.
+_MODELS = ("auto", "scale", "scale+bias")
+
+
 def _check_positive(name: str, value: float, upper: float = math.inf) -> None:
     if not (math.isfinite(value) and 0.0 < value <= upper):
         limit = f"in (0, {upper:g}]" if math.isfinite(upper) else "finite and > 0"
@@ -79,7 +83,7 @@ class SelfCalConfig:
     plausibility : float
         Largest accepted ``|K_j / Kh_j - 1|``.
     max_bias : float
-        Largest accepted fitted bias, in m/s^2 (only with ``fit_bias``).
+        Largest accepted fitted bias, in m/s^2 (fits with a bias term).
     max_noise_ratio : float
         Largest accepted RMS of the corrected residuals over the RMS a healthy sensor gives.
     min_samples : int
@@ -89,9 +93,14 @@ class SelfCalConfig:
     min_excitation : float
         Smallest excitation integral ``sum u^2 dt`` (centred when fitting a bias), (m/s^2)^2 s.
     max_window_s : float
-        Longest window, s (the window holds between half of it and all of it).
-    fit_bias : bool
-        Fit ``f = K u + b`` rather than ``f = K u``.
+        Longest window, s (the window holds between half of it and all of it; 600).
+    model : str
+        "scale+bias" fits ``f = K u + b`` (needs ``u`` to vary), "scale" fits ``f = K u``
+        (works on a steady burn, but an offset leaks into K), "auto" (default) takes the first
+        of the two that passes.
+    assumed_bias : float
+        Offset, m/s^2, the plain fit allows for: its standard error includes the leak
+        ``assumed_bias * |sum u| / sum u^2`` (2e-4: twice FDIR.md's offset spread of 1e-4).
     correct_eiv : bool
         Remove the noise of ``u`` from ``sum u^2`` (errors in variables).
     """
@@ -105,8 +114,9 @@ class SelfCalConfig:
     min_samples: int = 400
     min_excitation_rms: float = 0.1
     min_excitation: float = 1.0
-    max_window_s: float = 120.0
-    fit_bias: bool = True
+    max_window_s: float = 600.0
+    model: str = "auto"
+    assumed_bias: float = 2e-4
     correct_eiv: bool = True
 
     def __post_init__(self) -> None:
@@ -122,6 +132,10 @@ class SelfCalConfig:
         _check_positive("min_excitation_rms", self.min_excitation_rms)
         _check_positive("min_excitation", self.min_excitation)
         _check_positive("max_window_s", self.max_window_s, 86_400.0)
+        if self.model not in _MODELS:
+            raise ConfigurationError(f"model: {self.model!r} is not one of {', '.join(_MODELS)}")
+        if not (math.isfinite(self.assumed_bias) and self.assumed_bias >= 0.0):
+            raise ConfigurationError(f"assumed_bias: {self.assumed_bias!r} must be finite, >= 0")
         if self.max_window_samples < 2 * self.min_samples:
             raise ConfigurationError(
                 f"max_window_s: {self.max_window_s!r} s holds {self.max_window_samples} samples, "
@@ -147,6 +161,8 @@ class SelfCalResult:
     ----------
     sensor : int
         Index of the sensor.
+    model : str
+        The fit: "scale" (``f = K u``) or "scale+bias" (``f = K u + b``).
     k_old : float
         The scale factor believed when the window opened (``Kh_j``).
     k : float
@@ -154,7 +170,8 @@ class SelfCalResult:
     bias : float
         The fitted bias in m/s^2 (0 when no bias term is fitted).
     std_error : float
-        Standard error of ``k`` (raw units per m/s^2).
+        Standard error of ``k`` (raw units per m/s^2); for the plain fit it includes the leak
+        of an offset of ``assumed_bias``.
     rel_change : float
         ``k / k_old - 1``.
     rel_std : float
@@ -174,6 +191,7 @@ class SelfCalResult:
     """
 
     sensor: int
+    model: str
     k_old: float
     k: float
     bias: float
@@ -336,16 +354,36 @@ class SelfCalibrator:
         return used
 
     def result(self) -> SelfCalResult:
-        """The current fit and its acceptance (O(1))."""
+        """The current fit and its acceptance (O(1)).
+
+        With ``model="auto"`` both fits are made from the same sums: the one with a bias term
+        when it passes, else the plain one when it passes with the bias leak counted (see
+        `SelfCalConfig.assumed_bias`), else the refusal of the better of the two.
+        """
+        model = self.config.model
+        if model != "auto":
+            return self._fit(model == "scale+bias")
+        with_bias = self._fit(True)
+        if with_bias.accepted:
+            return with_bias
+        plain = self._fit(False)
+        if plain.accepted:
+            return plain
+        if math.isfinite(plain.rel_std) and not (plain.rel_std >= with_bias.rel_std):
+            return plain
+        return with_bias
+
+    def _fit(self, bias_term: bool) -> SelfCalResult:
         cfg = self.config
-        n, su, suu, sr, sru, srr = (a + b for a, b in zip(self._cur, self._old, strict=True))
+        n, su, suu, sr, sru, srr = (float(a + b) for a, b in zip(self._cur, self._old, strict=True))
         k0 = self.k_old
         s2u = self.reference_sigma**2
         dt = 1.0 / cfg.rate_hz
         nan = math.nan
+        name = "scale+bias" if bias_term else "scale"
         if n < 3:
-            return self._refused(n, nan, 0.0, nan, 0.0, 0.0, nan, f"only {int(n)} samples")
-        if cfg.fit_bias:
+            return self._refused(name, n, nan, 0.0, nan, 0.0, 0.0, nan, f"only {int(n)} samples")
+        if bias_term:
             # Centred sums: S_xy = sum (x - x_bar)(y - y_bar).
             cuu = suu - su * su / n
             cru = sru - sr * su / n
@@ -360,7 +398,7 @@ class SelfCalibrator:
         ru = cru + k0 * eiv if cfg.correct_eiv else cru
         if uu <= 0.0:
             return self._refused(
-                n, nan, 0.0, nan, 0.0, 0.0, nan, "axis not excited: no signal above the noise"
+                name, n, nan, 0.0, nan, 0.0, 0.0, nan, "axis not excited: no signal above the noise"
             )
         delta = ru / uu  # K - Kh
         k = k0 + delta
@@ -371,24 +409,28 @@ class SelfCalibrator:
         s2_pred = k_abs * k_abs * (self.sensor_sigma**2 + s2u)
         noise_ratio = math.sqrt(s2_fit / s2_pred)
         std = math.sqrt(max(s2_fit, s2_pred) / uu)
-        if cfg.fit_bias:
-            bias_raw = (sr - delta * su) / n
-            bias = bias_raw / k_abs
+        rel_std = std / k_abs
+        if bias_term:
+            bias = (sr - delta * su) / n / k_abs
         else:
             bias = 0.0
+            # A bias b the plain fit ignores moves K by b sum u / sum u^2 (relative, b in m/s^2).
+            leak = cfg.assumed_bias * abs(su) / uu
+            rel_std = math.sqrt(rel_std * rel_std + leak * leak)
+            std = rel_std * k_abs
         excitation = uu * dt
         rms = math.sqrt(uu / n)
         rel_change = k / k0 - 1.0
-        rel_std = std / k_abs
 
         def refuse(reason: str) -> SelfCalResult:
-            return self._refused(n, k, bias, std, excitation, rms, noise_ratio, reason)
+            return self._refused(name, n, k, bias, std, excitation, rms, noise_ratio, reason)
 
+        about = " about its mean" if bias_term else ""
         if n < cfg.min_samples:
             return refuse(f"only {int(n)} samples, {cfg.min_samples} needed")
         if rms < cfg.min_excitation_rms:
             return refuse(
-                f"axis not excited: rms specific force along the axis {rms:.3g} m/s^2 "
+                f"axis not excited: rms specific force along the axis{about} {rms:.3g} m/s^2 "
                 f"< {cfg.min_excitation_rms:g}"
             )
         if excitation < cfg.min_excitation:
@@ -416,6 +458,7 @@ class SelfCalibrator:
             )
         return SelfCalResult(
             sensor=self.sensor,
+            model=name,
             k_old=k0,
             k=k,
             bias=bias,
@@ -432,6 +475,7 @@ class SelfCalibrator:
 
     def _refused(
         self,
+        model: str,
         n: float,
         k: float,
         bias: float,
@@ -443,6 +487,7 @@ class SelfCalibrator:
     ) -> SelfCalResult:
         return SelfCalResult(
             sensor=self.sensor,
+            model=model,
             k_old=self.k_old,
             k=k,
             bias=bias,

@@ -127,7 +127,8 @@ def test_reference_row_accepts_a_mask_and_rejects_bad_sets() -> None:
 @pytest.mark.parametrize("fit_bias", [False, True])
 def test_fit_equals_lstsq_without_eiv(fit_bias: bool) -> None:
     u, f, sigma_u, kh, _k = _setup(seed=3)
-    cfg = SelfCalConfig(fit_bias=fit_bias, correct_eiv=False, max_window_s=1000.0)
+    model = "scale+bias" if fit_bias else "scale"
+    cfg = SelfCalConfig(model=model, correct_eiv=False, assumed_bias=0.0, max_window_s=1000.0)
     cal = SelfCalibrator(0, kh, SIGMA, sigma_u, cfg)
     assert cal.add_many(u, f) == u.size
     res = cal.result()
@@ -148,7 +149,8 @@ def test_fit_equals_lstsq_without_eiv(fit_bias: bool) -> None:
 
 def test_eiv_correction_matches_its_formula() -> None:
     u, f, sigma_u, kh, _k = _setup(seed=4)
-    cal = SelfCalibrator(0, kh, SIGMA, sigma_u, SelfCalConfig(max_window_s=1000.0))
+    cfg = SelfCalConfig(model="scale+bias", max_window_s=1000.0)
+    cal = SelfCalibrator(0, kh, SIGMA, sigma_u, cfg)
     cal.add_many(u, f)
     res = cal.result()
     n = u.size
@@ -169,7 +171,8 @@ def test_eiv_correction_removes_the_attenuation_at_low_excitation() -> None:
         u = u_true + rng.normal(0, sigma_u, n)
         f = k_true * u_true + rng.normal(0, SIGMA, n)
         for eiv, out in ((False, plain), (True, corrected)):
-            cal = SelfCalibrator(0, 1.0, SIGMA, sigma_u, SelfCalConfig(correct_eiv=eiv))
+            cfg = SelfCalConfig(model="scale+bias", correct_eiv=eiv)
+            cal = SelfCalibrator(0, 1.0, SIGMA, sigma_u, cfg)
             cal.add_many(u, f)
             out.append(cal.result().k)
     attenuation = sigma_u**2 / (0.05**2 + sigma_u**2)
@@ -186,12 +189,42 @@ def test_reported_standard_error_is_honest() -> None:
         u_true = rng.uniform(-1.0, 1.0, 600)
         u = u_true + rng.normal(0, sigma_u, u_true.size)
         f = 1.3 * (u_true + 0.01 + rng.normal(0, SIGMA, u_true.size))
-        cal = SelfCalibrator(0, 1.3 * 0.995, SIGMA, sigma_u)
+        cal = SelfCalibrator(0, 1.3 * 0.995, SIGMA, sigma_u, SelfCalConfig(model="scale+bias"))
         cal.add_many(u, f)
         res = cal.result()
         z.append((res.k - 1.3) / res.std_error)
     assert abs(np.mean(z)) < 0.2
     assert 0.85 < np.std(z) < 1.15
+
+
+def test_auto_model_takes_the_plain_fit_on_a_steady_burn() -> None:
+    # u constant (a steady 20 m/s^2 burn): the bias term cannot be separated, the plain fit
+    # can, with the leak of an assumed 2e-4 m/s^2 offset in its standard error.
+    rng = np.random.default_rng(12)
+    sigma_u = 1.2e-3
+    u_true = np.full(2000, 20.0)
+    u = u_true + rng.normal(0, sigma_u, u_true.size)
+    f = 1.005 * (u_true + 1e-4 + rng.normal(0, SIGMA, u_true.size))
+    cal = SelfCalibrator(0, 1.0, SIGMA, sigma_u)
+    cal.add_many(u, f)
+    res = cal.result()
+    assert res.accepted and res.model == "scale"
+    assert res.k == pytest.approx(1.005, abs=20e-6)
+    base = cal._fit(False)  # the same fit, its leak term recomputed here by hand
+    uu = np.sum(u**2) - u.size * sigma_u**2
+    leak = 2e-4 * abs(np.sum(u)) / uu
+    noise = math.sqrt(max(base.noise_ratio**2, 1.0) * (SIGMA**2 + sigma_u**2) / uu)
+    assert res.rel_std == pytest.approx(math.hypot(noise, leak), rel=1e-6)
+    assert not cal._fit(True).accepted
+    # Zero-mean lateral excitation with an offset: the bias fit is the one that passes.
+    u_true = 1.5 * np.sign(np.sin(np.arange(40_000) / 50.0))
+    u = u_true + rng.normal(0, sigma_u, u_true.size)
+    f = 1.005 * (u_true + 5e-3 + rng.normal(0, SIGMA, u_true.size))
+    cal = SelfCalibrator(0, 1.0, SIGMA, sigma_u)
+    cal.add_many(u, f)
+    res = cal.result()
+    assert res.accepted and res.model == "scale+bias"
+    assert res.bias == pytest.approx(5e-3, abs=1e-4)
 
 
 # -- the window ----------------------------------------------------------------------------
@@ -348,6 +381,8 @@ def test_short_or_weak_windows_are_refused_with_reasons() -> None:
         ("min_excitation_rms", -0.1),
         ("min_excitation", math.inf),
         ("max_window_s", 1.0),
+        ("model", "linear"),
+        ("assumed_bias", -1.0),
     ],
 )
 def test_config_rejects_bad_values(field: str, value: float) -> None:
@@ -396,12 +431,13 @@ def test_manual_window_reports_and_applies_on_request_only() -> None:
 
 def test_manual_window_force_and_no_fit() -> None:
     u, f, sigma_u, kh, _ = _setup(seed=32, seconds=3.0)
-    win = CalibrationWindow(SelfCalibrator(0, kh, SIGMA, sigma_u), t_open=0.0)
+    strict = SelfCalConfig(std_fraction=1e-3)  # 1 ppm: out of reach of 3 s
+    win = CalibrationWindow(SelfCalibrator(0, kh, SIGMA, sigma_u, strict), t_open=0.0)
     with pytest.raises(CalibrationRefused, match="no usable scale factor"):
         win.apply(force=True)
     for i in range(u.size):
         win.add(i / RATE, u[i], f[i])
-    assert not win.report().accepted  # 600 samples but a 25 ppm standard error needs more
+    assert not win.report().accepted
     res = win.apply(force=True)
     assert res.k > 0 and not res.accepted
     with pytest.raises(ConfigurationError, match="t_open"):
