@@ -29,6 +29,7 @@ import numpy as np
 import numpy.typing as npt
 
 from fdir import parity, theory
+from fdir.claims import Claim, evaluate_claims
 from fdir.errors import ConfigurationError
 from fdir.geometry import FloatArray, SensorArray, matrix_rank
 from fdir.relations import (
@@ -137,7 +138,7 @@ class LayoutAnalysis:
     precision_index: float
     min_isolation_angle_deg: float
     mdb_sigma: dict[str, float | None]
-    claims: tuple[Any, ...] = ()
+    claims: tuple[Claim, ...] = ()
 
     @property
     def name(self) -> str:
@@ -326,8 +327,6 @@ def analyze(array: SensorArray) -> LayoutAnalysis:
     ConfigurationError
         For more than MAX_SENSORS sensors.
     """
-    from fdir.claims import evaluate_claims
-
     h = array.H
     n = array.n
     if n > MAX_SENSORS:
