@@ -140,7 +140,19 @@ def detection_probability(
     ndarray, shape (k,)
     """
     d = _check_dof(dof)
-    t = chi2_threshold(p_fa, d)
+    return detection_at_threshold(bias_sigma, w_jj, d, chi2_threshold(p_fa, d))
+
+
+def detection_at_threshold(
+    bias_sigma: npt.ArrayLike, w_jj: float, dof: int, threshold: float
+) -> FloatArray:
+    """``P(chi2'(dof, (b/sigma)^2 w_jj) > threshold)`` for a threshold given directly.
+
+    For tests whose threshold is not the Neyman-Pearson quantile (e.g. the larger of it and
+    the document's minimum-error value).
+    """
+    d = _check_dof(dof)
+    t = _check_positive("threshold", threshold)
     lam = noncentrality(bias_sigma, w_jj)
     # scipy's ncx2 needs lambda > 0; at lambda = 0 the central chi-square is exact.
     central = float(stats.chi2.sf(t, d))

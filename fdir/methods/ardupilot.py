@@ -12,7 +12,7 @@ single-axis, so the "primary estimate" of sensor j's input is the least-squares 
 the other healthy sensors, ``h_j . a_hat_{G \\ j}``, normalised to unit variance: ``z_j`` (as in
 fdir.methods.px4, from the parity projections the Pipeline computes). Per sample:
 
-    run_j <- run_j + 1 if |z_j| > limit else 0       (consecutive samples outside the limit)
+    run_j <- run_j + 1 if |z_j| > limit_j else 0     (consecutive samples outside the limit)
     alarm when some run_j >= M = ceil(hold_s * rate); the sensor blamed is the most
     inconsistent over those M samples (largest mean |z_j|), when at least three sensors are
     compared and it is unique.
@@ -23,10 +23,15 @@ fails (each by ``b w_ij / sqrt(w_ii)``), and the first run to reach M may belong
 sensor that happened to be outside the limit already, while the faulty one's mean
 inconsistency is the largest in expectation.
 
-The limit is in units of the noise sigma (ArduPilot's is in m/s^2, for a far noisier sensor).
-``hold_s`` is a fixed design constant; ``limit`` is set from the false-alarm budget per hour in
-closed form (``limit_for_budget``): for white residuals an alarm starts at a sample with
-probability ``(1 - q) q^M``, ``q = P(|z| > limit) = 2 (1 - Phi(limit))``.
+The limit is in units of the residual's sigma (ArduPilot's is a fixed acceleration, for a far
+noisier sensor). ``hold_s`` is a fixed design constant. The limit of sensor j follows the rule
+the project applies to its own per-sample test (fdir.thresholds): the larger of the value that
+spends the false-alarm budget per hour on white residuals, in closed form
+(``limit_for_budget``: an alarm starts at a sample with probability ``(1 - q) q^M``,
+``q = P(|z| > limit) = 2 (1 - Phi(limit))``), and the document's minimum-error threshold of
+its residual at the admissible error (fdir.methods.px4.admissible_floor; the analogue of
+ArduPilot's fixed acceleration limit, which leaves room for healthy errors such as
+scale-factor instability under thrust).
 """
 
 from __future__ import annotations
@@ -45,6 +50,7 @@ from fdir.errors import ConfigurationError
 from fdir.geometry import FloatArray
 from fdir.methods import register_method
 from fdir.methods.base import Block, DiagnosisMethod, MethodContext, Sample, Verdict
+from fdir.methods.px4 import admissible_floor
 
 BoolArray = npt.NDArray[np.bool_]
 
@@ -112,13 +118,20 @@ class ArduConsistency:
     params : ArduParams
     """
 
-    def __init__(self, n: int, rate_hz: float, params: ArduParams) -> None:
+    def __init__(
+        self, n: int, rate_hz: float, params: ArduParams, limits: npt.ArrayLike | None = None
+    ) -> None:
         if n < 1:
             raise ConfigurationError(f"n: {n!r} must be >= 1")
         if not math.isfinite(rate_hz) or rate_hz <= 0.0:
             raise ConfigurationError(f"rate_hz: {rate_hz!r} must be finite and > 0")
         self.n = n
         self.params = params
+        lim = np.full(n, params.limit) if limits is None else np.asarray(limits, dtype=float)
+        if lim.shape != (n,) or not np.all(np.isfinite(lim)) or np.any(lim <= 0.0):
+            raise ConfigurationError(f"limits: expected {n} finite values > 0, got {lim!r}")
+        #: per-sensor limit (sigma)
+        self.limits: FloatArray = lim
         self.hold = params.hold_samples(rate_hz)
         self.run: npt.NDArray[np.int64] = np.zeros(n, dtype=np.int64)
         #: |z| of the last ``hold`` samples, oldest first (zero for sensors not compared)
@@ -141,7 +154,7 @@ class ArduConsistency:
         """
         c = np.asarray(checked, dtype=bool)
         zz = np.where(c, np.abs(np.asarray(z, dtype=np.float64)), 0.0)
-        over = c & (zz > self.params.limit)
+        over = c & (zz > self.limits)
         # run <- run + 1 outside the limit, 0 inside
         self.run = np.where(over, self.run + 1, 0)
         self.recent[:-1] = self.recent[1:]
@@ -169,7 +182,7 @@ class ArduConsistency:
         """
         c = np.asarray(checked, dtype=bool)
         zz = np.where(c[None, :], np.abs(np.asarray(z, dtype=np.float64)), 0.0)
-        over = c[None, :] & (zz > self.params.limit)
+        over = c[None, :] & (zz > self.limits[None, :])
         runs = _runs(over, self.run)
         b = runs.shape[0]
         hit = np.flatnonzero((runs >= self.hold).any(axis=1)) if b else np.zeros(0)
@@ -249,13 +262,15 @@ class ArduMethod(DiagnosisMethod):
     """ArduPilot-style consistency check (see the module docstring), as a diagnosis method.
 
     Options: ``hold_s`` (0.05 s), ``limit`` (sigma; default from the pipeline's false-alarm
-    budget by `limit_for_budget`).
+    budget by `limit_for_budget`), raised per sensor to the minimum-error threshold at the
+    admissible error unless ``floor`` is 0.
     """
 
     def __init__(self, context: MethodContext, options: Mapping[str, Any] | None = None) -> None:
         super().__init__(context, options)
         rate = context.rate_hz
         hold_s = self.take_option("hold_s", ArduParams.hold_s, minimum=0.5 / rate, maximum=600.0)
+        use_floor = self.take_option("floor", 1.0, minimum=0.0, maximum=1.0, integer=True)
         full = context.geometry.get(context.geometry.full_mask)
         n_checked = max(1, int(np.count_nonzero(full.inv_w > 0.0)))
         if "limit" in (options or {}):
@@ -263,9 +278,12 @@ class ArduMethod(DiagnosisMethod):
         else:
             limit = limit_for_budget(context.thresholds.false_alarm_budget, rate, n_checked, hold_s)
         self.finish_options()
+        limits = np.full(context.n, limit)
+        if use_floor:
+            limits = np.maximum(limits, admissible_floor(context))
         self.params = ArduParams(hold_s=hold_s, limit=limit)
-        self.check = ArduConsistency(context.n, rate, self.params)
-        logger.debug("ardupilot check: %s, %d sensors compared", self.params, n_checked)
+        self.check = ArduConsistency(context.n, rate, self.params, limits)
+        logger.debug("ardupilot check: %s, limits %s", self.params, limits)
 
     def reset(self) -> None:
         self.check.reset()

@@ -18,15 +18,21 @@ projector ``W_G`` of the healthy set this is ``z_j = (W_G m_G)_j / (sigma sqrt(W
 Per sample, with ``alpha = 1 - exp(-dt / tau)``:
 
     y_j <- y_j + alpha (|z_j| - y_j)                 (low-pass filtered inconsistency)
-    S_j <- max(0, S_j + (y_j - allowance) dt)        (one-sided CUSUM, sigma x seconds)
+    S_j <- max(0, S_j + (y_j - allowance_j) dt)      (one-sided CUSUM, sigma x seconds)
     alarm when max_j S_j > limit; blame argmax_j S_j when at least three sensors are
     compared and the largest accumulator is unique, else the fault is unisolated.
 
-Thresholds are in units of the noise sigma (PX4's are in m/s^2 and m/s for a far noisier
-sensor). ``tau`` and ``allowance`` are fixed design constants; ``limit`` is set from the
-false-alarm budget per hour (see ``limit_for_budget``), the same budget the project's own tests
-are given, so the comparison is at an equal nominal false-alarm rate; the campaign then
-measures every method's false alarms on the same fault-free flights.
+Thresholds are in units of the residual's sigma (PX4's are fixed physical values, m/s^2 and
+m/s, for a far noisier sensor). They follow the rule the project applies to its own
+per-sample test (fdir.thresholds): the larger of a false-alarm-budget value and the
+document's minimum-error value at the admissible error. Here the allowance of sensor j is
+``max(allowance, minimum-error threshold of its residual at eps_adm)`` (`admissible_floor`;
+the analogue of PX4's fixed acceleration threshold, which leaves room for healthy errors such
+as scale-factor instability under thrust), and the accumulator limit spends the pipeline's
+false-alarm budget per hour on white noise (`limit_for_budget`), and is at least
+``accumulation_s`` times the allowance (PX4's two thresholds have that ratio, 2 s; we take
+0.1 s). The campaign then measures
+every method's false alarms on the same fault-free flights.
 """
 
 from __future__ import annotations
@@ -47,6 +53,7 @@ from fdir.errors import ConfigurationError
 from fdir.geometry import FloatArray
 from fdir.methods import register_method
 from fdir.methods.base import Block, DiagnosisMethod, MethodContext, Sample, Verdict
+from fdir.thresholds import gaussian_min_error
 
 BoolArray = npt.NDArray[np.bool_]
 
@@ -75,14 +82,19 @@ class Px4Params:
         Filtered inconsistency (sigma) above which error accumulates (PX4: EKF2_SEL_IMU_ACC).
     limit : float
         Accumulated inconsistency (sigma x s) that declares a fault (PX4: EKF2_SEL_IMU_VEL).
+    accumulation_s : float
+        The limit is at least ``accumulation_s`` times the smallest allowance: an excess equal
+        to the allowance is declared after this long (PX4's defaults, 2 m/s over 1 m/s^2, make
+        it 2 s).
     """
 
     tau_s: float = 0.1
     allowance: float = 1.0
     limit: float = 0.03
+    accumulation_s: float = 0.1
 
     def __post_init__(self) -> None:
-        for name in ("tau_s", "allowance", "limit"):
+        for name in ("tau_s", "allowance", "limit", "accumulation_s"):
             v = getattr(self, name)
             if not math.isfinite(v) or v <= 0.0:
                 raise ConfigurationError(f"px4 {name}: {v!r} must be finite and > 0")
@@ -113,13 +125,20 @@ class Px4Voter:
     params : Px4Params
     """
 
-    def __init__(self, n: int, rate_hz: float, params: Px4Params) -> None:
+    def __init__(
+        self, n: int, rate_hz: float, params: Px4Params, allowance: npt.ArrayLike | None = None
+    ) -> None:
         if n < 1:
             raise ConfigurationError(f"n: {n!r} must be >= 1")
         if not math.isfinite(rate_hz) or rate_hz <= 0.0:
             raise ConfigurationError(f"rate_hz: {rate_hz!r} must be finite and > 0")
         self.n = n
         self.params = params
+        kappa = np.full(n, params.allowance) if allowance is None else np.asarray(allowance, float)
+        if kappa.shape != (n,) or not np.all(np.isfinite(kappa)) or np.any(kappa <= 0.0):
+            raise ConfigurationError(f"allowance: expected {n} finite values > 0, got {kappa!r}")
+        #: per-sensor allowance (sigma)
+        self.kappa: FloatArray = kappa
         self.rate_hz = float(rate_hz)
         self.dt = 1.0 / rate_hz
         self.alpha = smoothing_gain(params.tau_s, rate_hz)
@@ -146,7 +165,7 @@ class Px4Voter:
         p = self.params
         # y <- y + alpha (|z| - y);  S <- max(0, S + (y - allowance) dt)
         self.y = np.where(c, self.y + self.alpha * (zz - self.y), 0.0)
-        self.s = np.where(c, np.maximum(0.0, self.s + (self.y - p.allowance) * self.dt), 0.0)
+        self.s = np.where(c, np.maximum(0.0, self.s + (self.y - self.kappa) * self.dt), 0.0)
         return _decide(self.s, c, p.limit)
 
     def run(
@@ -170,7 +189,7 @@ class Px4Voter:
         """
         c = np.asarray(checked, dtype=bool)
         zz = np.where(c[None, :], np.abs(np.asarray(z, dtype=np.float64)), 0.0)
-        s, y = accumulators_offline(zz, self.rate_hz, self.params, self.y, self.s)
+        s, y = accumulators_offline(zz, self.rate_hz, self.params, self.y, self.s, self.kappa)
         s[:, ~c] = 0.0
         y[:, ~c] = 0.0
         over = np.flatnonzero(s.max(axis=1) > self.params.limit) if s.size else np.zeros(0)
@@ -191,6 +210,7 @@ def accumulators_offline(
     params: Px4Params,
     y0: npt.ArrayLike | float = 0.0,
     s0: npt.ArrayLike | float = 0.0,
+    allowance: npt.ArrayLike | None = None,
 ) -> tuple[FloatArray, FloatArray]:
     """The voter's accumulators over a whole record without alarms (no resets), vectorised.
 
@@ -204,6 +224,8 @@ def accumulators_offline(
         Normalised residuals of one or several streams (columns), all compared every sample.
     y0, s0 : float or array_like, shape () or (n,)
         Filter output and accumulator before the first sample (to continue a record).
+    allowance : float or array_like, shape () or (n,), optional
+        Per-stream allowance (default ``params.allowance``).
 
     Returns
     -------
@@ -218,7 +240,8 @@ def accumulators_offline(
     # y_k = (1 - a) y_{k-1} + a |z_k|: direct form with state (1 - a) y_{-1}
     zi = ((1.0 - a) * y_prev)[None, ...]
     y, _zf = lfilter([a], [1.0, -(1.0 - a)], zz, axis=0, zi=zi)
-    c = np.asarray(s0, dtype=np.float64) + np.cumsum((y - params.allowance) / rate_hz, axis=0)
+    kappa = params.allowance if allowance is None else np.asarray(allowance, dtype=np.float64)
+    c = np.asarray(s0, dtype=np.float64) + np.cumsum((y - kappa) / rate_hz, axis=0)
     start = np.minimum(np.asarray(s0, dtype=np.float64), 0.0)
     low = np.minimum(np.minimum.accumulate(c, axis=0), start)
     s: FloatArray = c - np.minimum(low, 0.0)
@@ -333,15 +356,39 @@ def limit_for_budget(
     m, hours = excursion_table(float(rate_hz), float(tau_s), float(allowance))
     target = budget_per_hour / n_checked  # alarms per hour per stream
     want = target * hours  # excursions expected above the limit in the table
-    if want >= m.size:
+    if want >= m.size and m.size >= TAIL_COUNT:
         raise ConfigurationError(
             f"budget_per_hour: {budget_per_hour!r} exceeds what the voter can spend "
             f"({m.size / hours * n_checked:.4g} per hour at these constants)"
         )
     if want >= TAIL_COUNT:
         return float(m[int(want)])
-    u = float(m[TAIL_COUNT])
-    return u + math.log(TAIL_COUNT / want) / theta
+    # level u exceeded k times in the table (k = TAIL_COUNT, or all there are; with none at
+    # all, u = 0 and one excursion is assumed, an upper bound of the rate at zero)
+    k = min(TAIL_COUNT, int(m.size))
+    u = float(m[k - 1]) if k else 0.0
+    rate_u = max(k, 1) / hours
+    if rate_u <= target:
+        return u
+    return u + math.log(rate_u / target) / theta
+
+
+def admissible_floor(context: MethodContext) -> FloatArray:
+    """Per-sensor minimum-error threshold (units of the residual's sigma) at the admissible error.
+
+    The document's rule (fdir.thresholds.gaussian_min_error) on sensor j's leave-one-out
+    residual, whose standard deviation is ``sigma_j / sqrt(w_jj)`` (whitened ``w_jj``) and
+    which the admissible error ``eps_adm`` shifts by ``eps_adm``: in units of its sigma the
+    shift is ``eps_adm sqrt(w_jj) / sigma_j``. Zero for sensors no relation covers.
+    """
+    full = context.geometry.get(context.geometry.full_mask)
+    eps = context.thresholds.admissible_error
+    out = np.zeros(context.n)
+    for j in range(context.n):
+        if full.inv_w[j] > 0.0:
+            shift = eps * math.sqrt(float(full.w[j])) / float(context.sigma[j])
+            out[j] = gaussian_min_error(1.0, shift).value
+    return out
 
 
 # -- the method ---------------------------------------------------------------------------
@@ -351,27 +398,40 @@ def limit_for_budget(
 class Px4Method(DiagnosisMethod):
     """PX4-style consistency voting (see the module docstring), as a diagnosis method.
 
-    Options: ``tau_s`` (0.1), ``allowance`` (1.0 sigma), ``limit`` (sigma x s; default from
-    the pipeline's false-alarm budget by `limit_for_budget`).
+    Options: ``tau_s`` (0.1), ``allowance`` (1.0 sigma; raised per sensor to the
+    minimum-error threshold at the admissible error unless ``floor`` is 0, see
+    `admissible_floor`), ``accumulation_s`` (0.1 s), ``limit`` (sigma x s; default the larger
+    of the value that spends the pipeline's false-alarm budget, `limit_for_budget` at the
+    smallest allowance, and ``accumulation_s`` times that allowance).
     """
 
     def __init__(self, context: MethodContext, options: Mapping[str, Any] | None = None) -> None:
         super().__init__(context, options)
         rate = context.rate_hz
         tau = self.take_option("tau_s", Px4Params.tau_s, minimum=2.0 / rate, maximum=600.0)
-        allowance = self.take_option("allowance", Px4Params.allowance, minimum=0.8, maximum=50.0)
+        base = self.take_option("allowance", Px4Params.allowance, minimum=0.8, maximum=50.0)
+        use_floor = self.take_option("floor", 1.0, minimum=0.0, maximum=1.0, integer=True)
         full = context.geometry.get(context.geometry.full_mask)
-        n_checked = max(1, int(np.count_nonzero(full.inv_w > 0.0)))
+        checked = full.inv_w > 0.0
+        n_checked = max(1, int(np.count_nonzero(checked)))
+        kappa = np.full(context.n, base)
+        if use_floor:
+            kappa = np.maximum(kappa, admissible_floor(context))
+        kappa_min = float(kappa[checked].min()) if checked.any() else base
+        acc_s = self.take_option(
+            "accumulation_s", Px4Params.accumulation_s, minimum=1.0 / rate, maximum=600.0
+        )
         if "limit" in (options or {}):
             limit = self.take_option("limit", Px4Params.limit, minimum=1e-9, maximum=1e6)
         else:
-            limit = limit_for_budget(
-                context.thresholds.false_alarm_budget, rate, n_checked, tau, allowance
+            budget = context.thresholds.false_alarm_budget
+            limit = max(
+                limit_for_budget(budget, rate, n_checked, tau, kappa_min), acc_s * kappa_min
             )
         self.finish_options()
-        self.params = Px4Params(tau_s=tau, allowance=allowance, limit=limit)
-        self.voter = Px4Voter(context.n, rate, self.params)
-        logger.debug("px4 voter: %s, %d sensors compared", self.params, n_checked)
+        self.params = Px4Params(tau_s=tau, allowance=base, limit=limit, accumulation_s=acc_s)
+        self.voter = Px4Voter(context.n, rate, self.params, kappa)
+        logger.debug("px4 voter: %s, allowance %s", self.params, kappa)
 
     def reset(self) -> None:
         self.voter.reset()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -46,8 +47,35 @@ def _samples(ctx: MethodContext, m: np.ndarray, t0: float = 0.0) -> list[Sample]
         s.p = y[3 + n : 3 + n + geo.dof]
         s.z = y[3 + n + geo.dof :]
         s.D = float(s.p @ s.p)
+        if "y" in Sample.__slots__:
+            s.y = y
         out.append(s)
     return out
+
+
+def _block(ctx: MethodContext, m: np.ndarray) -> Block:
+    """A Block of the full set as the Pipeline's fast path builds it."""
+    geo = ctx.geometry.get(ctx.geometry.full_mask)
+    y = m @ geo.stack.T
+    n, r = ctx.n, geo.dof
+    b = m.shape[0]
+    p = y[:, 3 + n : 3 + n + r]
+    values = {
+        "t": np.arange(b) / RATE,
+        "m": m,
+        "healthy": np.ones(n, dtype=bool),
+        "geo": geo,
+        "y": y,
+        "a_hat": y[:, :3],
+        "u": y[:, 3 : 3 + n],
+        "p": p,
+        "z": y[:, 3 + n + r :],
+        "D": np.einsum("ij,ij->i", p, p),
+        "statistic": np.zeros(b),
+        "threshold": np.zeros(b),
+        "evidence": np.zeros((b, n)),
+    }
+    return Block(**{f.name: values[f.name] for f in dataclasses.fields(Block)})
 
 
 def _flight(array: SensorArray, samples: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -187,24 +215,7 @@ def test_scan_agrees_with_step() -> None:
         if not v.quiet:
             first = (k, v.isolated)
             break
-    geo = ctx.geometry.get(ctx.geometry.full_mask)
-    y = m @ geo.stack.T
-    n, r = ctx.n, geo.dof
-    b = m.shape[0]
-    block = Block(
-        t=np.arange(b) / RATE,
-        m=m,
-        healthy=np.ones(n, dtype=bool),
-        geo=geo,
-        a_hat=y[:, :3],
-        u=y[:, 3 : 3 + n],
-        p=y[:, 3 + n : 3 + n + r],
-        z=y[:, 3 + n + r :],
-        D=np.einsum("ij,ij->i", y[:, 3 + n : 3 + n + r], y[:, 3 + n : 3 + n + r]),
-        statistic=np.zeros(b),
-        threshold=np.zeros(b),
-        evidence=np.zeros((b, n)),
-    )
+    block = _block(ctx, m)
     scanned = px4.Px4Method(ctx, {})
     q, verdict = scanned.scan(block)
     assert first is not None and verdict is not None
