@@ -451,6 +451,7 @@ class CanopenSource:
         self._misses: list[int] = [0] * n
         self._last_heartbeat: list[float] = [0.0] * n
         self._hb_state: list[int] = [-1] * n
+        self._hb_lost: list[bool] = [False] * n
         self._restart_asked: list[float] = [0.0] * n
         # threads
         self._stop = threading.Event()
@@ -470,7 +471,12 @@ class CanopenSource:
         cls, interface: str, channel: str, config: SourceConfig | None = None, **kwargs: Any
     ) -> CanopenSource:
         """A source on its own bus (``open_bus(interface, channel, **kwargs)``)."""
-        return cls(open_bus(interface, channel, **kwargs), config, own_bus=True)
+        bus = open_bus(interface, channel, **kwargs)
+        try:
+            return cls(bus, config, own_bus=True)
+        except BaseException:
+            bus.shutdown()
+            raise
 
     # ---------------------------------------------------------------- public API
     @property
@@ -698,6 +704,7 @@ class CanopenSource:
         now = _monotonic()
         self._last_heartbeat[channel] = now
         self._hb_state[channel] = state
+        self._hb_lost[channel] = False
         if state == P.NMT_BOOTUP:
             self._counts.boots[channel] += 1
             self._emit(EventKind.BOOT, channel, "boot-up message")
@@ -927,12 +934,14 @@ class CanopenSource:
         lost = []
         with self._lock:
             for channel in range(self._n):
-                if (
-                    self._state[channel] is ChannelState.ONLINE
-                    and now - self._last_heartbeat[channel] > timeout
-                ):
-                    self._state[channel] = ChannelState.OFFLINE
-                    lost.append(channel)
+                # Edge-triggered: one OFFLINE per loss; a node whose answers keep coming is
+                # ONLINE again with its next answer and is not flagged again until its
+                # heartbeat has come back and been lost anew.
+                if not self._hb_lost[channel] and now - self._last_heartbeat[channel] > timeout:
+                    self._hb_lost[channel] = True
+                    if self._state[channel] is ChannelState.ONLINE:
+                        self._state[channel] = ChannelState.OFFLINE
+                        lost.append(channel)
         for channel in lost:
             self._emit(EventKind.OFFLINE, channel, f"no heartbeat for {timeout:g} s")
 

@@ -558,7 +558,11 @@ class SimulatedRig:
         bus = can.Bus(
             interface="virtual", channel=channel, receive_own_messages=False, ignore_config=True
         )
-        return cls(bus, streams, own_bus=True, **kwargs)
+        try:
+            return cls(bus, streams, own_bus=True, **kwargs)
+        except BaseException:
+            bus.shutdown()
+            raise
 
     def start(self) -> SimulatedRig:
         """Connect and boot every node."""

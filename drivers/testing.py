@@ -8,6 +8,8 @@ still there after it.
 
 from __future__ import annotations
 
+import gc
+import logging
 import os
 import threading
 import time
@@ -24,22 +26,45 @@ def _open_fds() -> set[int] | None:
         return None
 
 
+class _Unclosed(logging.Handler):
+    """Collects python-can's "... was not properly shut down" warnings (bus garbage-collected)."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.messages: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        text = record.getMessage()
+        if "not properly shut down" in text:
+            self.messages.append(text)
+
+
 class LeakCheck:
-    """Snapshot of virtual CAN channels, live threads and open file descriptors."""
+    """Snapshot of virtual CAN channels, live threads and open file descriptors.
+
+    Also catches buses that were dropped without ``shutdown()`` (python-can logs a warning
+    when it collects one). Call :meth:`leaks` once, at the end.
+    """
 
     def __init__(self) -> None:
         self._threads = set(threading.enumerate())
         self._channels = set(virtual.channels)
         self._fds = _open_fds()
+        self._unclosed = _Unclosed()
+        logging.getLogger("can.bus").addHandler(self._unclosed)
 
     def leaks(self, grace_s: float = 2.0) -> list[str]:
         """What was opened since the snapshot and is still open after up to ``grace_s``."""
+        gc.collect()
         deadline = time.monotonic() + grace_s
-        while True:
-            found = self._find()
-            if not found or time.monotonic() >= deadline:
-                return found
-            time.sleep(0.02)
+        try:
+            while True:
+                found = self._find()
+                if not found or time.monotonic() >= deadline:
+                    return found + [f"bus dropped unclosed: {m}" for m in self._unclosed.messages]
+                time.sleep(0.02)
+        finally:
+            logging.getLogger("can.bus").removeHandler(self._unclosed)
 
     def _find(self) -> list[str]:
         found = []
