@@ -179,8 +179,9 @@ def test_seed_9_needs_only_the_document_small_relations() -> None:
 
 
 def test_select_max_faults_caps_the_score() -> None:
-    # opt-9 (general position): the full table isolates 5; a cap keeps far fewer relations
-    h = SensorArray.preset("opt-9").H
+    # nine axes in general position: the full table isolates more than 3; a cap keeps far
+    # fewer relations
+    h = np.random.default_rng(9).normal(size=(9, 3))
     every = np.vstack([r.coefficients for r in minimal_relations(h)]) != 0
     assert table_isolable_faults(every) >= 3
     two = select_relations(h)
