@@ -31,21 +31,22 @@ CATALOGUE: dict[str, tuple[float, float, float]] = {
 
 #: Skew axes chosen by the synthesis optimiser, recorded (see module docstring).
 #: Keys are preset names; values are the free axes added to x, y, z in order.
-#: Made by ``accelgw synthesize N`` (fdir.synthesis.optimise_layout, default settings: 32
-#: starts, seed 20261212, subset margin 0.1, precision within 4% of its bound), rounded to
-#: 6 decimals; ``preset_array`` renormalises them.
+#: Made by ``accelgw synthesize N`` (fdir.synthesis.optimise_layout with its default
+#: settings: 32 starts, seed 20261212, isolate min((n-3)//2, 2) additive faults with subset
+#: margin 0.1, precision within 4% of its bound), rounded to 6 decimals; ``preset_array``
+#: renormalises them.
 OPTIMISED_SKEW_AXES: dict[str, list[tuple[float, float, float]]] = {
     "opt-4": [
-        (0.577350, 0.577350, 0.577350),
+        (0.577350, -0.577350, -0.577350),
     ],
     "opt-5": [
-        (0.432950, 0.766336, -0.474640),
-        (0.423105, -0.469283, 0.775084),
+        (-0.411511, 0.785155, -0.462807),
+        (-0.444578, -0.480807, 0.755761),
     ],
     "opt-6": [
-        (0.605509, 0.605509, -0.516447),
-        (0.605509, -0.516447, 0.605509),
-        (-0.516447, 0.605509, 0.605509),
+        (0.605509, 0.605509, 0.516447),
+        (0.605509, -0.516447, -0.605509),
+        (-0.516447, 0.605509, -0.605509),
     ],
     "opt-7": [
         (0.700879, -0.470523, 0.536075),
@@ -61,12 +62,12 @@ OPTIMISED_SKEW_AXES: dict[str, list[tuple[float, float, float]]] = {
         (-0.457758, -0.609298, 0.647467),
     ],
     "opt-9": [
-        (0.778714, -0.559380, -0.284076),
-        (0.715098, -0.205456, 0.668149),
-        (0.666260, 0.606836, -0.433415),
-        (0.424850, 0.885440, 0.188409),
-        (0.141067, -0.676675, 0.722642),
-        (-0.343351, 0.648064, 0.679797),
+        (0.807999, 0.383396, -0.447376),
+        (0.807999, -0.383396, -0.447376),
+        (0.593385, 0.594618, 0.542516),
+        (-0.311608, 0.620632, 0.719525),
+        (-0.311608, -0.620632, 0.719525),
+        (-0.593385, 0.594618, -0.542516),
     ],
 }
 

@@ -67,13 +67,6 @@ def test_opt_5_and_6_isolate_any_one_additive_fault(name: str) -> None:
     assert _every_subset_spans(h, h.shape[0] - 2)
 
 
-def test_opt_9_isolates_three_additive_faults() -> None:
-    # every triple of the nine axes is independent: more than the requirement asks
-    h = preset_array("opt-9").H
-    assert _every_subset_spans(h, 3)
-    assert _isolable(h) == 3
-
-
 @pytest.mark.parametrize("n", [6, 7, 8, 9])
 def test_opt_precision_within_five_percent_of_optimum(n: int) -> None:
     assert _precision(preset_array(f"opt-{n}").H) <= 1.05 * 9.0 / n
