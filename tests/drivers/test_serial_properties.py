@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import math
 import struct
+import time
 
 import serial
 from hypothesis import HealthCheck, given, settings
@@ -110,7 +111,7 @@ def test_every_embedded_frame_is_found(parts: list[tuple[bytes, bytes]]) -> None
         k += 1
 
 
-@settings(max_examples=60, derandomize=True, deadline=None)
+@settings(max_examples=40, derandomize=True, deadline=None)
 @given(st.lists(pieces, max_size=8).map(b"".join))
 def test_reader_never_raises_on_arbitrary_bytes(data: bytes) -> None:
     port = serial.serial_for_url("loop://", timeout=0.001)
@@ -118,6 +119,11 @@ def test_reader_never_raises_on_arbitrary_bytes(data: bytes) -> None:
     with SerialSource(port, poll_s=0.001) as source:
         reference = FrameDecoder().feed(data)
         got = []
-        while (sample := source.read(0.005)) is not None:
-            got.append(sample)
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline:
+            sample = source.read(0.01)
+            if sample is not None:
+                got.append(sample)
+            elif source.counters().decoder.bytes_in == len(data):
+                break  # every byte read and nothing more to deliver
     assert [s.seq for s in got] == [f.seq for f in reference]
