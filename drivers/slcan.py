@@ -1,0 +1,284 @@
+"""slcan: CAN over a serial line (Lawicel ASCII protocol), through python-can's ``slcan`` interface.
+
+:func:`open_slcan_bus` opens a USB-serial CAN adapter (CANable, CANtact, USBtin, ...) as a
+python-can bus that :class:`drivers.canopen_source.CanopenSource` runs on unchanged.
+:class:`SimulatedSlcanAdapter` is such an adapter in software: it serves the slcan protocol on
+a pseudo-terminal and bridges the frames to any python-can bus (the virtual bus of the tests,
+where a :class:`drivers.simulated_node.SimulatedRig` lives).
+
+The subset of the protocol served (each command ends with CR; the reply is CR for success,
+BEL for an error)::
+
+    O / L / C          open / open listen-only / close the CAN channel
+    Sn / sxxyy         bit rate (n = 0..8) / BTR registers (accepted, not used)
+    V / N / F          versions "V1013" / serial number "NA123" / status flags "F00"
+    Z0 / Z1            time stamps off / on (accepted, always off)
+    tiiildd.. / Tiiiiiiiildd..   send a standard / extended frame (reply "z" / "Z")
+    riiil / Riiiiiiiil           send a remote frame
+
+Frames received from the bus while open are written as ``tiiildd..`` / ``Tiiiiiiiildd..``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import errno
+import logging
+import os
+import select
+import threading
+import tty
+from types import TracebackType
+from typing import Any
+
+import can
+
+from drivers.canopen_source import open_bus
+from drivers.errors import DriverConfigError, SourceStateError
+
+__all__ = ["SLCAN_BITRATES", "SimulatedSlcanAdapter", "open_slcan_bus"]
+
+logger = logging.getLogger(__name__)
+
+#: Bit rates python-can's slcan interface can select ("S0".."S9").
+SLCAN_BITRATES: tuple[int, ...] = (
+    10_000,
+    20_000,
+    50_000,
+    83_300,
+    100_000,
+    125_000,
+    250_000,
+    500_000,
+    750_000,
+    1_000_000,
+)
+
+
+def open_slcan_bus(
+    port: str,
+    bitrate: int = 500_000,
+    *,
+    tty_baudrate: int = 115_200,
+    sleep_after_open: float = 2.0,
+    **kwargs: Any,
+) -> can.BusABC:
+    """A python-can ``slcan`` bus on a serial port.
+
+    Parameters
+    ----------
+    port : str
+        Serial device (``/dev/ttyACM0``) or pyserial URL.
+    bitrate : int
+        CAN bit rate; one of :data:`SLCAN_BITRATES`.
+    tty_baudrate : int
+        Serial line speed (ignored by USB CDC adapters and pseudo-terminals).
+    sleep_after_open : float
+        Seconds python-can waits after opening the port before the first command; real
+        adapters may need the default 2 s to boot, a simulated one needs none.
+    """
+    if bitrate not in SLCAN_BITRATES:
+        allowed = ", ".join(str(b) for b in SLCAN_BITRATES)
+        raise DriverConfigError(f"bitrate: value {bitrate!r} not an slcan bit rate ({allowed})")
+    if not 0.0 <= sleep_after_open <= 10.0:
+        raise DriverConfigError(f"sleep_after_open: value {sleep_after_open!r} outside [0, 10] s")
+    return open_bus(
+        "slcan",
+        port,
+        bitrate=bitrate,
+        tty_baudrate=tty_baudrate,
+        sleep_after_open=sleep_after_open,
+        **kwargs,
+    )
+
+
+class SimulatedSlcanAdapter:
+    """An slcan adapter on a pseudo-terminal, bridged to a python-can bus.
+
+    Parameters
+    ----------
+    bus : can.BusABC
+        Where the adapter's CAN side is (closed with the adapter when ``own_bus``).
+    own_bus : bool
+        Shut the bus down on :meth:`close`.
+
+    Attributes
+    ----------
+    port_name : str
+        The pty slave to open as the adapter's serial port.
+    """
+
+    def __init__(self, bus: can.BusABC, *, own_bus: bool = False) -> None:
+        self._bus = bus
+        self._own_bus = own_bus
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        os.set_blocking(master, False)
+        self._master = master
+        self._slave = slave
+        self.port_name = os.ttyname(slave)
+        self._open = False
+        self._write_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._threads = [
+            threading.Thread(target=self._serial_side, name="slcan-serial", daemon=True),
+            threading.Thread(target=self._can_side, name="slcan-can", daemon=True),
+        ]
+        self.commands: list[str] = []
+        self.dropped = 0
+        self._closed = False
+        self._started = False
+
+    @classmethod
+    def on_virtual_bus(cls, channel: str) -> SimulatedSlcanAdapter:
+        """An adapter whose CAN side is virtual channel ``channel``."""
+        bus = can.Bus(
+            interface="virtual", channel=channel, receive_own_messages=False, ignore_config=True
+        )
+        return cls(bus, own_bus=True)
+
+    def start(self) -> SimulatedSlcanAdapter:
+        """Start serving."""
+        if self._closed:
+            raise SourceStateError("slcan adapter is closed")
+        if not self._started:
+            self._started = True
+            for thread in self._threads:
+                thread.start()
+        return self
+
+    def close(self) -> None:
+        """Stop both threads, close the pty and (if owned) the bus. Safe to call twice."""
+        if self._closed:
+            return
+        self._closed = True
+        self._stop.set()
+        for thread in self._threads:
+            if thread.is_alive():
+                thread.join(5.0)
+        for fd in (self._master, self._slave):
+            with contextlib.suppress(OSError):
+                os.close(fd)
+        if self._own_bus:
+            self._bus.shutdown()
+
+    def __enter__(self) -> SimulatedSlcanAdapter:
+        return self.start()
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    # ---------------------------------------------------------------- serial side
+    def _serial_side(self) -> None:
+        buffer = bytearray()
+        while not self._stop.is_set():
+            try:
+                ready, _, _ = select.select([self._master], [], [], 0.05)
+            except (OSError, ValueError):
+                return
+            if not ready:
+                continue
+            try:
+                chunk = os.read(self._master, 4096)
+            except BlockingIOError:
+                continue
+            except OSError as error:
+                if error.errno == errno.EIO:  # nobody has the slave open right now
+                    self._stop.wait(0.01)
+                    continue
+                return
+            buffer += chunk
+            while True:
+                end = buffer.find(b"\r")
+                if end < 0:
+                    if len(buffer) > 64:  # no command is that long: drop the noise
+                        buffer.clear()
+                    break
+                line = bytes(buffer[:end]).decode("ascii", "replace")
+                del buffer[: end + 1]
+                self._write(self._command(line))
+
+    def _command(self, line: str) -> bytes:
+        self.commands.append(line)
+        if not line:
+            return b"\r"
+        head = line[0]
+        try:
+            if head in "OL":
+                self._open = True
+                return b"\r"
+            if head == "C":
+                self._open = False
+                return b"\r"
+            if head in "SsZ":
+                return b"\r"
+            if head == "V":
+                return b"V1013\r"
+            if head == "N":
+                return b"NA123\r"
+            if head == "F":
+                return b"F00\r"
+            if head in "tTrR" and self._open:
+                self._send(line)
+                return b"z\r" if head in "tr" else b"Z\r"
+        except (ValueError, IndexError, can.CanError) as error:
+            logger.debug("slcan adapter: bad command %r: %s", line, error)
+        return b"\a"
+
+    def _send(self, line: str) -> None:
+        head = line[0]
+        extended = head in "TR"
+        width = 8 if extended else 3
+        can_id = int(line[1 : 1 + width], 16)
+        dlc = int(line[1 + width])
+        if not 0 <= dlc <= 8:
+            raise ValueError(f"DLC {dlc}")
+        remote = head in "rR"
+        data = b"" if remote else bytes.fromhex(line[2 + width : 2 + width + 2 * dlc])
+        if not remote and len(data) != dlc:
+            raise ValueError("data shorter than DLC")
+        self._bus.send(
+            can.Message(
+                arbitration_id=can_id,
+                is_extended_id=extended,
+                is_remote_frame=remote,
+                dlc=dlc,
+                data=data,
+            )
+        )
+
+    # ---------------------------------------------------------------- CAN side
+    def _can_side(self) -> None:
+        while not self._stop.is_set():
+            try:
+                msg = self._bus.recv(0.05)
+            except can.CanError as error:
+                logger.debug("slcan adapter: bus receive error: %s", error)
+                continue
+            if msg is None or not self._open or msg.is_error_frame:
+                continue
+            if msg.is_extended_id:
+                text = f"{'R' if msg.is_remote_frame else 'T'}{msg.arbitration_id:08X}{msg.dlc:d}"
+            else:
+                text = f"{'r' if msg.is_remote_frame else 't'}{msg.arbitration_id:03X}{msg.dlc:d}"
+            if not msg.is_remote_frame:
+                text += bytes(msg.data).hex().upper()
+            self._write(text.encode("ascii") + b"\r")
+
+    def _write(self, data: bytes) -> None:
+        with self._write_lock:
+            view = memoryview(data)
+            while view:
+                try:
+                    written = os.write(self._master, view)
+                except BlockingIOError:
+                    self.dropped += 1
+                    return
+                except OSError:
+                    return
+                view = view[written:]
