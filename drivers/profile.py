@@ -31,6 +31,7 @@ __all__ = [
     "N_CHANNELS",
     "TPDO1",
     "check_node_ids",
+    "client_object_dictionary",
     "object_dictionary",
     "real_limits",
 ]
@@ -123,6 +124,19 @@ def object_dictionary(node_id: int, eds: Path | str | None = None) -> Any:
     """
     check_node_ids([node_id], "node_id")
     return canopen.import_od(str(eds or EDS_PATH), node_id)
+
+
+@cache
+def _client_dictionary(path: str) -> Any:
+    return canopen.import_od(path, None)
+
+
+def client_object_dictionary(eds: Path | str | None = None) -> Any:
+    """The EDS parsed once, without a node ID: what an SDO client needs (types and sizes).
+
+    Shared by every client of every node; do not modify it.
+    """
+    return _client_dictionary(str(eds or EDS_PATH))
 
 
 @cache

@@ -92,7 +92,7 @@ class SdoScaleStore:
         self._locks: dict[int, threading.Lock] = {}
         for node_id in self._ids:
             client = SdoClient(
-                P.SDO_RX_BASE + node_id, P.SDO_TX_BASE + node_id, P.object_dictionary(node_id, eds)
+                P.SDO_RX_BASE + node_id, P.SDO_TX_BASE + node_id, P.client_object_dictionary(eds)
             )
             client.RESPONSE_TIMEOUT = timeout_s
             client.MAX_RETRIES = 1  # retries are ours, so that they stay bounded and counted

@@ -5,4 +5,7 @@ memory targets live here, never in timed unit tests.
 """
 
 #: target name -> module under gateway.bench
-TARGETS: dict[str, str] = {}
+TARGETS: dict[str, str] = {
+    "fdir": "gateway.bench.campaign",
+    "drivers": "gateway.bench.drivers",
+}
