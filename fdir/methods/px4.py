@@ -264,7 +264,7 @@ def _excursion_maxima(s: FloatArray) -> FloatArray:
 #: Exceedances of the excursion table above which the tail is extrapolated.
 TAIL_COUNT = 50
 #: Simulated hours of one white stream for the excursion table.
-TABLE_HOURS = 8.0
+TABLE_HOURS = 4.0
 
 
 def decay_rate(allowance: float, rate_hz: float) -> float:
