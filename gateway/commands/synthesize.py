@@ -427,9 +427,10 @@ def _print_text(report: MorphologicalAnalysis, obj: dict[str, Any], top: int) ->
         print(f"  preset {opt['preset']}: not recorded")
         return
     rf = rec["figures"]
-    verdict = "reproduced" if rec["reproduced"] else "NOT reproduced"
-    if not rec["default_settings"]:
-        verdict += " (non-default settings: a comparison, not a reproduction check)"
+    if rec["default_settings"]:
+        verdict = "reproduced" if rec["reproduced"] else "NOT reproduced"
+    else:  # the preset was made with the default settings: nothing to reproduce
+        verdict = "agrees" if rec["reproduced"] else "differs (non-default settings)"
     print(
         f"  recorded preset {opt['preset']}: angle {rf['min_isolation_angle_deg']:.3f} deg, "
         f"precision {rf['precision_index']:.4f}, subset margin "
