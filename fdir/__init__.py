@@ -3,13 +3,42 @@
 Pure computation over numpy arrays: no I/O, no CAN, no clocks (time comes in with the data).
 """
 
+from typing import TYPE_CHECKING, Any
+
 from fdir.errors import ConfigurationError, FdirError, GeometryError, UnknownPresetError
 from fdir.geometry import SensorArray
 
+if TYPE_CHECKING:
+    from fdir.estimate import Estimate, RunResult
+    from fdir.pipeline import Pipeline
+    from fdir.scenario import Scenario
+
+#: Names imported on first use (they pull in scipy): name -> module.
+_LAZY = {
+    "Estimate": "fdir.estimate",
+    "RunResult": "fdir.estimate",
+    "Pipeline": "fdir.pipeline",
+    "Scenario": "fdir.scenario",
+}
+
+
+def __getattr__(name: str) -> Any:
+    module = _LAZY.get(name)
+    if module is None:
+        raise AttributeError(f"module 'fdir' has no attribute {name!r}")
+    import importlib
+
+    return getattr(importlib.import_module(module), name)
+
+
 __all__ = [
     "ConfigurationError",
+    "Estimate",
     "FdirError",
     "GeometryError",
+    "Pipeline",
+    "RunResult",
+    "Scenario",
     "SensorArray",
     "UnknownPresetError",
 ]

@@ -124,6 +124,8 @@ class SubsetGeometry:
         ``(g11, g12, g22)``: the inverse of the 2 x 2 Gram ``[[w_ii, w_ij], [w_ij, w_jj]]``.
     cov : ndarray, shape (3, 3)
         Covariance of ``a_hat`` (m^2/s^4).
+    u_var : ndarray, shape (n,)
+        Variance of ``u_i = h_i . a_hat``, ``diag(H cov H^T)``: sensor i's rebuilt reading.
     bases, detectable, isolable : int
         Measurement bases (independent triples) in G, and the additive faults G can still
         detect / isolate.
@@ -141,6 +143,7 @@ class SubsetGeometry:
     pair_j: IntArray
     pair_g: FloatArray
     cov: FloatArray
+    u_var: FloatArray
     bases: int
     detectable: int
     isolable: int
@@ -185,6 +188,7 @@ def _build(
             empty_i,
             np.zeros((0, 3)),
             np.full((3, 3), np.nan),
+            np.full(n, np.nan),
             bases,
             0,
             0,
@@ -223,10 +227,15 @@ def _build(
         np.array(pj, dtype=np.intp),
         np.array(pg, dtype=np.float64).reshape(-1, 3),
         cov,
+        np.einsum("ij,jk,ik->i", h, cov, h),
         bases,
         detectable,
         isolable,
     )
+
+
+_TABLES: dict[tuple[bytes, bytes], GeometryTable] = {}
+_TABLES_LIMIT = 16
 
 
 class GeometryTable:
@@ -260,6 +269,19 @@ class GeometryTable:
         if n <= PRECOMPUTE_ALL_UP_TO:
             for mask in range(1 << n):
                 self.get(mask)
+
+    @classmethod
+    def shared(cls, array: SensorArray, sigma: npt.ArrayLike) -> GeometryTable:
+        """A table for (array axes, sigma), built once and shared (it is never modified)."""
+        s = np.asarray(sigma, dtype=np.float64).reshape(-1)
+        key = (np.asarray(array.H).tobytes(), s.tobytes())
+        table = _TABLES.get(key)
+        if table is None:
+            table = cls(array, s)
+            _TABLES[key] = table
+            if len(_TABLES) > _TABLES_LIMIT:
+                _TABLES.pop(next(iter(_TABLES)))
+        return table
 
     def spans(self, mask: int) -> bool:
         """True when the sensors of ``mask`` span 3-D (contain an independent triple)."""

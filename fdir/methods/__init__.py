@@ -25,7 +25,12 @@ from fdir.methods.base import DiagnosisMethod
 METHODS: dict[str, type[DiagnosisMethod]] = {}
 
 #: Modules that define methods; imported by `load_methods`. Add yours here.
-MODULES: tuple[str, ...] = ()
+MODULES: tuple[str, ...] = (
+    "fdir.methods.relations",
+    "fdir.methods.glt",
+    "fdir.methods.sequential",
+    "fdir.methods.combined",
+)
 
 #: The method a Pipeline uses when none is named.
 DEFAULT_METHOD = "combined"

@@ -56,9 +56,10 @@ from fdir.thresholds import ThresholdSet
 BoolArray = npt.NDArray[np.bool_]
 
 #: Fault types a method may attach to an isolation (``Verdict.kind``); the Pipeline adds
-#: "stuck", "dead", "noisy" and "intermittent" from its own evidence.
+#: "sign" (gain reversed), "stuck", "dead", "noisy" and "intermittent" from its own evidence.
 FAULT_KINDS: tuple[str, ...] = (
     "scale",
+    "sign",
     "bias",
     "stuck",
     "dead",
@@ -123,9 +124,11 @@ class Sample:
         ``z_j = v_j . p``; the single-fault statistic is ``z_j^2 / w_jj``.
     D : float
         ``p . p``: chi-square with r degrees of freedom when healthy.
+    y : ndarray, shape (3 + n + r + n,)
+        ``[a_hat, u, p, z]`` stacked (``geo.stack @ m``); the fields above are views of it.
     """
 
-    __slots__ = ("D", "a_hat", "geo", "healthy", "m", "p", "t", "u", "usable", "z")
+    __slots__ = ("D", "a_hat", "geo", "healthy", "m", "p", "t", "u", "usable", "y", "z")
 
     def __init__(self, n: int, geo: SubsetGeometry) -> None:
         self.t = math.nan
@@ -138,6 +141,7 @@ class Sample:
         self.p: FloatArray = np.zeros(max(geo.dof, 0))
         self.z: FloatArray = np.zeros(n)
         self.D = 0.0
+        self.y: FloatArray = np.zeros(3 + 2 * n + max(geo.dof, 0))
 
 
 @dataclass(frozen=True, eq=False)
@@ -145,7 +149,8 @@ class Block:
     """Samples ``[0, B)`` of a block for `DiagnosisMethod.scan`, all with one active set.
 
     The fields are the vectorised counterparts of `Sample`: ``t`` (B,), ``m`` (B, n),
-    ``a_hat`` (B, 3), ``u`` (B, n), ``p`` (B, r), ``z`` (B, n), ``D`` (B,); every sensor of
+    ``y`` (B, 3 + n + r + n) and its column views ``a_hat`` (B, 3), ``u`` (B, n), ``p``
+    (B, r), ``z`` (B, n), and ``D`` (B,); every sensor of
     ``geo`` is usable in every sample and ``healthy`` is fixed. ``statistic``, ``threshold``
     (B,) and ``evidence`` (B, n) are output arrays the method fills for the samples it
     processes.
@@ -155,6 +160,7 @@ class Block:
     m: FloatArray
     healthy: BoolArray
     geo: SubsetGeometry
+    y: FloatArray
     a_hat: FloatArray
     u: FloatArray
     p: FloatArray
@@ -176,6 +182,7 @@ class Block:
         into.p = self.p[k]
         into.z = self.z[k]
         into.D = float(self.D[k])
+        into.y = self.y[k]
         return into
 
 

@@ -1,0 +1,236 @@
+"""What the Pipeline returns: `Estimate` (one sample), `RunResult` (columns), `Event`.
+
+Health model (ARCHITECTURE.md). Per sensor:
+
+- ``OK``: in service;
+- ``SUSPECT``: a test blamed it, not yet confirmed (still in service, but left out of the
+  estimate of every sample in which it is blamed);
+- ``FAILED``: isolated and confirmed; out of the estimate, its output reconstructed;
+- ``CALIBRATING``: a recovery component is collecting excitation for a new scale factor;
+- ``EXCLUDED``: failed and not recoverable (stuck, dead, noisy, bias, intermittent), or
+  excluded by an operator;
+- ``OFFLINE``: no data.
+
+Module: ``NOMINAL`` (all in service), ``DEGRADED`` (faults isolated and handled),
+``UNISOLATED`` (a fault is detected, its culprit unknown: the estimate is not valid), ``LOST``
+(the sensors in service no longer span 3-D).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from fdir.geometry import FloatArray
+
+BoolArray = npt.NDArray[np.bool_]
+Int8Array = npt.NDArray[np.int8]
+
+#: Sensor status names; a status code is an index into this tuple.
+STATUS_NAMES: tuple[str, ...] = ("OK", "SUSPECT", "FAILED", "CALIBRATING", "EXCLUDED", "OFFLINE")
+OK, SUSPECT, FAILED, CALIBRATING, EXCLUDED, OFFLINE = range(6)
+
+#: Module mode names; a mode code is an index into this tuple.
+MODE_NAMES: tuple[str, ...] = ("NOMINAL", "DEGRADED", "UNISOLATED", "LOST")
+NOMINAL, DEGRADED, UNISOLATED, LOST = range(4)
+
+#: Event kinds, in the order a sensor usually meets them.
+EVENT_KINDS: tuple[str, ...] = (
+    "detected",  # module: a fault detected without a culprit (UNISOLATED begins)
+    "isolated",  # sensor: OK -> SUSPECT
+    "confirmed",  # sensor: SUSPECT -> FAILED
+    "cleared",  # sensor: SUSPECT -> OK; module (sensor -1): the unisolated alarm ended
+    "classified",  # sensor: the fault type of a FAILED sensor became clearer
+    "calibrating",  # sensor: FAILED -> CALIBRATING
+    "recalibrated",  # sensor: -> OK with a new scale factor (old, new, confidence)
+    "excluded",  # sensor: -> EXCLUDED
+    "included",  # sensor: an operator returned it to service
+    "offline",  # sensor: -> OFFLINE (no data)
+    "online",  # sensor: OFFLINE -> OK (data again)
+    "mode",  # module: the mode changed (detail = new mode)
+    "rejected",  # module: a sample was rejected (detail = why)
+)
+
+#: Sample flags (bits of `RunResult.flags`; names in `Estimate.flags`).
+FLAG_NAMES: tuple[str, ...] = ("time-not-increasing", "time-not-finite", "bad-value", "absent")
+FLAG_TIME_ORDER, FLAG_TIME_NAN, FLAG_BAD_VALUE, FLAG_ABSENT = (1, 2, 4, 8)
+
+
+def flag_names(bits: int) -> tuple[str, ...]:
+    """Names of the flags set in ``bits``."""
+    return tuple(name for k, name in enumerate(FLAG_NAMES) if bits >> k & 1)
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    """One health event.
+
+    Attributes
+    ----------
+    kind : str
+        One of EVENT_KINDS.
+    sensor : int
+        Sensor index, -1 for module-level events.
+    t : float
+        Time of the sample that caused it, s.
+    fault : str
+        Fault type where known ("scale", "bias", "stuck", "dead", "noisy", "intermittent",
+        "unknown"); empty otherwise.
+    size : float
+        Estimated fault size (relative for "scale", m/s^2 otherwise); NaN when unknown.
+    old, new : float
+        "recalibrated": the scale factor before and after.
+    confidence : float
+        "recalibrated": the recovery component's confidence (e.g. 1 - relative standard error).
+    detail : str
+        Free text ("mode": the new mode; "rejected": the reason).
+    """
+
+    kind: str
+    sensor: int
+    t: float
+    fault: str = ""
+    size: float = math.nan
+    old: float = math.nan
+    new: float = math.nan
+    confidence: float = math.nan
+    detail: str = ""
+
+
+@dataclass(frozen=True, slots=True)
+class Estimate:
+    """The Pipeline's answer for one sample.
+
+    Attributes (n sensors)
+    ----------
+    t : float
+        Sample time, s.
+    specific_force : ndarray, shape (3,)
+        Corrected specific force (weighted least squares over the sensors in use), m/s^2;
+        NaN when it cannot be formed.
+    valid : bool
+        True when the mode is NOMINAL or DEGRADED and the sample was accepted.
+    status : tuple of str, length n
+        Each sensor's health (STATUS_NAMES).
+    mode : str
+        Module mode (MODE_NAMES).
+    reconstructed : ndarray, shape (n,)
+        Raw outputs the module vouches for: the sensor's own output when it is in the
+        estimate (``used``), else rebuilt from the estimate, ``Kh_i h_i . a_hat`` (eq. 5).
+    used : ndarray of bool, shape (n,)
+        The sensors that formed this sample's estimate.
+    statistic, threshold : float
+        The diagnosis method's test statistic and its threshold (the parity chi-square for
+        ``glt`` and ``combined``).
+    evidence : ndarray, shape (n,)
+        Per-sensor suspicion, 1.0 = that sensor's threshold.
+    fault_tolerance : int
+        Further additive faults the sensors in service can isolate.
+    detectable : int
+        Further additive faults they can detect.
+    bases : int
+        Measurement bases (independent triples) among the sensors in service.
+    events : tuple of Event
+        What changed in this sample.
+    flags : tuple of str
+        Problems with the sample itself (FLAG_NAMES).
+    rejected : ndarray of bool, shape (n,)
+        Values rejected in this sample (present but NaN, infinite or beyond full scale).
+    """
+
+    t: float
+    specific_force: FloatArray
+    valid: bool
+    status: tuple[str, ...]
+    mode: str
+    reconstructed: FloatArray
+    used: BoolArray
+    statistic: float
+    threshold: float
+    evidence: FloatArray
+    fault_tolerance: int
+    detectable: int
+    bases: int
+    events: tuple[Event, ...] = ()
+    flags: tuple[str, ...] = ()
+    rejected: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+
+
+class RunResult:
+    """`Pipeline.run` output: the estimates as columns (N samples, n sensors) plus events.
+
+    Attributes
+    ----------
+    t : (N,) ; specific_force : (N, 3) ; valid : (N,) bool
+    status : (N, n) int8, codes into STATUS_NAMES ; mode : (N,) int8, codes into MODE_NAMES
+    reconstructed : (N, n) ; used : (N, n) bool
+    statistic, threshold : (N,) ; evidence : (N, n) float32
+    fault_tolerance, detectable : (N,) int8 ; bases : (N,) int16
+    flags : (N,) uint8 (bits, see FLAG_NAMES) ; rejected : (N, n) bool
+    events : list of Event
+    """
+
+    def __init__(self, count: int, n: int) -> None:
+        self.t: FloatArray = np.full(count, np.nan)
+        self.specific_force: FloatArray = np.full((count, 3), np.nan)
+        self.valid: BoolArray = np.zeros(count, dtype=bool)
+        self.status: Int8Array = np.zeros((count, n), dtype=np.int8)
+        self.mode: Int8Array = np.zeros(count, dtype=np.int8)
+        self.reconstructed: FloatArray = np.full((count, n), np.nan)
+        self.used: BoolArray = np.zeros((count, n), dtype=bool)
+        self.statistic: FloatArray = np.full(count, np.nan)
+        self.threshold: FloatArray = np.full(count, np.nan)
+        self.evidence: npt.NDArray[np.float32] = np.zeros((count, n), dtype=np.float32)
+        self.fault_tolerance: Int8Array = np.zeros(count, dtype=np.int8)
+        self.detectable: Int8Array = np.zeros(count, dtype=np.int8)
+        self.bases: npt.NDArray[np.int16] = np.zeros(count, dtype=np.int16)
+        self.flags: npt.NDArray[np.uint8] = np.zeros(count, dtype=np.uint8)
+        self.rejected: BoolArray = np.zeros((count, n), dtype=bool)
+        self.events: list[Event] = []
+
+    def __len__(self) -> int:
+        return int(self.t.shape[0])
+
+    def estimate(self, k: int) -> Estimate:
+        """Sample k as an `Estimate` (its events are those with the sample's time)."""
+        tk = float(self.t[k])
+        return Estimate(
+            t=tk,
+            specific_force=self.specific_force[k].copy(),
+            valid=bool(self.valid[k]),
+            status=tuple(STATUS_NAMES[c] for c in self.status[k]),
+            mode=MODE_NAMES[int(self.mode[k])],
+            reconstructed=self.reconstructed[k].copy(),
+            used=self.used[k].copy(),
+            statistic=float(self.statistic[k]),
+            threshold=float(self.threshold[k]),
+            evidence=self.evidence[k].astype(np.float64),
+            fault_tolerance=int(self.fault_tolerance[k]),
+            detectable=int(self.detectable[k]),
+            bases=int(self.bases[k]),
+            events=tuple(e for e in self.events if e.t == tk),
+            flags=flag_names(int(self.flags[k])),
+            rejected=self.rejected[k].copy(),
+        )
+
+    def events_of(self, kind: str, sensor: int | None = None) -> list[Event]:
+        """Events of one kind (and one sensor when given), in order."""
+        return [e for e in self.events if e.kind == kind and (sensor is None or e.sensor == sensor)]
+
+    def first(self, kind: str, sensor: int | None = None) -> Event | None:
+        """The first event of a kind (and sensor), or None."""
+        found = self.events_of(kind, sensor)
+        return found[0] if found else None
+
+    def status_is(self, name: str) -> BoolArray:
+        """(N, n) bool: where sensors had the given status."""
+        out: BoolArray = self.status == STATUS_NAMES.index(name)
+        return out
+
+    def mode_is(self, name: str) -> BoolArray:
+        """(N,) bool: where the module was in the given mode."""
+        out: BoolArray = self.mode == MODE_NAMES.index(name)
+        return out

@@ -1,0 +1,112 @@
+"""``combined`` (the default): per-sample GLT for gross faults, the sequential test for drifts.
+
+Each sample first goes through `fdir.methods.glt`; when it names a culprit its verdict stands
+and the sample is withheld from the sequential statistics (one gross outlier would otherwise
+swamp a CUSUM tuned to errors of 1e-3). Every other sample feeds `fdir.methods.sequential`,
+including those where the GLT detects a fault it cannot isolate (a fault seen along a parity
+direction shared by several sensors, as in a four-sensor layout): telling those sensors apart
+is the sequential test's job, from the excitation. The sequential verdict is returned when it
+names a culprit or raises an alarm the GLT did not. The statistic reported is the GLT's
+chi-square; the per-sensor evidence is the larger of the two methods' normalised evidence.
+
+Options: ``glt`` and ``sequential`` mappings, passed to the two parts.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from fdir.errors import ConfigurationError
+from fdir.methods import register_method
+from fdir.methods.base import Block, DiagnosisMethod, MethodContext, Sample, Verdict
+from fdir.methods.glt import GLT
+from fdir.methods.sequential import Sequential
+
+
+def _sub_options(options: Mapping[str, Any], key: str) -> Mapping[str, Any]:
+    value = options.get(key, {})
+    if not isinstance(value, Mapping):
+        raise ConfigurationError(f"method 'combined' option {key}: {value!r} is not a mapping")
+    return value
+
+
+@register_method("combined")
+class Combined(DiagnosisMethod):
+    """GLT first, sequential on the samples the GLT accepts (see the module docstring)."""
+
+    def __init__(self, context: MethodContext, options: Mapping[str, Any] | None = None) -> None:
+        super().__init__(context, options)
+        opts = dict(options or {})
+        self.glt = GLT(context, _sub_options(opts, "glt"))
+        self.sequential = Sequential(context, _sub_options(opts, "sequential"))
+        self._used.update({"glt", "sequential"})
+        self.finish_options()
+
+    def reset(self) -> None:
+        self.glt.reset()
+        self.sequential.reset()
+
+    def step(self, s: Sample) -> Verdict:
+        vg = self.glt.step(s)
+        if vg.isolated:
+            return vg
+        vs = self.sequential.step(s)
+        if vg.evidence is None or vs.evidence is None:
+            ev = vg.evidence if vs.evidence is None else vs.evidence
+        else:
+            ev = np.maximum(vg.evidence, vs.evidence)
+        if vs.isolated or (vs.alarm and not vg.alarm):
+            return Verdict(vg.statistic, vg.threshold, ev, True, vs.isolated, vs.sizes, vs.kind)
+        vg.evidence = ev
+        return vg
+
+    def scan(self, block: Block) -> tuple[int, Verdict | None]:
+        count = block.t.shape[0]
+        if block.geo.dof <= 0:
+            return super().scan(block)
+        thr = float(self.glt._thr[block.geo.dof])
+        over = np.flatnonzero(thr < block.D)
+        q1 = int(over[0]) if over.size else count
+        ev_glt = block.z[:q1] ** 2 * (block.geo.inv_w / thr)
+        sub = replace(
+            block,
+            t=block.t[:q1],
+            m=block.m[:q1],
+            y=block.y[:q1],
+            a_hat=block.a_hat[:q1],
+            u=block.u[:q1],
+            p=block.p[:q1],
+            z=block.z[:q1],
+            D=block.D[:q1],
+            statistic=block.statistic[:q1],
+            threshold=block.threshold[:q1],
+            evidence=block.evidence[:q1],
+        )
+        q2, vs = self.sequential.scan(sub)
+        last = q2 + 1 if vs is not None else q2
+        np.maximum(block.evidence[:last], ev_glt[:last], out=block.evidence[:last])
+        block.statistic[:last] = block.D[:last]
+        block.threshold[:last] = thr
+        if vs is not None:
+            v = Verdict(
+                float(block.D[q2]),
+                thr,
+                block.evidence[q2].copy(),
+                True,
+                vs.isolated,
+                vs.sizes,
+                vs.kind,
+            )
+            return q2, v
+        if q1 == count:
+            return count, None
+        vg = self.step(block.sample(q1, Sample(self.context.n, block.geo)))
+        block.statistic[q1] = vg.statistic
+        block.threshold[q1] = vg.threshold
+        if vg.evidence is not None:
+            block.evidence[q1] = vg.evidence
+        return q1, vg

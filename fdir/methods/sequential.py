@@ -1,0 +1,310 @@
+"""``sequential``: windowed scale-factor GLR plus a CUSUM for slow drift.
+
+A scale-factor fault ``K_j = Kh_j (1 + e_j)`` adds ``e_j u_j`` to sensor j's measurement, with
+``u_j = h_j . a`` its own axis reading, which the test rebuilds from the *other* sensors,
+``u_j = h_j . a_hat_{G \\ j} = m_j - b_j`` (a reading rebuilt with sensor j in the estimate would
+carry j's own fault, and in a four-sensor layout a fault of one sensor would then correlate with
+every other sensor's reading). Sensor j's leave-one-out residual
+``b_j = sigma_j z_j / w_jj`` (see `fdir.methods.glt`) has variance ``sigma_j^2 / w_jj``, so per
+sample, in whitened units,
+
+    x1_j = u_j b_j / var(b_j) = u_j z_j / sigma_j,
+    x2_j = u_j^2 / var(b_j) = u_j^2 w_jj / sigma_j^2.
+
+Windowed GLR (exponential forgetting ``lambda = exp(-1 / (window_s rate))``):
+``A = sum lambda^k x1``, ``B = sum lambda^k x2``, ``B2 = sum lambda^2k x2``; the weighted
+least-squares scale error is ``e_j = A / B`` with standard error ``sqrt(B2) / B`` and
+``GLR_j = A^2 / B2`` (chi-square(1) when healthy).
+
+CUSUM (two-sided), on the log-likelihood ratio of "sensor j's scale error is +-e1" against "every
+scale error is within +-e0" (e1 the admissible, e0 the largest healthy error). The other sensors'
+healthy errors leak into ``b_j`` through the leave-one-out estimate, ``b_j = sum_i L_ji m_i``
+(``L_jj = 1``), by at most ``e0 sum_{i != j} |L_ji u_i|``; with ``kappa_j = sum_i |L_ji u_i|``
+the worst-case means along ``sign(u_j)`` are ``mu0 = e0 kappa_j`` (healthy) and
+``mu1 = e1 |u_j| - e0 (kappa_j - |u_j|)`` (failed), so
+
+    D_j = max(mu1 - mu0, 0) = max((e1 + e0) |u_j| - 2 e0 kappa_j, 0),
+    g+ = max(0, g+ + D_j (sign(u_j) b_j - (e0 + e1) |u_j| / 2) / var(b_j)),
+
+and the mirror ``g-``. A sample in which the leak could hide a failure (``D_j = 0``, e.g. a
+lateral sensor during a 3 g burn along x) adds nothing. The memory is driven by excitation, not
+time: during a coast ``u = 0`` and the evidence waits for the next burn. Decision ``g > h``,
+h from the false-alarm budget (Lorden's bound).
+
+Rate: the scale-factor test needs no 200 Hz. Samples are averaged in batches of ``decimate``
+(default 4) with one sensor set (a batch is dropped when the set changes); each batch enters
+the sums and CUSUMs with weight ``c`` = its sample count (``x1 = c u_bar z_bar / sigma`` and so
+on), which equals the per-sample sums while u is steady over the batch. The verdict of the
+last batch stands for the samples until the next one.
+
+Isolation: when a CUSUM fires, the culprit is the sensor with the largest window GLR, named only
+when it beats every other sensor by ``max(isolation_margin, relative_margin * GLR)`` and its
+estimated error exceeds the windowed threshold ``max((e0 + e1) / 2, z_window * se)`` (the
+minimum-error midpoint, bounded below by the false-alarm budget); otherwise unisolated. A named
+culprit stays named while its own CUSUM stays above h (the window estimates hover around their
+thresholds while a drift crosses them). Two
+sensors whose ``u`` sequences are proportional over the window (a burn along one axis only)
+cannot be told apart, and are not.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+from scipy import signal
+
+from fdir.geometry import FloatArray
+from fdir.methods import register_method
+from fdir.methods.base import Block, DiagnosisMethod, MethodContext, Sample, Verdict
+from fdir.reconstruction import SubsetGeometry
+
+
+@register_method("sequential")
+class Sequential(DiagnosisMethod):
+    """Windowed scale-factor GLR with CUSUM detection (see the module docstring).
+
+    Options
+    -------
+    window_s : float
+        Time constant of the window (default from the ThresholdSet, 20 s).
+    isolation_margin : float
+        Absolute GLR margin of the culprit over the runner-up (chi-square units).
+    relative_margin : float
+        Margin as a fraction of the culprit's GLR (default 0.05), to stay clear of the small
+        model errors (other sensors' healthy scale errors) that large GLRs would magnify.
+    cusum_h : float
+        CUSUM decision level (default from the false-alarm budget).
+    decimate : int
+        Samples per batch (default 4; 1 = every sample on its own).
+    """
+
+    def __init__(self, context: MethodContext, options: Mapping[str, Any] | None = None) -> None:
+        super().__init__(context, options)
+        th = context.thresholds
+        window = self.take_option("window_s", th.window_s, minimum=1e-3)
+        self.margin = self.take_option("isolation_margin", th.isolation_margin, minimum=0.0)
+        self.relative_margin = self.take_option("relative_margin", 0.05, minimum=0.0, maximum=1.0)
+        self.h = self.take_option("cusum_h", th.cusum_h, minimum=0.0)
+        self.decimate = int(self.take_option("decimate", 4, minimum=1, maximum=1000, integer=True))
+        self.finish_options()
+        n = context.n
+        self.lam = math.exp(-1.0 / (window * context.rate_hz))
+        self.e0 = th.healthy_scale_error
+        self.e1 = th.admissible_scale_error
+        self.midpoint = 0.5 * (self.e0 + self.e1)
+        self.z_window = th.z_window
+        self._k1 = self.e1 + self.e0
+        self._k2 = 2.0 * self.e0
+        self._k3 = 0.5 * (self.e0 + self.e1)
+        self._terms: dict[int, tuple[FloatArray, FloatArray, FloatArray, FloatArray]] = {}
+        self._inv_sigma: FloatArray = 1.0 / context.sigma
+        self._inv_sigma2: FloatArray = self._inv_sigma**2
+        self._inv_h = 1.0 / self.h if self.h > 0.0 else math.inf
+        self._n = n
+        # state rows: A, B, B2, g+, g-
+        self.state: FloatArray = np.zeros((5, n))
+        self._batch_mask = -1
+        self._sum: FloatArray = np.zeros(0)
+        self._count = 0
+        self._quiet = Verdict(0.0, self.h, np.zeros(n))
+        self._last = self._quiet
+        self._latched = -1
+
+    def reset(self) -> None:
+        self.state[:] = 0.0
+        self._batch_mask = -1
+        self._count = 0
+        self._quiet = Verdict(0.0, self.h, np.zeros(self._n))
+        self._last = self._quiet
+        self._latched = -1
+
+    def _geometry_terms(
+        self, geo: SubsetGeometry
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """(|L|, 1 / var(b), sigma / w, sigma (1 / w - 1)) of a sensor set, cached by mask."""
+        terms = self._terms.get(geo.mask)
+        if terms is None:
+            sig = self.context.sigma
+            # b = L m with L = diag(sigma inv_w) W diag(1 / sigma)
+            lmat = (sig * geo.inv_w)[:, None] * geo.W / sig[None, :]
+            # u_loo = m - b = u + sigma z - sigma z / w: the reading rebuilt without j itself
+            loo = np.where(geo.inv_w > 0.0, sig * (geo.inv_w - 1.0), 0.0)
+            terms = (np.abs(lmat), geo.w * self._inv_sigma2, sig * geo.inv_w, loo)
+            self._terms[geo.mask] = terms
+        return terms
+
+    # -- per sample -------------------------------------------------------------------------
+
+    def step(self, s: Sample) -> Verdict:
+        geo = s.geo
+        if geo.mask != self._batch_mask or self._sum.shape != s.y.shape:
+            self._batch_mask = geo.mask
+            self._sum = np.zeros(s.y.shape[0])
+            self._count = 0
+        np.add(self._sum, s.y, out=self._sum)
+        self._count += 1
+        if self._count < self.decimate:
+            return self._last
+        c = self._count
+        mean = self._sum / c
+        self._sum[:] = 0.0
+        self._count = 0
+        n = self._n
+        r = geo.dof
+        self._last = self._batch(geo, c, mean[3 : 3 + n], mean[3 + n + r :])
+        return self._last
+
+    def _batch(self, geo: SubsetGeometry, c: int, u: FloatArray, z: FloatArray) -> Verdict:
+        """Update the sums and CUSUMs with one batch of c samples (means u, z)."""
+        st = self.state
+        labs, inv_var, kb, loo = self._geometry_terms(geo)
+        u = u - z * loo  # each sensor's reading rebuilt from the others
+        # window sums: x1 = c u b / var(b) = c u z / sigma, x2 = c u^2 / var(b)
+        x2 = (c * u * u) * inv_var
+        lam = self.lam**c
+        st[0] = lam * st[0] + (c * u * z) * self._inv_sigma
+        st[1] = lam * st[1] + x2
+        st[2] = lam * lam * st[2] + x2
+        # CUSUM increments: c D (+-sign(u) b - mid) / var(b)
+        au = np.abs(u)
+        d = np.maximum(self._k1 * au - self._k2 * (labs @ au), 0.0) * (c * inv_var)
+        pos = d * (np.sign(u) * z * kb)
+        mid = d * au * self._k3
+        np.maximum(st[3] + pos - mid, 0.0, out=st[3])
+        np.maximum(st[4] - pos - mid, 0.0, out=st[4])
+        g = np.maximum(st[3], st[4])
+        gmax = float(g.max())
+        evidence = g * self._inv_h
+        if gmax <= self.h:
+            return Verdict(gmax, self.h, evidence)
+        return self._isolate(g, gmax, evidence)
+
+    def estimates(self) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """Window estimates per sensor: (scale error e, its standard error, GLR)."""
+        a, b, b2 = self.state[0], self.state[1], self.state[2]
+        ok = b > 0.0
+        bs = np.where(ok, b, 1.0)
+        e = np.where(ok, a / bs, 0.0)
+        se = np.where(ok, np.sqrt(b2) / bs, math.inf)
+        glr = np.where(b2 > 0.0, a * a / np.where(b2 > 0.0, b2, 1.0), 0.0)
+        return e, se, glr
+
+    def _isolate(self, g: FloatArray, gmax: float, evidence: FloatArray) -> Verdict:
+        e, se, glr = self.estimates()
+        held = self._latched
+        if held >= 0 and g[held] > self.h:
+            # a culprit once named stays named while its own CUSUM stays above h
+            return Verdict(gmax, self.h, evidence, True, (held,), (float(e[held]),), "scale")
+        self._latched = -1
+        j = int(np.argmax(glr))
+        best = float(glr[j])
+        others = np.delete(glr, j)
+        second = float(others.max()) if others.size else 0.0
+        margin = max(self.margin, self.relative_margin * best)
+        threshold_e = max(self.midpoint, self.z_window * float(se[j]))
+        if g[j] > self.h and best - second >= margin and abs(float(e[j])) > threshold_e:
+            self._latched = j
+            return Verdict(gmax, self.h, evidence, True, (j,), (float(e[j]),), "scale")
+        return Verdict(gmax, self.h, evidence, True)
+
+    # -- vectorised block -------------------------------------------------------------------
+
+    def scan(self, block: Block) -> tuple[int, Verdict | None]:
+        count = block.t.shape[0]
+        geo = block.geo
+        n = self._n
+        r = geo.dof
+        if geo.mask != self._batch_mask or self._sum.shape[0] != block.y.shape[1]:
+            self._batch_mask = geo.mask
+            self._sum = np.zeros(block.y.shape[1])
+            self._count = 0
+        if not self._last.quiet:
+            v = self.step(block.sample(0, Sample(n, geo)))
+            self._fill(block, slice(0, 1), v)
+            return 0, v
+        dec = self.decimate
+        first = dec - self._count  # samples until the pending batch completes
+        ends = np.arange(first - 1, count, dec)  # sample index completing each batch
+        k = ends.shape[0]
+        if k == 0:
+            self._sum += block.y.sum(axis=0)
+            self._count += count
+            self._fill(block, slice(0, count), self._last)
+            return count, None
+        cs = np.cumsum(block.y, axis=0)
+        sums = cs[ends].copy()
+        sums[1:] -= cs[ends[:-1]]
+        sums[0] += self._sum
+        mean = sums / dec
+        u = mean[:, 3 : 3 + n]
+        z = mean[:, 3 + n + r :]
+        st = self.state
+        labs, inv_var, kb, loo = self._geometry_terms(geo)
+        u = u - z * loo
+        x1 = (dec * u * z) * self._inv_sigma
+        x2 = (dec * u * u) * inv_var
+        lam = self.lam**dec
+        # A_k = lam A_{k-1} + x1_k (and B, B2 likewise): a first-order recursive filter
+        a = signal.lfilter([1.0], [1.0, -lam], x1, axis=0, zi=(lam * st[0])[None, :])[0]
+        b = signal.lfilter([1.0], [1.0, -lam], x2, axis=0, zi=(lam * st[1])[None, :])[0]
+        lam2 = lam * lam
+        b2 = signal.lfilter([1.0], [1.0, -lam2], x2, axis=0, zi=(lam2 * st[2])[None, :])[0]
+        au = np.abs(u)
+        d = np.maximum(self._k1 * au - self._k2 * (au @ labs.T), 0.0) * (dec * inv_var)
+        pos = d * (np.sign(u) * z * kb)
+        mid = d * au * self._k3
+        # Lindley: g_k = S_k - min(0, min_{i<=k} S_i) with S_k = g_0 + cumsum(increments)
+        sp = st[3] + np.cumsum(pos - mid, axis=0)
+        gp = sp - np.minimum(np.minimum.accumulate(sp, axis=0), 0.0)
+        sm = st[4] + np.cumsum(-pos - mid, axis=0)
+        gm = sm - np.minimum(np.minimum.accumulate(sm, axis=0), 0.0)
+        g = np.maximum(gp, gm)
+        gmax = g.max(axis=1)
+        over = np.flatnonzero(gmax > self.h)
+        kq = int(over[0]) if over.size else k  # batches that stay quiet
+        # samples before the first batch end keep the previous verdict
+        self._fill(block, slice(0, int(ends[0])), self._last)
+        if kq > 0:
+            ev = g[:kq] * self._inv_h
+            idx = np.arange(int(ends[0]), int(ends[kq - 1]) + 1)
+            which = np.searchsorted(ends, idx, side="right") - 1
+            block.statistic[idx] = gmax[which]
+            block.threshold[idx] = self.h
+            block.evidence[idx] = ev[which]
+            st[0], st[1], st[2] = a[kq - 1], b[kq - 1], b2[kq - 1]
+            st[3], st[4] = gp[kq - 1], gm[kq - 1]
+            self._last = Verdict(float(gmax[kq - 1]), self.h, ev[kq - 1].copy())
+        if kq == k:
+            # no alarm: the samples after the last batch end start the next batch
+            tail = int(ends[-1]) + 1
+            self._sum = cs[-1] - cs[tail - 1]
+            self._count = count - tail
+            self._fill(block, slice(tail, count), self._last)
+            return count, None
+        # batch kq raises the alarm at sample q: rewind to just before q, then step() it
+        q = int(ends[kq])
+        start = int(ends[kq - 1]) + 1 if kq > 0 else 0
+        self._fill(block, slice(start, q), self._last)
+        prior = self._sum if kq == 0 else np.zeros(block.y.shape[1])
+        if q > start:
+            prior = prior + cs[q - 1] - (cs[start - 1] if start > 0 else 0.0)
+        self._sum = np.array(prior, dtype=np.float64)
+        self._count = dec - 1
+        v = self.step(block.sample(q, Sample(n, geo)))
+        block.statistic[q] = v.statistic
+        block.threshold[q] = v.threshold
+        if v.evidence is not None:
+            block.evidence[q] = v.evidence
+        return q, v
+
+    @staticmethod
+    def _fill(block: Block, rows: slice, verdict: Verdict) -> None:
+        if rows.stop is not None and rows.start is not None and rows.stop <= rows.start:
+            return
+        block.statistic[rows] = verdict.statistic
+        block.threshold[rows] = verdict.threshold
+        if verdict.evidence is not None:
+            block.evidence[rows] = verdict.evidence

@@ -1,0 +1,1170 @@
+"""`Pipeline`: fault detection, isolation and reconstruction, sample by sample.
+
+::
+
+    from fdir import SensorArray, Pipeline, Scenario
+
+    array = SensorArray.preset("seed-9")
+    pipe = Pipeline(array, array.scale_factors, noise_sigma=2e-3, rate_hz=200.0)
+    est = pipe.step(t, raw, present)          # one sample -> Estimate
+    result = pipe.run(t_all, raw_all, present_all)   # (N,), (N, n) -> RunResult (columns)
+
+Each sample: measurements in acceleration units ``m = f / Kh`` (raw outputs divided by the
+believed scale factors, `Pipeline.scale_factors`); values that are absent, NaN, infinite or
+beyond full scale are left out; the diagnosis method (`fdir.methods`) tests the sensors in
+service; the health state machine below turns its verdicts into statuses and events; the
+specific force is the weighted least-squares estimate over the sensors in service that the
+method does not blame in this sample, and every other sensor's raw output is rebuilt from it
+(eq. 5). All matrices are precomputed per sensor set (`fdir.reconstruction.GeometryTable`).
+
+Health state machine (per sensor):
+
+- OK -> SUSPECT ("isolated") when the method blames it;
+- SUSPECT -> FAILED ("confirmed") after ``confirm_samples`` blamed samples; -> OK ("cleared")
+  after ``clear_samples`` consecutive samples without blame; a sensor that turns SUSPECT
+  ``intermittent_limit`` times within ``intermittent_window_s`` is confirmed at once (its type
+  then comes from the classifier: "intermittent" for spikes, "scale" for a drift growing through
+  the per-sample threshold);
+- a present sensor with ``dead_after`` consecutive rejected values fails as "dead"; one whose raw
+  output repeats exactly ``stuck_after`` times fails as "stuck";
+- ``offline_after`` consecutive absent samples -> OFFLINE; ``online_after`` present samples
+  bring it back to OK;
+- FAILED sensors keep being compared with the estimate (``r = m - h . a_hat``) to classify the
+  fault: "scale" (r follows the sensor's own axis reading), "bias" (r constant), "noisy" (r
+  scatters far beyond the noise) or "unknown" (not enough excitation yet); with
+  ``exclude_other_faults`` a sensor whose fault is not a scale-factor fault goes on to EXCLUDED;
+- a `Recovery` component (self-calibration) can move a FAILED sensor to CALIBRATING and back to
+  OK with a new scale factor ("recalibrated"), or to EXCLUDED.
+
+Whenever the set of sensors in service changes, the method's accumulated evidence is reset.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from fdir.errors import ConfigurationError
+from fdir.estimate import (
+    CALIBRATING,
+    DEGRADED,
+    EXCLUDED,
+    FAILED,
+    FLAG_ABSENT,
+    FLAG_BAD_VALUE,
+    FLAG_NAMES,
+    FLAG_TIME_NAN,
+    FLAG_TIME_ORDER,
+    LOST,
+    MODE_NAMES,
+    NOMINAL,
+    OFFLINE,
+    OK,
+    STATUS_NAMES,
+    SUSPECT,
+    UNISOLATED,
+    Estimate,
+    Event,
+    RunResult,
+    flag_names,
+)
+from fdir.geometry import FloatArray, SensorArray
+from fdir.methods import DEFAULT_METHOD, method_class
+from fdir.methods.base import Block, DiagnosisMethod, MethodContext, Sample, Verdict
+from fdir.reconstruction import GeometryTable, SubsetGeometry
+from fdir.thresholds import ThresholdSet
+
+logger = logging.getLogger(__name__)
+
+BoolArray = npt.NDArray[np.bool_]
+IntArray = npt.NDArray[np.int64]
+
+#: Standard gravity (full-scale default is quoted in g).
+_G = 9.80665
+
+#: Fault types that a recalibration can repair.
+SCALE_KIND = "scale"
+
+
+@dataclass(frozen=True)
+class RecoveryAction:
+    """What a `Recovery` component asks the Pipeline to do with one sensor.
+
+    Attributes
+    ----------
+    kind : str
+        "calibrating" (FAILED -> CALIBRATING), "recalibrated" (FAILED or CALIBRATING -> OK
+        with ``scale_factor``), "failed" (CALIBRATING -> FAILED, calibration abandoned) or
+        "excluded" (-> EXCLUDED).
+    sensor : int
+    scale_factor : float
+        The new Kh for "recalibrated" (raw units per m/s^2).
+    confidence : float
+        Reported with the "recalibrated" event.
+    detail : str
+        Free text carried into the event.
+    """
+
+    kind: str
+    sensor: int
+    scale_factor: float = math.nan
+    confidence: float = math.nan
+    detail: str = ""
+
+
+class StepRecord:
+    """What a `Recovery` component sees after each sample (reused: copy what you keep).
+
+    Attributes (n sensors)
+    ----------
+    t : float
+    m : (n,) measurements ``raw / Kh`` (NaN where not usable)
+    raw : (n,) raw outputs as received
+    usable : (n,) bool, the value was present and plausible
+    healthy : (n,) bool, in service (OK or SUSPECT)
+    a_hat : (3,) the estimate (from the sensors in ``used``)
+    used : (n,) bool
+    parity : (r,) whitened parity vector of the sensors in service
+    status : (n,) int8 status codes (`fdir.estimate.STATUS_NAMES`)
+    fault_types : tuple of str, per sensor ("" when healthy)
+    scale_factors : (n,) current Kh
+    H : (n, 3) the layout's axes
+    sigma : (n,) noise sigma of m
+    """
+
+    __slots__ = (
+        "H",
+        "a_hat",
+        "fault_types",
+        "healthy",
+        "m",
+        "parity",
+        "raw",
+        "scale_factors",
+        "sigma",
+        "status",
+        "t",
+        "usable",
+        "used",
+    )
+
+    def __init__(self, h: FloatArray, sigma: FloatArray) -> None:
+        n = h.shape[0]
+        self.t = math.nan
+        self.m: FloatArray = np.zeros(n)
+        self.raw: FloatArray = np.zeros(n)
+        self.usable: BoolArray = np.zeros(n, dtype=bool)
+        self.healthy: BoolArray = np.zeros(n, dtype=bool)
+        self.a_hat: FloatArray = np.zeros(3)
+        self.used: BoolArray = np.zeros(n, dtype=bool)
+        self.parity: FloatArray = np.zeros(0)
+        self.status: npt.NDArray[np.int8] = np.zeros(n, dtype=np.int8)
+        self.fault_types: tuple[str, ...] = ("",) * n
+        self.scale_factors: FloatArray = np.ones(n)
+        self.H = h
+        self.sigma = sigma
+
+
+class Recovery:
+    """Base class of a recovery component (the seam for in-flight self-calibration).
+
+    The Pipeline calls `attach` once, then, after every sample for which `wants_samples` is
+    true, `observe` with a `StepRecord`; the returned actions are applied at once, in order
+    (`RecoveryAction`). Recalibration should be attempted only for sensors whose
+    ``fault_types`` entry is "scale". During `Pipeline.run`, samples a recovery component
+    wants are processed one by one (the fast vectorised path is used only while it wants
+    none).
+    """
+
+    def attach(self, pipeline: Pipeline) -> None:
+        """Called once by the Pipeline it is given to."""
+
+    def wants_samples(self) -> bool:
+        """True while the component needs to see samples (e.g. a sensor is FAILED)."""
+        return False
+
+    def observe(self, record: StepRecord) -> Sequence[RecoveryAction]:
+        """Look at one processed sample; return actions (usually none)."""
+        return ()
+
+
+class _Falses(dict[int, BoolArray]):
+    """Read-only all-False masks by length (the usual ``rejected`` field)."""
+
+    def __missing__(self, n: int) -> BoolArray:
+        a = np.zeros(n, dtype=bool)
+        a.setflags(write=False)
+        self[n] = a
+        return a
+
+
+_NO_REJECT = _Falses()
+
+
+def _positive_int(name: str, value: object, minimum: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ConfigurationError(f"{name}: {value!r} must be an integer >= {minimum}")
+    return int(value)
+
+
+def _positive_float(name: str, value: object) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise ConfigurationError(f"{name}: {value!r} is not a number")
+    v = float(value)
+    if not math.isfinite(v) or v <= 0.0:
+        raise ConfigurationError(f"{name}: {value!r} must be finite and > 0")
+    return v
+
+
+class Pipeline:
+    """The stateful per-sample FDIR object.
+
+    Parameters
+    ----------
+    array : SensorArray
+        Layout.
+    scale_factors : array_like, shape (n,), optional
+        Believed scale factors Kh (raw units per m/s^2); default ``array.scale_factors``.
+    noise_sigma : float or array_like of shape (n,)
+        Noise standard deviation of each measurement in m/s^2 (default 2e-3).
+    rate_hz : float
+        Sample rate (default 200).
+    method : str
+        Diagnosis method (`fdir.methods`): "combined" (default), "glt", "sequential",
+        "relations", or a registered peer method.
+    method_options : mapping, optional
+        Options of the method.
+    false_alarm_budget : float
+        False alarms per hour the per-sample tests may spend (default 0.01).
+    admissible_error : float
+        Admissible additive error of one sensor, m/s^2 (the document's eps_adm; 0.01).
+    admissible_scale_error : float
+        Relative scale-factor error at which a sensor has failed (1e-3).
+    healthy_scale_error : float
+        Largest scale-factor error of a healthy sensor (3e-4: 3 x 50 ppm instability plus
+        100 ppm/h drift over an hour, rounded up).
+    window_s : float
+        Window of the sequential statistics, s (20).
+    confirm_samples, clear_samples : int
+        Persistence (5 blamed samples to confirm, 40 clean ones to clear).
+    offline_after, online_after, dead_after, stuck_after : int
+        Samples (20, 20, 20, 50; ``stuck_after=0`` disables the repeat check).
+    full_scale : float
+        Largest plausible |m|, m/s^2 (50 g); beyond it a value is rejected.
+    intermittent_limit : int
+        SUSPECT episodes within ``intermittent_window_s`` that fail a sensor (5 in 60 s).
+    noisy_ratio : float
+        Residual scatter, in units of its expected variance, that classifies "noisy" (4).
+    classify_every : int
+        Samples between re-classifications of FAILED sensors (200).
+    exclude_other_faults : bool
+        Move FAILED sensors with a non-scale fault type on to EXCLUDED (default True).
+    recovery : Recovery, optional
+        Self-calibration component.
+    block_size : int
+        Samples per vectorised block in `run` (4096).
+    """
+
+    def __init__(
+        self,
+        array: SensorArray,
+        scale_factors: npt.ArrayLike | None = None,
+        noise_sigma: float | npt.ArrayLike = 2e-3,
+        rate_hz: float = 200.0,
+        method: str = DEFAULT_METHOD,
+        *,
+        method_options: Mapping[str, Any] | None = None,
+        false_alarm_budget: float = 0.01,
+        admissible_error: float = 0.01,
+        admissible_scale_error: float = 1e-3,
+        healthy_scale_error: float = 3e-4,
+        window_s: float = 20.0,
+        confirm_samples: int = 5,
+        clear_samples: int = 40,
+        offline_after: int = 20,
+        online_after: int = 20,
+        dead_after: int = 20,
+        stuck_after: int = 50,
+        full_scale: float = 50.0 * _G,
+        intermittent_limit: int = 5,
+        intermittent_window_s: float = 60.0,
+        noisy_ratio: float = 4.0,
+        classify_every: int = 200,
+        exclude_other_faults: bool = True,
+        recovery: Recovery | None = None,
+        block_size: int = 4096,
+    ) -> None:
+        if not isinstance(array, SensorArray):
+            raise ConfigurationError(f"array: expected a SensorArray, got {type(array).__name__}")
+        n = array.n
+        self.array = array
+        self.n = n
+        kh = array.scale_factors if scale_factors is None else scale_factors
+        self._kh: FloatArray = self._check_scale_factors(kh)
+        self._inv_kh: FloatArray = 1.0 / self._kh
+        sig = np.asarray(noise_sigma, dtype=np.float64)
+        if sig.ndim == 0:
+            sig = np.full(n, float(sig))
+        if sig.shape != (n,):
+            raise ConfigurationError(
+                f"noise_sigma: expected a number or {n} values, got shape {sig.shape}"
+            )
+        for i, s in enumerate(sig):
+            if not math.isfinite(s) or s <= 0.0:
+                raise ConfigurationError(
+                    f"noise_sigma: sensor {array.labels[i]!r} value {s!r} must be finite and > 0"
+                )
+        self.noise_sigma: FloatArray = sig
+        self.rate_hz = _positive_float("rate_hz", rate_hz)
+        if self.rate_hz > 100_000.0:
+            raise ConfigurationError(f"rate_hz: {rate_hz!r} above the limit 100000 Hz")
+        self.confirm_samples = _positive_int("confirm_samples", confirm_samples)
+        self.clear_samples = _positive_int("clear_samples", clear_samples)
+        self.offline_after = _positive_int("offline_after", offline_after)
+        self.online_after = _positive_int("online_after", online_after)
+        self.dead_after = _positive_int("dead_after", dead_after)
+        self.stuck_after = _positive_int("stuck_after", stuck_after, minimum=0)
+        self.full_scale = _positive_float("full_scale", full_scale)
+        self.intermittent_limit = _positive_int("intermittent_limit", intermittent_limit)
+        self.intermittent_window_s = _positive_float("intermittent_window_s", intermittent_window_s)
+        self.noisy_ratio = _positive_float("noisy_ratio", noisy_ratio)
+        self.classify_every = _positive_int("classify_every", classify_every)
+        self.block_size = _positive_int("block_size", block_size, minimum=16)
+        if not isinstance(exclude_other_faults, bool):
+            raise ConfigurationError(
+                f"exclude_other_faults: {exclude_other_faults!r} is not a bool"
+            )
+        self.exclude_other_faults = exclude_other_faults
+        if recovery is not None and not isinstance(recovery, Recovery):
+            raise ConfigurationError(f"recovery: {recovery!r} is not a fdir.pipeline.Recovery")
+        if not isinstance(method, str):
+            raise ConfigurationError(f"method: {method!r} is not a method name")
+
+        self.geometry = GeometryTable.shared(array, sig)
+        full = self.geometry.get(self.geometry.full_mask)
+        min_w = float(full.w[full.w > 0].min()) if full.dof > 0 else 1.0
+        self.thresholds = ThresholdSet.build(
+            max_dof=n - 3,
+            rate_hz=self.rate_hz,
+            false_alarm_budget=false_alarm_budget,
+            admissible_error=admissible_error,
+            admissible_scale_error=admissible_scale_error,
+            healthy_scale_error=healthy_scale_error,
+            window_s=window_s,
+            noise_sigma=float(sig.min()),
+            min_w=min_w,
+        )
+        self.context = MethodContext(array, sig, self.rate_hz, self.geometry, self.thresholds)
+        self.method_name = method
+        self.method: DiagnosisMethod = method_class(method)(self.context, method_options)
+
+        self._bit: IntArray = np.array([1 << i for i in range(n)], dtype=np.int64)
+        self._h = np.ascontiguousarray(array.H)
+        self.recovery = recovery
+        self._record = StepRecord(self._h, sig)
+        self.reset()
+        if recovery is not None:
+            recovery.attach(self)
+
+    @staticmethod
+    def _check_scale_factors(kh: npt.ArrayLike) -> FloatArray:
+        k = np.array(kh, dtype=np.float64).reshape(-1)
+        return k
+
+    # -- state ------------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        """Back to the start: every sensor OK, no evidence, no time seen."""
+        n = self.n
+        if self._kh.shape != (n,):
+            raise ConfigurationError(f"scale_factors: expected {n} values, got {self._kh.shape[0]}")
+        for i, k in enumerate(self._kh):
+            if not math.isfinite(k) or k <= 0.0:
+                raise ConfigurationError(
+                    f"scale_factors: sensor {self.array.labels[i]!r} value {k!r} "
+                    "must be finite and > 0"
+                )
+        self._status = np.zeros(n, dtype=np.int8)
+        self._status_names: tuple[str, ...] = ("OK",) * n
+        self._kinds: list[str] = [""] * n
+        self._healthy = np.ones(n, dtype=bool)
+        self._healthy_mask = self.geometry.full_mask
+        self._absent = np.zeros(n, dtype=np.int64)
+        self._bad = np.zeros(n, dtype=np.int64)
+        self._repeat = np.zeros(n, dtype=np.int64)
+        self._online = np.zeros(n, dtype=np.int64)
+        self._dirty = False
+        self._hits = np.zeros(n, dtype=np.int64)
+        self._misses = np.zeros(n, dtype=np.int64)
+        self._episodes: list[deque[float]] = [deque() for _ in range(n)]
+        self._intermittent = [False] * n
+        # classifier sums per sensor, normalised residual r and axis reading u:
+        # rows: count, sum r, sum u, sum u^2, sum r u, sum r^2, sum var(noise of u)
+        self._acc = np.zeros((7, n))
+        self._prev_raw: list[float] = [math.nan] * n
+        self._t_prev = -math.inf
+        self._count = 0
+        self._mode = NOMINAL
+        self._mode_reported = NOMINAL
+        self._unisolated = False
+        self._quiet_run = 0
+        self._sample = Sample(n, self.geometry.get(self._healthy_mask))
+        self._events: list[Event] = []
+        self._refresh()
+        self.method.reset()
+
+    def _refresh(self) -> None:
+        """Recompute the cached views of the status (after any change of it)."""
+        st = self._status
+        self._healthy_mask = int(self._healthy @ self._bit)
+        self._hgeo = self.geometry.get(self._healthy_mask)
+        ro = self._healthy.copy()
+        ro.setflags(write=False)
+        self._healthy_ro = ro
+        self._hidx = [int(j) for j in np.flatnonzero(self._healthy)]
+        self._all_healthy = len(self._hidx) == self.n
+        self._all_ok = bool((st == OK).all())
+        self._n_suspect = int((st == SUSPECT).sum())
+        self._n_track = int(((st == SUSPECT) | (st == FAILED)).sum())
+        self._offline = [int(j) for j in np.flatnonzero(st == OFFLINE)]
+        self._mode = self._mode_now(self._hgeo)
+
+    @property
+    def scale_factors(self) -> FloatArray:
+        """The current belief Kh, shape (n,) (a copy)."""
+        return self._kh.copy()
+
+    @property
+    def status(self) -> tuple[str, ...]:
+        """Each sensor's status name."""
+        return self._status_names
+
+    @property
+    def mode(self) -> str:
+        """The module mode."""
+        return MODE_NAMES[self._mode]
+
+    @property
+    def fault_types(self) -> tuple[str, ...]:
+        """Fault type of each sensor ("" when none): "scale", "bias", "stuck", "dead",
+        "noisy", "intermittent" or "unknown"."""
+        return tuple(self._kinds)
+
+    @property
+    def healthy(self) -> BoolArray:
+        """Sensors in service (OK or SUSPECT), shape (n,) (a copy)."""
+        return self._healthy.copy()
+
+    # -- operator and recovery actions ------------------------------------------------------
+
+    def exclude(self, sensor: int, t: float = math.nan, detail: str = "operator") -> Event:
+        """Take a sensor out of service (-> EXCLUDED)."""
+        j = self._index(sensor)
+        return self._set_status(j, EXCLUDED, "excluded", t, detail=detail)
+
+    def include(self, sensor: int, t: float = math.nan, detail: str = "operator") -> Event:
+        """Return a sensor to service (-> OK), clearing its fault type."""
+        j = self._index(sensor)
+        self._kinds[j] = ""
+        return self._set_status(j, OK, "included", t, detail=detail)
+
+    def set_scale_factor(
+        self,
+        sensor: int,
+        value: float,
+        t: float = math.nan,
+        confidence: float = math.nan,
+        detail: str = "",
+    ) -> Event:
+        """Adopt a new scale factor for a sensor and return it to service ("recalibrated")."""
+        j = self._index(sensor)
+        v = float(value)
+        if not math.isfinite(v) or v <= 0.0:
+            raise ConfigurationError(
+                f"scale_factor: sensor {self.array.labels[j]!r} value {value!r} "
+                "must be finite and > 0"
+            )
+        old = float(self._kh[j])
+        self._kh[j] = v
+        self._inv_kh[j] = 1.0 / v
+        self._kinds[j] = ""
+        return self._set_status(
+            j, OK, "recalibrated", t, old=old, new=v, confidence=confidence, detail=detail
+        )
+
+    def apply(self, action: RecoveryAction, t: float = math.nan) -> Event | None:
+        """Apply a recovery action (see `RecoveryAction`); returns the event."""
+        j = self._index(action.sensor)
+        st = int(self._status[j])
+        if action.kind == "recalibrated":
+            if st not in (FAILED, CALIBRATING):
+                raise ConfigurationError(
+                    f"recovery: sensor {j} is {STATUS_NAMES[st]}, only FAILED or CALIBRATING "
+                    "sensors can be recalibrated"
+                )
+            return self.set_scale_factor(
+                j, action.scale_factor, t, action.confidence, action.detail
+            )
+        if action.kind == "calibrating":
+            if st != FAILED:
+                raise ConfigurationError(f"recovery: sensor {j} is {STATUS_NAMES[st]}, not FAILED")
+            return self._set_status(j, CALIBRATING, "calibrating", t, detail=action.detail)
+        if action.kind == "failed":
+            if st != CALIBRATING:
+                raise ConfigurationError(
+                    f"recovery: sensor {j} is {STATUS_NAMES[st]}, not CALIBRATING"
+                )
+            return self._set_status(
+                j, FAILED, "confirmed", t, detail=action.detail or "calibration abandoned"
+            )
+        if action.kind == "excluded":
+            return self._set_status(j, EXCLUDED, "excluded", t, detail=action.detail)
+        raise ConfigurationError(
+            f"recovery action kind: {action.kind!r} is not one of calibrating, recalibrated, "
+            "failed, excluded"
+        )
+
+    def _index(self, sensor: int) -> int:
+        if isinstance(sensor, bool) or not isinstance(sensor, (int, np.integer)):
+            raise ConfigurationError(f"sensor: {sensor!r} is not an index")
+        if not 0 <= int(sensor) < self.n:
+            raise ConfigurationError(f"sensor: {sensor!r} outside 0..{self.n - 1}")
+        return int(sensor)
+
+    def _set_status(
+        self,
+        j: int,
+        code: int,
+        kind: str,
+        t: float,
+        *,
+        size: float = math.nan,
+        old: float = math.nan,
+        new: float = math.nan,
+        confidence: float = math.nan,
+        detail: str = "",
+    ) -> Event:
+        """Move sensor j to status ``code`` and record the event ``kind``."""
+        self._status[j] = code
+        names = list(self._status_names)
+        names[j] = STATUS_NAMES[code]
+        self._status_names = tuple(names)
+        in_service = code in (OK, SUSPECT)
+        if in_service != bool(self._healthy[j]):
+            self._healthy[j] = in_service
+            self.method.reset()
+            self._hits[:] = 0
+            self._misses[:] = 0
+        if code != SUSPECT:
+            self._hits[j] = 0
+            self._misses[j] = 0
+        if code in (OK, SUSPECT) and kind != "isolated":
+            self._acc[:, j] = 0.0
+        event = Event(
+            kind,
+            j,
+            float(t),
+            fault=self._kinds[j],
+            size=size,
+            old=old,
+            new=new,
+            confidence=confidence,
+            detail=detail,
+        )
+        self._events.append(event)
+        self._refresh()
+        logger.debug("sensor %d: %s at t=%.6f (%s)", j, kind, t, STATUS_NAMES[code])
+        return event
+
+    # -- per sample -------------------------------------------------------------------------
+
+    def step(self, t: float, raw: npt.ArrayLike, present: npt.ArrayLike | None = None) -> Estimate:
+        """Process one sample.
+
+        Parameters
+        ----------
+        t : float
+            Sample time, s; must increase strictly (a sample that does not is rejected).
+        raw : array_like, shape (n,)
+            Raw outputs (raw units).
+        present : array_like of bool, shape (n,), optional
+            Which sensors delivered a value (default all).
+
+        Returns
+        -------
+        Estimate
+        """
+        r = np.asarray(raw, dtype=np.float64)
+        if r.shape != (self.n,):
+            raise ConfigurationError(f"raw: expected shape ({self.n},), got {r.shape}")
+        if present is None:
+            pr = np.ones(self.n, dtype=bool)
+        else:
+            pr = np.asarray(present)
+            if pr.shape != (self.n,):
+                raise ConfigurationError(f"present: expected shape ({self.n},), got {pr.shape}")
+            if pr.dtype != np.bool_:
+                pr = pr.astype(bool)
+        tf = float(t)
+        return self._process(tf, r, pr, None)
+
+    def _reject(self, t: float, raw: FloatArray, flags: int, why: str) -> Estimate:
+        event = Event("rejected", -1, t, detail=why)
+        self._events.append(event)
+        events = tuple(self._events)
+        self._events = []
+        nan3 = np.full(3, np.nan)
+        return Estimate(
+            t=t,
+            specific_force=nan3,
+            valid=False,
+            status=self._status_names,
+            mode=MODE_NAMES[self._mode],
+            reconstructed=np.full(self.n, np.nan),
+            used=np.zeros(self.n, dtype=bool),
+            statistic=math.nan,
+            threshold=math.nan,
+            evidence=np.zeros(self.n),
+            fault_tolerance=0,
+            detectable=0,
+            bases=0,
+            events=events,
+            flags=flag_names(flags),
+            rejected=np.ones(self.n, dtype=bool),
+        )
+
+    def _data_checks(
+        self, t: float, raw: FloatArray, present: BoolArray, usable: BoolArray, repeat: BoolArray
+    ) -> None:
+        """Counters of absent, rejected and repeated values; the status changes they cause."""
+        n = self.n
+        self._absent = np.where(present, 0, self._absent + 1)
+        self._bad = np.where(present & ~usable, self._bad + 1, 0)
+        self._repeat = np.where(repeat, self._repeat + 1, 0)
+        offline = self._status == OFFLINE
+        self._online = np.where(offline & present, self._online + 1, 0)
+        self._dirty = bool(
+            self._absent.any() or self._bad.any() or self._repeat.any() or self._online.any()
+        )
+        for j in range(n):
+            st = int(self._status[j])
+            if st in (OK, SUSPECT):
+                if self._absent[j] >= self.offline_after:
+                    self._set_status(j, OFFLINE, "offline", t)
+                elif self._bad[j] >= self.dead_after:
+                    self._fail(j, t, "dead", detail=f"{self._bad[j]} rejected values")
+                elif self.stuck_after and self._repeat[j] >= self.stuck_after:
+                    self._fail(j, t, "stuck", detail=f"{self._repeat[j]} identical outputs")
+            elif st == OFFLINE and self._online[j] >= self.online_after:
+                self._set_status(j, OK, "online", t)
+
+    def _fail(self, j: int, t: float, kind: str, size: float = math.nan, detail: str = "") -> None:
+        """Confirm sensor j as failed with fault type ``kind`` (and exclude it if need be)."""
+        self._kinds[j] = kind
+        self._set_status(j, FAILED, "confirmed", t, size=size, detail=detail)
+        if self.exclude_other_faults and kind not in (SCALE_KIND, "unknown"):
+            self._set_status(j, EXCLUDED, "excluded", t, detail=f"{kind} fault")
+
+    def _process(
+        self, t: float, raw: FloatArray, present: BoolArray | None, given: Verdict | None
+    ) -> Estimate:
+        n = self.n
+        if not self._t_prev < t < math.inf:
+            if not math.isfinite(t):
+                return self._reject(t, raw, FLAG_TIME_NAN, f"time {t!r} is not finite")
+            return self._reject(
+                t, raw, FLAG_TIME_ORDER, f"time {t!r} does not follow {self._t_prev!r}"
+            )
+        self._t_prev = t
+        m = raw * self._inv_kh
+        ml = m.tolist()
+        rl = raw.tolist()
+        fs = self.full_scale
+        prev = self._prev_raw
+        self._prev_raw = rl
+        flags = 0
+        # quick test of the usual case: every sensor in service present, plausible (the
+        # comparison is False for NaN), not repeating; nothing pending in the counters
+        if self._all_healthy:
+            # sum - sum is 0 only when every value is finite
+            total = sum(ml)
+            regular = (
+                total - total == 0.0
+                and -fs <= min(ml)
+                and max(ml) <= fs
+                and (present is None or all(present.tolist()))
+                and not (self.stuck_after and any(map(float.__eq__, rl, prev)))
+            )
+        else:
+            hidx = self._hidx
+            pl = None if present is None else present.tolist()
+            regular = (
+                (pl is None or all(pl[j] for j in hidx))
+                and all(-fs <= ml[j] <= fs for j in hidx)
+                and not (self.stuck_after and any(rl[j] == prev[j] for j in hidx))
+                and not (self._offline and pl is not None and any(pl[j] for j in self._offline))
+            )
+        if regular and not self._dirty:
+            if present is None:
+                present = np.ones(n, dtype=bool)
+            plausible = None
+            usable = self._healthy_ro
+            geo = self._hgeo
+            if self._all_healthy or all(map(math.isfinite, ml)):
+                mc = m
+            else:
+                mc = np.where(self._healthy, m, 0.0)
+        else:
+            if present is None:
+                present = np.ones(n, dtype=bool)
+            plausible = np.abs(m) <= fs
+            usable = present & plausible
+            repeat = present & (raw == np.array(prev)) if self.stuck_after else present & False
+            if not present.all():
+                flags |= FLAG_ABSENT
+            if (present & ~plausible).any():
+                flags |= FLAG_BAD_VALUE
+            self._data_checks(t, raw, present, usable, repeat)
+            active = self._healthy & usable
+            geo = self.geometry.get(int(active @ self._bit))
+            mc = np.where(active, m, 0.0)
+        self._count += 1
+        sample = self._sample
+        if not geo.spans:
+            verdict: Verdict | None = None
+            a_hat = np.full(3, np.nan)
+            u = np.full(n, np.nan)
+            used: BoolArray = np.zeros(n, dtype=bool)
+            p = np.zeros(0)
+        else:
+            y = geo.stack @ mc
+            r = geo.dof
+            sample.t = t
+            sample.m = mc
+            sample.usable = usable
+            sample.healthy = self._healthy_ro
+            sample.geo = geo
+            sample.y = y
+            sample.a_hat = a_hat = y[:3]
+            sample.u = u = y[3 : 3 + n]
+            sample.p = p = y[3 + n : 3 + n + r]
+            sample.z = y[3 + n + r :]
+            sample.D = sum(x * x for x in p.tolist())
+            verdict = self.method.step(sample) if given is None else given
+            used = self._healthy_ro if geo is self._hgeo else (self._healthy & usable)
+            blamed = verdict.isolated
+            if blamed or verdict.alarm or self._n_suspect or self._unisolated:
+                self._persistence(t, verdict, sample)
+                # the blamed sensors stay out of this sample's estimate
+                if blamed:
+                    keep = used.copy()
+                    keep[list(blamed)] = False
+                    g2 = self.geometry.get(int(keep @ self._bit))
+                    if g2.spans:
+                        y2 = g2.stack[: 3 + n] @ mc
+                        a_hat, u = y2[:3], y2[3 : 3 + n]
+                        used = keep
+            if self._n_track:
+                self._accumulate(m, u, sample.z, geo, present)
+                if self._count % self.classify_every == 0:
+                    self._classify_all(t, geo)
+        mode = self._mode if geo is self._hgeo else self._mode_now(geo)
+        if mode != self._mode_reported:
+            self._mode_reported = mode
+            self._events.append(Event("mode", -1, t, detail=MODE_NAMES[mode]))
+        if self.recovery is not None and self.recovery.wants_samples():
+            rec = self._record
+            rec.t, rec.raw, rec.usable = t, raw, usable
+            rec.m = np.where(usable, m, np.nan)
+            rec.healthy, rec.a_hat, rec.used, rec.parity = self._healthy_ro, a_hat, used, p
+            rec.status, rec.fault_types = self._status.copy(), tuple(self._kinds)
+            rec.scale_factors = self._kh.copy()
+            for action in self.recovery.observe(rec):
+                self.apply(action, t)
+        if used is self._healthy_ro and self._all_healthy:
+            recon = raw.copy()
+        else:
+            recon = np.where(used, raw, self._kh * u)
+        if self._events:
+            events = tuple(self._events)
+            self._events = []
+        else:
+            events = ()
+        if verdict is None:
+            stat, thr, ev = math.nan, math.nan, np.zeros(n)
+        else:
+            stat, thr = verdict.statistic, verdict.threshold
+            ev = verdict.evidence if verdict.evidence is not None else np.zeros(n)
+        hg = self._hgeo
+        return Estimate(
+            t,
+            a_hat,
+            mode <= DEGRADED,
+            self._status_names,
+            MODE_NAMES[mode],
+            recon,
+            used,
+            stat,
+            thr,
+            ev,
+            hg.isolable,
+            hg.detectable,
+            hg.bases,
+            events,
+            flag_names(flags) if flags else (),
+            _NO_REJECT[n] if plausible is None else present & ~plausible,
+        )
+
+    def _mode_now(self, geo: SubsetGeometry) -> int:
+        if not geo.spans or not self._hgeo.spans:
+            return LOST
+        if self._unisolated:
+            return UNISOLATED
+        if not self._all_ok:
+            return DEGRADED
+        return NOMINAL
+
+    # -- persistence ------------------------------------------------------------------------
+
+    def _persistence(self, t: float, verdict: Verdict, s: Sample) -> None:
+        blamed = verdict.isolated
+        # module-level unisolated episode
+        if verdict.alarm and not blamed:
+            self._quiet_run = 0
+            if not self._unisolated:
+                self._unisolated = True
+                self._mode = self._mode_now(self._hgeo)
+                self._events.append(Event("detected", -1, t, detail="culprit unknown"))
+        elif self._unisolated:
+            self._quiet_run += 1
+            if blamed or self._quiet_run >= self.clear_samples:
+                self._unisolated = False
+                self._mode = self._mode_now(self._hgeo)
+                self._quiet_run = 0
+                self._events.append(Event("cleared", -1, t))
+        for k, j in enumerate(blamed):
+            st = int(self._status[j])
+            size = verdict.sizes[k] if k < len(verdict.sizes) else math.nan
+            if st == OK:
+                if verdict.kind:
+                    self._kinds[j] = verdict.kind
+                self._set_status(j, SUSPECT, "isolated", t, size=size)
+                self._acc[:, j] = 0.0
+                self._hits[j] = 1
+                self._misses[j] = 0
+                ep = self._episodes[j]
+                ep.append(t)
+                while ep and ep[0] < t - self.intermittent_window_s:
+                    ep.popleft()
+                if len(ep) >= self.intermittent_limit:
+                    # repeated short episodes: spikes, or a fault growing through the
+                    # per-sample threshold; out of service now, the classifier tells which
+                    ep.clear()
+                    self._intermittent[j] = True
+                    self._acc[:, j] = 0.0
+                    self._fail(
+                        j,
+                        t,
+                        self._kinds[j] or "unknown",
+                        size,
+                        f"intermittent: {self.intermittent_limit} episodes in "
+                        f"{self.intermittent_window_s:g} s",
+                    )
+            elif st == SUSPECT:
+                self._hits[j] += 1
+                self._misses[j] = 0
+                if verdict.kind:
+                    self._kinds[j] = verdict.kind
+        for jj in np.flatnonzero(self._status == SUSPECT):
+            j = int(jj)
+            if j not in blamed:
+                self._misses[j] += 1
+                if self._misses[j] >= self.clear_samples:
+                    self._kinds[j] = ""
+                    self._set_status(j, OK, "cleared", t)
+        confirm = np.flatnonzero((self._status == SUSPECT) & (self._hits >= self.confirm_samples))
+        if confirm.size:
+            sizes = dict(zip(blamed, verdict.sizes, strict=False))
+            for jj in confirm:
+                j = int(jj)
+                kind = self._kinds[j] or self._classify(j, s.geo) or "unknown"
+                # from here on the residual is m - h . a_hat without the sensor: start afresh
+                self._acc[:, j] = 0.0
+                self._fail(j, t, kind, sizes.get(j, math.nan))
+
+    # -- fault classification ---------------------------------------------------------------
+
+    def _acc_needed(self) -> bool:
+        return self._n_track > 0
+
+    def _accumulate(
+        self, m: FloatArray, u: FloatArray, z: FloatArray, geo: SubsetGeometry, usable: BoolArray
+    ) -> None:
+        """Add this sample's residual of every SUSPECT or FAILED sensor to its sums."""
+        sig = self.noise_sigma
+        inside = (geo.w > 0.0) & usable
+        # leave-one-out residual inside the set (var sigma^2 / w), m - h.a_hat outside it
+        # (var sigma^2 + u_var); both normalised to unit variance
+        r_in = z * np.sqrt(geo.inv_w)
+        sd_out = np.sqrt(sig * sig + geo.u_var)
+        r_out = (m - u) / sd_out
+        r = np.where(inside, r_in, r_out)
+        uu = np.where(inside, u * np.sqrt(geo.w) / sig, u / sd_out)
+        # SUSPECT sensors inside the set, FAILED ones outside it (one normalisation each)
+        track = ((self._status == SUSPECT) & inside) | ((self._status == FAILED) & ~inside)
+        want = track & usable & (np.abs(m) <= self.full_scale) & np.isfinite(r)
+        if not want.any():
+            return
+        acc = self._acc
+        acc[0] += want
+        acc[1] += np.where(want, r, 0.0)
+        acc[2] += np.where(want, uu, 0.0)
+        acc[3] += np.where(want, uu * uu, 0.0)
+        acc[4] += np.where(want, r * uu, 0.0)
+        acc[5] += np.where(want, r * r, 0.0)
+        acc[6] += np.where(want & ~inside, geo.u_var / (sd_out * sd_out), 0.0)
+
+    def _classify(self, j: int, geo: SubsetGeometry) -> str:
+        """Fault type of sensor j from its sums: "scale", "sign", "bias", "noisy" or ""."""
+        cnt, sr, su, suu, sru, srr, svu = (float(v) for v in self._acc[:, j])
+        if cnt < 20:
+            return ""
+        # fits of r = e u (scale), r = beta (bias), r = beta + e u (both); RSS in noise units
+        rss_scale = srr - sru * sru / suu if suu > 0 else srr
+        rss_bias = srr - sr * sr / cnt
+        det = cnt * suu - su * su
+        if det > 1e-9 * max(cnt * suu, 1e-300):
+            beta = (suu * sr - su * sru) / det
+            e = (cnt * sru - su * sr) / det
+            rss_both = srr - beta * sr - e * sru
+        else:
+            rss_both = min(rss_scale, rss_bias)
+        if rss_both / cnt > self.noisy_ratio:
+            return "noisy"
+        # u = h . a_hat carries the estimate's noise, which also enters r = m - u with the
+        # opposite sign (errors in variables): that costs the scale model about
+        # 2 |e| sum var(u noise) even for a pure scale fault under steady excitation, so the
+        # margin grows by that much
+        e_scale = sru / suu if suu > 0 else 0.0
+        margin = self.thresholds.isolation_margin + 4.0 * abs(e_scale) * svu
+        if rss_bias - rss_scale > margin and rss_scale / cnt < 2.0:
+            # a gain below 0.5 of the believed one, or reversed, is no drift to recalibrate
+            return SCALE_KIND if e_scale > -0.5 else "sign"
+        if rss_scale - rss_bias > margin and rss_bias / cnt < 2.0:
+            return "bias"
+        return ""
+
+    def _classify_all(self, t: float, geo: SubsetGeometry) -> None:
+        for jj in np.flatnonzero(self._status == FAILED):
+            j = int(jj)
+            if self._kinds[j] not in ("unknown", SCALE_KIND, "bias", "sign"):
+                continue
+            kind = self._classify(j, geo)
+            if kind == "noisy" and self._intermittent[j]:
+                kind = "intermittent"
+            if kind and kind != self._kinds[j]:
+                self._kinds[j] = kind
+                self._events.append(Event("classified", j, t, fault=kind))
+                if self.exclude_other_faults and kind != SCALE_KIND:
+                    self._set_status(j, EXCLUDED, "excluded", t, detail=f"{kind} fault")
+
+    # -- batch ------------------------------------------------------------------------------
+
+    def run(
+        self, t: npt.ArrayLike, raw: npt.ArrayLike, present: npt.ArrayLike | None = None
+    ) -> RunResult:
+        """Process N samples; the same results as N calls of `step`, in columns.
+
+        Parameters
+        ----------
+        t : array_like, shape (N,)
+        raw : array_like, shape (N, n)
+        present : array_like of bool, shape (N, n), optional
+
+        Returns
+        -------
+        RunResult
+            Columns of every Estimate field and the list of all events. Quiet stretches (no
+            sensor SUSPECT, no alarm, no recovery component asking for samples) are processed
+            in vectorised blocks.
+        """
+        tt = np.asarray(t, dtype=np.float64)
+        rr = np.asarray(raw, dtype=np.float64)
+        if tt.ndim != 1:
+            raise ConfigurationError(f"t: expected shape (N,), got {tt.shape}")
+        count = tt.shape[0]
+        if rr.shape != (count, self.n):
+            raise ConfigurationError(f"raw: expected shape ({count}, {self.n}), got {rr.shape}")
+        if present is None:
+            pp = np.ones((count, self.n), dtype=bool)
+        else:
+            pp = np.asarray(present)
+            if pp.shape != (count, self.n):
+                raise ConfigurationError(
+                    f"present: expected shape ({count}, {self.n}), got {pp.shape}"
+                )
+            pp = pp.astype(bool, copy=False)
+        res = RunResult(count, self.n)
+        i = 0
+        while i < count:
+            if self._fast_possible():
+                k = self._fast_block(res, tt, rr, pp, i)
+                if k > 0:
+                    i += k
+                    continue
+            est = self._process(float(tt[i]), rr[i], pp[i], None)
+            self._store(res, i, est)
+            i += 1
+        return res
+
+    def _fast_possible(self) -> bool:
+        return not (
+            self._dirty
+            or self._unisolated
+            or self._n_suspect
+            or (self.recovery is not None and self.recovery.wants_samples())
+            or not self._hgeo.spans
+        )
+
+    def _store(self, res: RunResult, i: int, est: Estimate) -> None:
+        res.t[i] = est.t
+        res.specific_force[i] = est.specific_force
+        res.valid[i] = est.valid
+        res.status[i] = [STATUS_NAMES.index(s) for s in est.status]
+        res.mode[i] = MODE_NAMES.index(est.mode)
+        res.reconstructed[i] = est.reconstructed
+        res.used[i] = est.used
+        res.statistic[i] = est.statistic
+        res.threshold[i] = est.threshold
+        res.evidence[i] = est.evidence
+        res.fault_tolerance[i] = est.fault_tolerance
+        res.detectable[i] = est.detectable
+        res.bases[i] = est.bases
+        res.flags[i] = sum(1 << k for k, name in enumerate(FLAG_NAMES) if name in est.flags)
+        res.rejected[i] = est.rejected
+        res.events.extend(est.events)
+
+    def _fast_block(
+        self, res: RunResult, tt: FloatArray, rr: FloatArray, pp: BoolArray, i: int
+    ) -> int:
+        """Process the regular, quiet samples from i on in one vectorised block.
+
+        Returns how many samples were processed (0: sample i needs the per-sample path).
+        """
+        n = self.n
+        count = tt.shape[0]
+        end = min(count, i + self.block_size)
+        classify = self._acc_needed()
+        if classify:
+            # stop at the next classification so that run() classifies where step() would
+            boundary = i + (self.classify_every - self._count % self.classify_every)
+            end = min(end, boundary)
+        tb = tt[i:end]
+        rb = rr[i:end]
+        pb = pp[i:end]
+        mb = rb * self._inv_kh
+        healthy = self._healthy
+        hcols = np.flatnonzero(healthy)
+        # regular: time increasing and finite; every sensor in service present, plausible and
+        # not repeating its previous output; no OFFLINE sensor delivering data
+        prev_t = np.concatenate(([self._t_prev], tb[:-1]))
+        bad = ~(tb > prev_t) | ~np.isfinite(tb)
+        mh = mb[:, hcols]
+        bad |= ~(pb[:, hcols] & (np.abs(mh) <= self.full_scale)).all(axis=1)
+        if self.stuck_after:
+            prev_r = np.vstack([np.array(self._prev_raw)[None, :], rb[:-1]])
+            bad |= (rb[:, hcols] == prev_r[:, hcols]).any(axis=1)
+        offline = np.flatnonzero(self._status == OFFLINE)
+        if offline.size:
+            bad |= pb[:, offline].any(axis=1)
+        stop = np.flatnonzero(bad)
+        b = int(stop[0]) if stop.size else tb.shape[0]
+        if b == 0:
+            return 0
+        geo = self.geometry.get(self._healthy_mask)
+        stack = geo.stack
+        y = mh[:b] @ stack[:, hcols].T
+        r = geo.dof
+        sl = slice(i, i + b)
+        block = Block(
+            t=tb[:b],
+            m=np.where(healthy, mb[:b], 0.0),
+            healthy=healthy,
+            geo=geo,
+            y=y,
+            a_hat=y[:, :3],
+            u=y[:, 3 : 3 + n],
+            p=y[:, 3 + n : 3 + n + r],
+            z=y[:, 3 + n + r :],
+            D=np.einsum("ij,ij->i", y[:, 3 + n : 3 + n + r], y[:, 3 + n : 3 + n + r]),
+            statistic=res.statistic[sl],
+            threshold=res.threshold[sl],
+            evidence=np.zeros((b, n)),
+        )
+        q, verdict = self.method.scan(block)
+        res.evidence[i : i + q] = block.evidence[:q]
+        if q > 0:
+            qs = slice(i, i + q)
+            res.t[qs] = tb[:q]
+            res.specific_force[qs] = block.a_hat[:q]
+            mode = self._mode
+            res.valid[qs] = mode <= DEGRADED
+            res.status[qs] = self._status
+            res.mode[qs] = mode
+            recon = block.u[:q] * self._kh
+            recon[:, hcols] = rb[:q, hcols]
+            res.reconstructed[qs] = recon
+            res.used[qs] = healthy
+            hg = geo
+            res.fault_tolerance[qs] = hg.isolable
+            res.detectable[qs] = hg.detectable
+            res.bases[qs] = hg.bases
+            if classify:
+                self._accumulate_block(mb[:q], block.u[:q], geo, pb[:q])
+            self._t_prev = float(tb[q - 1])
+            self._prev_raw = rb[q - 1].tolist()
+            self._count += q
+            if classify and self._count % self.classify_every == 0:
+                self._classify_all(float(tb[q - 1]), geo)
+                if self._events:
+                    res.events.extend(self._events)
+                    self._events = []
+        if verdict is None:
+            return q
+        est = self._process(float(tb[q]), rb[q], pb[q], verdict)
+        self._store(res, i + q, est)
+        return q + 1
+
+    def _accumulate_block(
+        self, mb: FloatArray, ub: FloatArray, geo: SubsetGeometry, pb: BoolArray
+    ) -> None:
+        """`_accumulate` over a block, for FAILED sensors (outside the set in service)."""
+        sig = self.noise_sigma
+        failed = self._status == FAILED
+        sd = np.sqrt(sig * sig + geo.u_var)
+        r = (mb - ub) / sd
+        uu = ub / sd
+        ok = np.isfinite(r) & failed & pb & (np.abs(mb) <= self.full_scale)
+        r = np.where(ok, r, 0.0)
+        uu = np.where(ok, uu, 0.0)
+        acc = self._acc
+        acc[0] += ok.sum(axis=0)
+        acc[1] += r.sum(axis=0)
+        acc[2] += uu.sum(axis=0)
+        acc[3] += (uu * uu).sum(axis=0)
+        acc[4] += (r * uu).sum(axis=0)
+        acc[5] += (r * r).sum(axis=0)
+        acc[6] += ok.sum(axis=0) * (geo.u_var / (sd * sd))
+
+    def __repr__(self) -> str:
+        return (
+            f"Pipeline(array={self.array.name!r}, method={self.method_name!r}, "
+            f"mode={self.mode}, status={list(self._status_names)})"
+        )
