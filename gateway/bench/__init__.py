@@ -8,4 +8,5 @@ memory targets live here, never in timed unit tests.
 TARGETS: dict[str, str] = {
     "fdir": "gateway.bench.campaign",
     "drivers": "gateway.bench.drivers",
+    "pipeline": "gateway.bench.pipeline",
 }

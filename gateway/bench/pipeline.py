@@ -1,0 +1,148 @@
+"""Pipeline: the cost of one ``Pipeline.step`` and the batch throughput of ``Pipeline.run``.
+
+``accelgw bench pipeline [--quick] [--preset seed-9] [--method combined] [--steps N]
+[--seconds S] [--seed K]`` measures, in this process:
+
+1. **step**: a seeded standard flight (FDIR.md's profile and error model) goes sample by sample
+   through ``Pipeline.step`` after a warm-up; each call is timed with ``perf_counter``.
+   Reported: median, mean and 99th percentile in microseconds, and process CPU per step. The
+   issue's target is a median of at most 50 us on ``seed-9``.
+2. **run**: the same flight, ``--seconds`` long, through ``Pipeline.run`` in one call, fault
+   free and again with a 0.5 % scale-factor step on one sensor (so one sensor is FAILED and
+   classified for most of the flight). Reported: samples per second, wall clock and process
+   CPU. The target is at least 200 000 samples/s on one core.
+
+The scenario is generated before the clock starts; only the pipeline is timed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import time
+
+import numpy as np
+
+from fdir.geometry import SensorArray
+from fdir.pipeline import Pipeline
+from fdir.scenario import Fault, Scenario
+
+#: The issue's targets.
+TARGET_STEP_US = 50.0
+TARGET_RUN_SPS = 200_000.0
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``accelgw bench pipeline``."""
+    parser.add_argument("--quick", action="store_true", help="fewer steps, a shorter flight")
+    parser.add_argument("--preset", default="seed-9", help="layout (seed-9)")
+    parser.add_argument("--method", default="combined", help="diagnosis method (combined)")
+    parser.add_argument("--steps", type=int, default=None, help="timed steps (20000; quick 5000)")
+    parser.add_argument(
+        "--seconds", type=float, default=None, help="flight for run, s (1800; quick 300)"
+    )
+    parser.add_argument("--seed", type=int, default=9, help="scenario seed (9)")
+
+
+def _check(args: argparse.Namespace) -> tuple[int, float]:
+    from gateway.cli import UsageError
+
+    steps = args.steps if args.steps is not None else (5000 if args.quick else 20000)
+    seconds = args.seconds if args.seconds is not None else (300.0 if args.quick else 1800.0)
+    if not 100 <= steps <= 1_000_000:
+        raise UsageError(f"--steps: value {steps} outside 100..1000000")
+    if not 10.0 <= seconds <= 7200.0:
+        raise UsageError(f"--seconds: value {seconds} outside 10..7200")
+    if args.seed < 0:
+        raise UsageError(f"--seed: value {args.seed} must be >= 0")
+    return steps, seconds
+
+
+def time_steps(pipe: Pipeline, sc: Scenario, steps: int, warmup: int = 1000) -> dict[str, float]:
+    """Time ``steps`` calls of ``step`` after ``warmup`` untimed ones."""
+    t, raw, present = sc.t, sc.raw, sc.present
+    total = min(len(sc), warmup + steps)
+    for k in range(min(warmup, total)):
+        pipe.step(t[k], raw[k], present[k])
+    cost = np.empty(total - warmup)
+    clock = time.perf_counter
+    cpu0 = time.process_time()
+    for i, k in enumerate(range(warmup, total)):
+        t0 = clock()
+        pipe.step(t[k], raw[k], present[k])
+        cost[i] = clock() - t0
+    cpu = time.process_time() - cpu0
+    us = cost * 1e6
+    return {
+        "steps": float(us.size),
+        "median_us": float(np.median(us)),
+        "mean_us": float(us.mean()),
+        "p99_us": float(np.percentile(us, 99)),
+        "cpu_us": cpu / us.size * 1e6,
+    }
+
+
+def time_run(pipe: Pipeline, sc: Scenario) -> dict[str, float]:
+    """Time one ``run`` over the whole scenario."""
+    w0, c0 = time.perf_counter(), time.process_time()
+    result = pipe.run(sc.t, sc.raw, sc.present)
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    return {
+        "samples": float(len(sc)),
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "sps_wall": len(sc) / wall,
+        "sps_cpu": len(sc) / cpu if cpu > 0 else float("inf"),
+        "events": float(len(result.events)),
+    }
+
+
+def run(args: argparse.Namespace) -> int:
+    steps, seconds = _check(args)
+    array = SensorArray.preset(args.preset)
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(
+        f"pipeline benchmark: {array.name} ({array.n} sensors), method {args.method}, "
+        f"seed {args.seed}; Python {platform.python_version()}, numpy {np.__version__}, "
+        f"{os.cpu_count()} cores, load average {load:.1f}"
+    )
+    step_flight = max(seconds, (steps + 1000) / 200.0 + 1.0)
+    sc = Scenario(array, seed=args.seed, duration=step_flight)
+    pipe = Pipeline(array, sc.scale_factors, 2e-3, sc.rate_hz, method=args.method)
+    st = time_steps(pipe, sc, steps)
+    ok_step = st["median_us"] <= TARGET_STEP_US
+    print(
+        f"step: {int(st['steps'])} samples, median {st['median_us']:.1f} us, mean "
+        f"{st['mean_us']:.1f} us, p99 {st['p99_us']:.1f} us, CPU {st['cpu_us']:.1f} us per step"
+    )
+    print(f"target median <= {TARGET_STEP_US:g} us: {'met' if ok_step else 'NOT met'}")
+    status = 0 if ok_step else 1
+    flights = [
+        ("fault free", Scenario(array, seed=args.seed, duration=seconds)),
+        (
+            "0.5 % scale step on sensor 0 at 10 % of the flight",
+            Scenario(
+                array,
+                seed=args.seed,
+                duration=seconds,
+                faults=[Fault.scale_step(0, 0.1 * seconds, 5e-3)],
+            ),
+        ),
+    ]
+    for label, flight in flights:
+        pipe = Pipeline(array, flight.scale_factors, 2e-3, flight.rate_hz, method=args.method)
+        rt = time_run(pipe, flight)
+        ok_run = rt["sps_cpu"] >= TARGET_RUN_SPS
+        print(
+            f"run ({label}): {int(rt['samples'])} samples in {rt['wall_s']:.2f} s wall, "
+            f"{rt['cpu_s']:.2f} s CPU: {rt['sps_wall']:,.0f} samples/s wall, "
+            f"{rt['sps_cpu']:,.0f} samples/s per core; {int(rt['events'])} events"
+        )
+        print(
+            f"target >= {TARGET_RUN_SPS:,.0f} samples/s on one core: "
+            f"{'met' if ok_run else 'NOT met'}"
+        )
+        if not ok_run:
+            status = 1
+    return status
