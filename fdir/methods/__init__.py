@@ -11,6 +11,8 @@ Built-in names:
   to two faults.
 - ``sequential``: windowed scale-factor GLR plus a CUSUM for slow drift.
 - ``combined`` (the default): ``glt`` for gross faults, ``sequential`` for drifts.
+- ``px4``, ``ardupilot``: peer baselines re-implemented from the published redundancy logic
+  of those flight stacks (fdir.methods.px4, fdir.methods.ardupilot), for the evaluation.
 """
 
 from __future__ import annotations
@@ -30,6 +32,8 @@ MODULES: tuple[str, ...] = (
     "fdir.methods.glt",
     "fdir.methods.sequential",
     "fdir.methods.combined",
+    "fdir.methods.px4",
+    "fdir.methods.ardupilot",
 )
 
 #: The method a Pipeline uses when none is named.
