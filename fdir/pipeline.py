@@ -319,7 +319,8 @@ class Pipeline:
         for i, s in enumerate(sig):
             if not math.isfinite(s) or s <= 0.0:
                 raise ConfigurationError(
-                    f"noise_sigma: sensor {array.labels[i]!r} value {s!r} must be finite and > 0"
+                    f"noise_sigma: sensor {array.labels[i]!r} value {float(s)!r} "
+                    "must be finite and > 0"
                 )
         self.noise_sigma: FloatArray = sig
         self.rate_hz = _positive_float("rate_hz", rate_hz)
@@ -373,9 +374,19 @@ class Pipeline:
         if recovery is not None:
             recovery.attach(self)
 
-    @staticmethod
-    def _check_scale_factors(kh: npt.ArrayLike) -> FloatArray:
-        k = np.array(kh, dtype=np.float64).reshape(-1)
+    def _check_scale_factors(self, kh: npt.ArrayLike) -> FloatArray:
+        try:
+            k = np.array(kh, dtype=np.float64).reshape(-1)
+        except (TypeError, ValueError):
+            raise ConfigurationError(f"scale_factors: {kh!r} is not a list of numbers") from None
+        if k.shape != (self.n,):
+            raise ConfigurationError(f"scale_factors: expected {self.n} values, got {k.shape[0]}")
+        for i, v in enumerate(k):
+            if not math.isfinite(v) or v <= 0.0:
+                raise ConfigurationError(
+                    f"scale_factors: sensor {self.array.labels[i]!r} value {float(v)!r} "
+                    "must be finite and > 0"
+                )
         return k
 
     # -- state ------------------------------------------------------------------------------
@@ -383,14 +394,6 @@ class Pipeline:
     def reset(self) -> None:
         """Back to the start: every sensor OK, no evidence, no time seen."""
         n = self.n
-        if self._kh.shape != (n,):
-            raise ConfigurationError(f"scale_factors: expected {n} values, got {self._kh.shape[0]}")
-        for i, k in enumerate(self._kh):
-            if not math.isfinite(k) or k <= 0.0:
-                raise ConfigurationError(
-                    f"scale_factors: sensor {self.array.labels[i]!r} value {k!r} "
-                    "must be finite and > 0"
-                )
         self._status = np.zeros(n, dtype=np.int8)
         self._status_names: tuple[str, ...] = ("OK",) * n
         self._kinds: list[str] = [""] * n
@@ -1132,7 +1135,15 @@ class Pipeline:
             self._prev_raw = rb[q - 1].tolist()
             self._count += q
             if classify and self._count % self.classify_every == 0:
-                self._classify_all(float(tb[q - 1]), geo)
+                # step() classifies before it reports the sample: do the same for the last one
+                t_last = float(tb[q - 1])
+                self._classify_all(t_last, geo)
+                if self._mode != self._mode_reported:
+                    self._mode_reported = self._mode
+                    self._events.append(Event("mode", -1, t_last, detail=MODE_NAMES[self._mode]))
+                res.status[i + q - 1] = self._status
+                res.mode[i + q - 1] = self._mode
+                res.valid[i + q - 1] = self._mode <= DEGRADED
                 if self._events:
                     res.events.extend(self._events)
                     self._events = []
