@@ -9,7 +9,10 @@ Works on any python-can bus (socketcan, slcan, virtual, ...). One cycle per SYNC
    the echo matches the cycle's counter, the payload is well formed and finite, and the
    device's fault bit is clear;
 3. the cycle closes when every channel that is not OFFLINE has answered, or at the deadline;
-   a channel without an answer is absent from that sample (raw NaN, present False);
+   a channel without an answer is absent from that sample (raw NaN, present False). The
+   deadline is judged on each frame's arrival time stamp, not on when the receive thread got
+   round to it, so a stall of the gateway's own process does not turn on-time answers late;
+   several cycles can be open at once, matched by their SYNC counter;
 4. one :class:`drivers.sample.Sample` per cycle goes to a bounded queue (oldest dropped and
    counted when the reader falls behind) and to an optional callback.
 
@@ -157,9 +160,9 @@ class SourceConfig:
         _in_range("sdo_attempts", self.sdo_attempts, 1, 10, integer=True)
         if self.sync_counter_max and self.max_open_cycles > self.sync_counter_max // 2:
             raise DriverConfigError(
-                f"deadline_s: value {self.deadline_s!r} spans {self.max_open_cycles - 1} SYNC "
-                f"periods; at most {self.sync_counter_max // 2 - 1} with sync_counter_max "
-                f"{self.sync_counter_max}"
+                f"deadline_s: value {self.deadline_s!r} keeps {self.max_open_cycles} SYNC "
+                f"cycles open; at most {self.sync_counter_max // 2} with sync_counter_max "
+                f"{self.sync_counter_max} at {self.sync_rate_hz:g} Hz"
             )
 
     @property
@@ -178,11 +181,22 @@ class SourceConfig:
         return deadline if self.sync_counter_max else min(deadline, self.period_s)
 
     @property
+    def close_grace_s(self) -> float:
+        """How long past its deadline a cycle waits for the receive thread to catch up.
+
+        Deadlines are judged on the frames' arrival time stamps, so a cycle normally closes
+        when the receive thread handles the first frame that arrived after its deadline (or
+        when it is complete). Only when nothing at all arrives does the scheduler close it,
+        ``close_grace_s`` after the deadline: max(deadline, 50 ms).
+        """
+        return max(self.deadline, 0.05)
+
+    @property
     def max_open_cycles(self) -> int:
         """How many SYNC cycles can be collecting answers at once."""
         if not self.sync_counter_max:
             return 1
-        return math.ceil(self.deadline / self.period_s - 1e-9) + 1
+        return math.ceil((self.deadline + self.close_grace_s) / self.period_s - 1e-9) + 1
 
     @property
     def heartbeat_timeout(self) -> float | None:
@@ -361,7 +375,7 @@ class _Listener(can.Listener):
 
     def __init__(self, source: CanopenSource) -> None:
         self._source = source
-        self._dispatch: dict[int, Callable[[bytearray], None]] = {}
+        self._dispatch: dict[int, Callable[[bytearray, float], None]] = {}
 
     def on_message_received(self, msg: can.Message) -> None:
         source = self._source
@@ -373,7 +387,13 @@ class _Listener(can.Listener):
                 return
             handler = self._dispatch.get(msg.arbitration_id)
             if handler is not None:
-                handler(msg.data)
+                # Arrival on the monotonic clock, from the interface's time stamp when it is
+                # plausible (wall clock, not in the future, under a second old).
+                now = _monotonic()
+                arrival = msg.timestamp - source._clock_offset
+                if not now - 1.0 < arrival <= now:
+                    arrival = now
+                handler(msg.data, arrival)
             else:
                 source._network.notify(msg.arbitration_id, msg.data, msg.timestamp)
         except Exception:  # the receive thread must survive anything
@@ -458,6 +478,8 @@ class CanopenSource:
         self._wake = threading.Condition(self._lock)
         self._delivery = threading.Lock()  # taken under _lock, released after delivery
         self._deadline = cfg.deadline
+        self._grace = cfg.close_grace_s
+        self._clock_offset = time.time() - _monotonic()  # bus time stamps are wall clock
         self._counter_max = cfg.sync_counter_max
         self._scheduler: threading.Thread | None = None
         self._worker: threading.Thread | None = None
@@ -656,7 +678,7 @@ class CanopenSource:
             logger.warning("node %d: NMT 0x%02X not sent: %s", node_id, command, error)
 
     # ---------------------------------------------------------------- receive path
-    def _on_tpdo(self, channel: int, data: bytearray) -> None:
+    def _on_tpdo(self, channel: int, data: bytearray, arrival: float) -> None:
         counts = self._counts
         if len(data) != _TPDO_SIZE:
             counts.malformed[channel] += 1
@@ -669,6 +691,8 @@ class CanopenSource:
         closed: list[tuple[Sample, list[int]]] = []
         with self._lock:
             cycle = self._by_counter.get(echo)
+            if cycle is not None and arrival > cycle.deadline_t:
+                cycle = None  # arrived after the deadline, even if not yet closed
             if cycle is None:
                 if echo > self._counter_max or (echo == 0) != (self._counter_max == 0):
                     counts.malformed[channel] += 1  # echo of a counter never sent
@@ -689,19 +713,20 @@ class CanopenSource:
                 if self._state[channel] is ChannelState.OFFLINE:
                     back_online = self._mark_online(channel)
                     cycle.expected += 1
-                if cycle.got >= cycle.expected and cycle is self._cycles[0]:
-                    self._close_ready_locked(closed, _monotonic())
+            # Frames arrive in order: nothing later can still be on time for a cycle whose
+            # deadline is before this frame's arrival.
+            self._close_ready_locked(closed, arrival)
             self._hand_off(closed)
         if back_online:
             self._emit(EventKind.ONLINE, channel, "answering again")
         self._finish(closed)
 
-    def _on_heartbeat(self, channel: int, data: bytearray) -> None:
+    def _on_heartbeat(self, channel: int, data: bytearray, arrival: float) -> None:
         if len(data) != 1:
             self._counts.heartbeat_errors[channel] += 1
             return
         state = data[0] & 0x7F
-        now = _monotonic()
+        now = arrival
         self._last_heartbeat[channel] = now
         self._hb_state[channel] = state
         self._hb_lost[channel] = False
@@ -719,7 +744,7 @@ class CanopenSource:
             self._restart_asked[channel] = now
             self._queue_job(channel, False)
 
-    def _on_sync(self, data: bytearray) -> None:
+    def _on_sync(self, data: bytearray, arrival: float) -> None:
         if self.config.sync_producer:
             self._counts.foreign_sync += 1
             return
@@ -729,12 +754,14 @@ class CanopenSource:
         counter = data[0] if data else 0
         closed: list[tuple[Sample, list[int]]] = []
         with self._lock:
-            now = _monotonic()
+            now = arrival
             if counter == 0:
                 # No counter: answers cannot be told apart, so one cycle at a time.
                 self._counter_max = 0
                 self._close_all_locked(closed)
             else:
+                if self._counter_max == 0:  # the cycle of a SYNC without counter ends here
+                    self._close_all_locked(closed)
                 self._counter_max = _CIA_COUNTER_MAX
                 stale = self._by_counter.get(counter)
                 if stale is not None or len(self._cycles) >= self._max_open:
@@ -869,19 +896,27 @@ class CanopenSource:
 
     # ---------------------------------------------------------------- threads
     def _produce(self) -> None:
-        """Producer mode: SYNC at the configured rate; close cycles at their deadlines."""
+        """Producer mode: SYNC at the configured rate; backstop closing; heartbeats."""
         cfg = self.config
         period = cfg.period_s
         counter = 0
         next_t = _monotonic()
+        next_clock_sync = next_t + 1.0
         sync = can.Message(arbitration_id=P.SYNC_COB_ID, is_extended_id=False, data=b"")
         closed: list[tuple[Sample, list[int]]] = []
         while not self._stop.is_set():
             now = _monotonic()
+            if now >= next_clock_sync:  # follow steps of the wall clock the time stamps use
+                self._clock_offset = time.time() - _monotonic()
+                next_clock_sync = now + 1.0
             closed.clear()
             with self._lock:
-                self._close_ready_locked(closed, now)
-                head_deadline = self._cycles[0].deadline_t if self._cycles else math.inf
+                # Normally the receive thread closes cycles by arrival time; this is the
+                # backstop for a bus on which nothing arrives any more.
+                self._close_ready_locked(closed, now - self._grace)
+                head_deadline = (
+                    self._cycles[0].deadline_t + self._grace if self._cycles else math.inf
+                )
                 if now >= next_t:
                     behind = int((now - next_t) / period)
                     if behind:  # woke up too late: skip the lost slots, never burst
@@ -907,25 +942,30 @@ class CanopenSource:
                 except (can.CanError, ValueError) as error:
                     self._counts.sync_send_errors += 1
                     logger.debug("SYNC not sent: %s", error)
-                self._check_heartbeats(now)
+                self._check_heartbeats(now - self._grace)
                 continue
             self._stop.wait(max(0.0, min(next_t, head_deadline) - _monotonic()))
 
     def _supervise(self) -> None:
-        """Follower mode: close cycles at their deadlines; watch the heartbeats."""
+        """Follower mode: the backstop closing of cycles; watch the heartbeats."""
         tick = 0.05
+        grace = self._grace
         closed: list[tuple[Sample, list[int]]] = []
+        next_clock_sync = _monotonic() + 1.0
         while not self._stop.is_set():
             closed.clear()
             with self._lock:
                 now = _monotonic()
-                self._close_ready_locked(closed, now)
+                if now >= next_clock_sync:
+                    self._clock_offset = time.time() - now
+                    next_clock_sync = now + 1.0
+                self._close_ready_locked(closed, now - grace)
                 if not closed:
-                    wake = self._cycles[0].deadline_t - now if self._cycles else tick
+                    wake = self._cycles[0].deadline_t + grace - now if self._cycles else tick
                     self._wake.wait(min(max(wake, 0.0), tick))
                 self._hand_off(closed)
             self._finish(closed)
-            self._check_heartbeats(_monotonic())
+            self._check_heartbeats(_monotonic() - grace)
 
     def _check_heartbeats(self, now: float) -> None:
         timeout = self.config.heartbeat_timeout
@@ -976,5 +1016,5 @@ class CanopenSource:
                 self._nmt(P.NMT_CMD_START, node_id)
 
 
-def _ignore(data: bytearray) -> None:
+def _ignore(data: bytearray, arrival: float) -> None:
     """EMCY and other frames the source does not act on."""

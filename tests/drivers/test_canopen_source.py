@@ -325,14 +325,20 @@ def test_config_validation() -> None:
         ({"sync_counter_max": 1}, r"sync_counter_max: value 1 outside \[2, 240\]"),
         ({"offline_after_misses": 0}, "offline_after_misses: value 0"),
         ({"heartbeat_ms": 70000}, "heartbeat_ms: value 70000"),
-        ({"deadline_s": 1.0}, r"deadline_s: value 1\.0 spans 200 SYNC periods; at most 119"),
+        (
+            {"deadline_s": 1.0},
+            r"deadline_s: value 1\.0 keeps 401 SYNC cycles open; at most 120 with sync_counter_max "
+            r"240 at 200 Hz",
+        ),
         ({"sample_queue": 0}, "sample_queue: value 0"),
         ({"sdo_attempts": 1.5}, "sdo_attempts: expected an integer, got 1.5"),
     ]:
         with pytest.raises(DriverConfigError, match=message):
             SourceConfig(**kwargs)
     assert SourceConfig(sync_counter_max=0, deadline_s=1.0).deadline == 0.005
-    assert SourceConfig().max_open_cycles == 3
+    # default: deadline two periods (10 ms) + backstop grace 50 ms = 12 periods, plus one
+    assert SourceConfig().max_open_cycles == 13
+    assert SourceConfig(deadline_s=0.25).max_open_cycles == 101
 
 
 def test_closed_source(channel: str) -> None:
