@@ -108,14 +108,17 @@ def test_cusum_level_keeps_false_alarms_under_the_budget_by_simulation() -> None
     # LLR CUSUM for a mean shift of 1 sigma on N(0, 1): increments x - 1/2
     h = cusum_threshold(3600.0 * 200.0 / 2000.0, 200.0)  # ARL bound of 2000 samples
     rng = np.random.default_rng(7)
-    runs = []
-    for _ in range(200):
-        g, k = 0.0, 0
-        while g <= h:
-            g = max(0.0, g + rng.normal() - 0.5)
-            k += 1
-        runs.append(k)
-    assert np.mean(runs) >= 2000.0
+    paths = 400
+    g = np.zeros(paths)
+    alarm_at = np.full(paths, -1)
+    k = 0
+    while (alarm_at < 0).any() and k < 200_000:
+        k += 1
+        g = np.maximum(0.0, g + rng.normal(size=paths) - 0.5)
+        fresh = (g > h) & (alarm_at < 0)
+        alarm_at[fresh] = k
+    assert (alarm_at > 0).all()
+    assert alarm_at.mean() >= 2000.0
 
 
 def test_threshold_set() -> None:
