@@ -60,6 +60,9 @@ FAULT_KINDS: tuple[str, ...] = (
     "sign",
 )
 
+#: Faults the pipeline sees in the data itself; their trials fly ``short_flight_s``.
+SHORT_FAULTS = frozenset({"stuck", "dead"})
+
 #: What a fault's ``size`` means, per kind (for the report).
 SIZE_UNITS: dict[str, str] = {
     "none": "-",
@@ -561,6 +564,10 @@ class CampaignConfig:
         Length of one fault-free flight of the false-alarm experiment.
     limit_spikes, limit_spacing_s : int, float
         Single-sample biases per flight of the statistical-limit experiment and their spacing.
+    short_flight_s : float
+        Flight length for the faults the pipeline sees in the data itself (stuck, dead): they
+        need no manoeuvre, and the first 20 s of the exercise profile hold a coast and the
+        start of the burn.
     """
 
     rate_hz: float = 200.0
@@ -577,6 +584,7 @@ class CampaignConfig:
     fa_flight_s: float = 600.0
     limit_spikes: int = 3000
     limit_spacing_s: float = 0.1
+    short_flight_s: float = 20.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -590,6 +598,7 @@ class CampaignConfig:
             "fa_budget",
             "fa_flight_s",
             "limit_spacing_s",
+            "short_flight_s",
         ):
             v = getattr(self, name)
             if not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0.0:
@@ -599,10 +608,16 @@ class CampaignConfig:
                 f"campaign flight_s: {self.flight_s!r} outside [80, 86400] s (the exercise "
                 "profile's manoeuvres end at 78 s)"
             )
-        if not 0.0 <= self.onset_min_s <= self.onset_max_s < self.flight_s:
+        if (
+            not 0.0
+            <= self.onset_min_s
+            <= self.onset_max_s
+            < min(self.flight_s, self.short_flight_s)
+        ):
             raise ConfigurationError(
                 f"campaign onset: [{self.onset_min_s!r}, {self.onset_max_s!r}] must lie in "
-                f"[0, flight_s = {self.flight_s!r})"
+                f"[0, min(flight_s, short_flight_s) = "
+                f"{min(self.flight_s, self.short_flight_s)!r})"
             )
         if self.limit_spacing_s * self.rate_hz < 2.0:
             raise ConfigurationError(
@@ -827,7 +842,8 @@ class TrialRunner:
         arr = self.array(layout)
         s = scenario_seed(seed, layout, fault, size, trial)
         rng = np.random.default_rng(np.random.SeedSequence(s, spawn_key=(101,)))
-        profile = exercise_profile(rng, cfg.flight_s)
+        duration = cfg.short_flight_s if fault in SHORT_FAULTS else cfg.flight_s
+        profile = exercise_profile(rng, duration)
         onset = float(rng.uniform(cfg.onset_min_s, cfg.onset_max_s))
         sensor = trial % arr.n
         faults, truth = make_faults(fault, size, sensor, onset, trial, cfg)
@@ -884,21 +900,20 @@ class TrialRunner:
     # -- false alarms ---------------------------------------------------------------------
 
     def fa_trial(
-        self, layout: str, trial: int, seed: int, methods: Sequence[str]
+        self, layout: str, trial: int, seed: int, methods: Sequence[str], ideal: bool = False
     ) -> list[TrialResult]:
-        """A fault-free standard flight (FDIR.md's profile, error model) at ``fa_budget``."""
+        """A fault-free standard flight (FDIR.md's profile, error model) at ``fa_budget``.
+
+        With ``ideal`` the sensors have white noise only (no scale-factor error, drift or
+        offset): the model the thresholds are derived for.
+        """
         from fdir.scenario import ErrorModel, Scenario
 
         cfg = self.cfg
         arr = self.array(layout)
         s = scenario_seed(seed, layout, "fa", 0.0, trial)
-        sc = Scenario(
-            arr,
-            seed=s,
-            duration=cfg.fa_flight_s,
-            rate_hz=cfg.rate_hz,
-            errors=ErrorModel(noise_sigma=cfg.noise_sigma),
-        )
+        model = ErrorModel.ideal(cfg.noise_sigma) if ideal else ErrorModel(cfg.noise_sigma)
+        sc = Scenario(arr, seed=s, duration=cfg.fa_flight_s, rate_hz=cfg.rate_hz, errors=model)
         out = []
         for method in methods:
             res = self.pipeline(layout, method, "fa").run(sc.t, sc.raw, sc.present)

@@ -554,6 +554,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--fa-flights", type=int, help="fault-free flights per layout (default 12, quick 2)"
     )
     parser.add_argument(
+        "--fa-flight-s", type=float, help="length of a fault-free flight (default 600 s, quick 180)"
+    )
+    parser.add_argument(
+        "--limit-sizes",
+        nargs="+",
+        type=float,
+        metavar="SIGMA",
+        help="bias sizes of the statistical-limit experiment (noise sigmas)",
+    )
+    parser.add_argument(
         "--limit-spikes", type=int, help="single-sample biases per size (default 3000, quick 1500)"
     )
     parser.add_argument(
@@ -638,7 +648,11 @@ def make_plan(args: argparse.Namespace) -> Plan:
                 if args.limit_spikes is None
                 else int(args.limit_spikes)
             ),
-            fa_flight_s=180.0 if quick else base.fa_flight_s,
+            fa_flight_s=(
+                (180.0 if quick else base.fa_flight_s)
+                if args.fa_flight_s is None
+                else float(args.fa_flight_s)
+            ),
         )
     except ConfigurationError as error:
         raise UsageError(str(error)) from error
@@ -647,6 +661,11 @@ def make_plan(args: argparse.Namespace) -> Plan:
     if quick:
         limit_layouts = limit_layouts[-1:]
     limit_sizes = (4.0, 8.0, 12.0) if quick else LIMIT_SIZES
+    if args.limit_sizes:
+        for v in args.limit_sizes:
+            if not math.isfinite(v) or not 0.0 <= v <= 1000.0:
+                raise UsageError(f"limit-sizes: {v!r} outside [0, 1000] sigma")
+        limit_sizes = tuple(sorted(set(float(v) for v in args.limit_sizes)))
     fa_layouts = layouts[-1:] if quick else layouts
     return Plan(
         layouts=layouts,
@@ -711,11 +730,20 @@ def command_line(args: argparse.Namespace) -> str:
     parts = ["accelgw", "bench", "fdir"]
     if args.quick:
         parts.append("--quick")
-    for name in ("layouts", "faults", "sizes", "methods", "experiments"):
+    for name in ("layouts", "faults", "sizes", "methods", "experiments", "limit_sizes"):
         values = getattr(args, name)
         if values:
-            parts += [f"--{name}", *(f"{v:g}" if isinstance(v, float) else str(v) for v in values)]
-    for name in ("trials", "budget", "fa_budget", "fa_flights", "limit_spikes", "accept_trials"):
+            flag = "--" + name.replace("_", "-")
+            parts += [flag, *(f"{v:g}" if isinstance(v, float) else str(v) for v in values)]
+    for name in (
+        "trials",
+        "budget",
+        "fa_budget",
+        "fa_flights",
+        "fa_flight_s",
+        "limit_spikes",
+        "accept_trials",
+    ):
         value = getattr(args, name)
         if value is not None:
             parts += [
