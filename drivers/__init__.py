@@ -1,1 +1,19 @@
-"""accelgw drivers: channel sources, scale-factor stores and simulated devices (no fdir)."""
+"""accelgw drivers: channel sources, scale-factor stores and simulated devices (no fdir).
+
+Modules, one job each:
+
+- ``sample``: the :class:`~drivers.sample.Sample` record every source delivers,
+  ``Sample(t, raw[n], present[n], seq, status)``.
+- ``profile`` and ``accelerometer.eds``: the accelerometer's CANopen device profile.
+- ``canopen_source``: nine channels over CANopen on any python-can bus (SYNC producer or
+  follower, TPDO decoding, deadlines, heartbeat supervision, boot-up handling).
+- ``sdo_store``: scale factor and bias in the nodes' object dictionaries over SDO.
+- ``simulated_node``: simulated nodes (canopen LocalNodes from the same EDS) and a rig of nine.
+- ``slcan``: the source over an slcan serial adapter, and a simulated adapter on a pty.
+- ``serial_protocol``, ``serial_source``, ``simulated_board``: the serial acquisition board's
+  protocol, its pyserial reader, and a simulated board on a pty.
+- ``file_store`` (with ``atomic``): scale factors of serial channels in an atomically written
+  file.
+- ``calibration``: the :class:`~drivers.calibration.Calibration` record and the store
+  interface; ``errors``: the exception tree; ``testing``: a leak check for tests.
+"""
