@@ -1,0 +1,48 @@
+"""The command-line frame: one-line usage errors with exit code 2, lazy subcommand import."""
+
+from __future__ import annotations
+
+import pytest
+
+from gateway import cli
+
+
+def test_unknown_command_is_one_line_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["no-such-command"])
+    assert exit_info.value.code == cli.EXIT_USAGE
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "invalid choice: 'no-such-command'" in err
+
+
+def test_missing_command_is_one_line_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main([])
+    assert exit_info.value.code == cli.EXIT_USAGE
+    assert capsys.readouterr().err.count("\n") == 1
+
+
+def test_help_lists_every_command(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["--help"])
+    assert exit_info.value.code == 0
+    out = capsys.readouterr().out
+    for name in cli.COMMANDS:
+        assert name in out
+
+
+@pytest.mark.parametrize(
+    ("argv", "chosen"),
+    [
+        (["analyze", "seed-9"], "analyze"),
+        (["-h"], None),
+        (["demo"], "demo"),
+        (["nonsense"], None),
+    ],
+)
+def test_only_the_chosen_subcommand_is_registered(argv: list[str], chosen: str | None) -> None:
+    assert cli._chosen_command(argv) == chosen
+    parser = cli.build_parser(chosen)
+    sub = next(a for a in parser._actions if a.dest == "command")
+    names = set(getattr(sub, "choices", {}))
+    assert names == ({chosen} if chosen else set(cli.COMMANDS))
