@@ -66,6 +66,12 @@ _TPDO_SIZE = P.TPDO1.size
 _unpack_tpdo = P.TPDO1.unpack
 _isfinite = math.isfinite
 _monotonic = time.monotonic
+_NMT_NAMES = {
+    P.NMT_BOOTUP: "BOOT-UP",
+    P.NMT_STOPPED: "STOPPED",
+    P.NMT_OPERATIONAL: "OPERATIONAL",
+    P.NMT_PRE_OPERATIONAL: "PRE-OPERATIONAL",
+}
 _CIA_COUNTER_MAX = 240  # largest SYNC counter overflow value (CiA 301, object 0x1019)
 
 
@@ -527,6 +533,13 @@ class CanopenSource:
         """Supervision state of every channel."""
         return tuple(self._state)
 
+    def node_states(self) -> tuple[str | None, ...]:
+        """NMT state of every node from its last heartbeat ("OPERATIONAL", ...; None: none yet)."""
+        return tuple(
+            None if state < 0 else _NMT_NAMES.get(state, f"0x{state:02X}")
+            for state in self._hb_state
+        )
+
     def counters(self) -> SourceCounters:
         """A snapshot of the counters."""
         return self._counts.snapshot()
@@ -571,6 +584,7 @@ class CanopenSource:
         )
         now = _monotonic()
         self._last_heartbeat = [now] * self._n
+        self._restart_asked = [now] * self._n  # set-up starts the nodes itself
         try:
             for channel in range(self._n):
                 self._set_up(channel)

@@ -87,7 +87,7 @@ def settle(recorder: Recorder, until: Callable[..., bool], cycles: int = 20) -> 
 
 
 def test_values_are_the_nodes_own(channel: str, until: Callable[..., bool]) -> None:
-    with running(channel) as (rig, source, rec):
+    with running(channel, SourceConfig(heartbeat_ms=20, deadline_s=0.05)) as (rig, source, rec):
         settle(rec, until, 40)
     samples = rec.samples
     assert all(s.complete for s in samples)
@@ -100,6 +100,7 @@ def test_values_are_the_nodes_own(channel: str, until: Callable[..., bool]) -> N
         == [P.float32(1.0) and rig[0].value(0x2100)] * 0 + [source.calibrations[0]] * 9
     )
     assert source.channel_states() == (ChannelState.ONLINE,) * 9
+    assert source.node_states() == ("OPERATIONAL",) * 9
 
 
 def test_silent_node_absent_next_cycle_then_offline(
