@@ -28,7 +28,7 @@ typecheck: install
 unit: install
 	$(BIN)/python -m pytest -q --ignore=tests/vcan
 
-test: lint typecheck unit
+test: lint typecheck unit test-vcan
 
 # The vcan tier needs SocketCAN; where the kernel lacks it, a virtme-ng VM provides it.
 test-vcan: install vcan-tools
