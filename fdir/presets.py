@@ -1,9 +1,10 @@
 """The direction catalogue and the named layouts of FDIR.md.
 
 The document's Figure 1 (the catalogue of spare axes) is lost; FDIR.md fixes it. ``S4``/``S5``
-and the free skew axes of the ``opt-N`` layouts come from the synthesis optimiser
-(``accelgw synthesize N``, see fdir.synthesis); their numbers are recorded here so that the
-presets do not depend on an optimiser run, and a test re-runs the optimiser and compares.
+(two skew axes added to x, y, z) and the axes of the ``opt-N`` layouts (all n axes free, see
+``OPTIMISED_MODES``) come from the synthesis optimiser (``accelgw synthesize N``, see
+fdir.synthesis); their numbers are recorded here so that the presets do not depend on an
+optimiser run, and tests re-run the optimiser and compare rotation-invariant figures.
 """
 
 from __future__ import annotations
@@ -29,50 +30,86 @@ CATALOGUE: dict[str, tuple[float, float, float]] = {
     "S": (_R3, _R3, _R3),
 }
 
-#: Skew axes chosen by the synthesis optimiser, recorded (see module docstring).
-#: Keys are preset names; values are the free axes added to x, y, z in order.
-#: Made by ``accelgw synthesize N`` (fdir.synthesis.optimise_layout with its default
-#: settings: 32 starts, seed 20261212, isolate min((n-3)//2, 2) additive faults with subset
-#: margin 0.1, precision within 4% of its bound), rounded to 6 decimals; ``preset_array``
-#: renormalises them.
-OPTIMISED_SKEW_AXES: dict[str, list[tuple[float, float, float]]] = {
-    "opt-4": [
-        (0.577350, -0.577350, -0.577350),
-    ],
-    "opt-5": [
-        (-0.411511, 0.785155, -0.462807),
-        (-0.444578, -0.480807, 0.755761),
-    ],
-    "opt-6": [
-        (0.605509, 0.605509, 0.516447),
-        (0.605509, -0.516447, -0.605509),
-        (-0.516447, 0.605509, -0.605509),
-    ],
-    "opt-7": [
-        (0.700879, -0.470523, 0.536075),
-        (0.397960, 0.481625, 0.780811),
-        (-0.561102, -0.346066, 0.751933),
-        (-0.591333, 0.610006, 0.527464),
-    ],
-    "opt-8": [
-        (0.872196, 0.489156, 0.000000),
-        (0.650744, -0.434915, 0.622399),
-        (0.650744, -0.434915, -0.622399),
-        (0.457758, 0.609298, 0.647467),
-        (-0.457758, -0.609298, 0.647467),
-    ],
-    "opt-9": [
-        (0.807999, 0.383396, -0.447376),
-        (0.807999, -0.383396, -0.447376),
-        (0.593385, 0.594618, 0.542516),
-        (-0.311608, 0.620632, 0.719525),
-        (-0.311608, -0.620632, 0.719525),
-        (-0.593385, 0.594618, -0.542516),
-    ],
+#: The document's S4 and S5 (preset ``seed-5`` = x y z S4 S5): the two skew axes the synthesis
+#: optimiser chooses for five sensors WITH x, y, z kept (``accelgw synthesize 5 --mode
+#: primaries``: 32 starts, seed 20261212, isolate one additive fault with subset margin 0.1,
+#: precision within 4% of its bound 2.0, which is optimal for layouts that keep the
+#: primaries), rounded to 6 decimals.
+SEED5_SKEW_AXES: list[tuple[float, float, float]] = [
+    (-0.411511, 0.785155, -0.462807),
+    (-0.444578, -0.480807, 0.755761),
+]
+
+#: Axis mode of each optimised preset (fdir.synthesis): ``"free"``, all n axes optimised
+#: (labels A1..An, A1 on +x, A2 in the xy plane); ``"primaries"``, x, y, z kept and n - 3
+#: axes optimised (labels x y z A1..). docs/synthesis.md gives the reason per n.
+OPTIMISED_MODES: dict[str, str] = {
+    "opt-4": "free",
+    "opt-5": "free",
+    "opt-6": "free",
+    "opt-7": "free",
+    "opt-8": "free",
+    "opt-9": "free",
 }
 
-#: The document's S4 and S5 (for seed-5) are the optimised free axes of opt-5.
-_SEED5_FROM = "opt-5"
+#: The optimised axes of each ``opt-N`` preset, recorded (see module docstring): all n axes
+#: in free mode, the n - 3 axes added to x, y, z in primaries mode. Made by ``accelgw
+#: synthesize N`` (fdir.synthesis.optimise_layout with its default settings: 32 starts, seed
+#: 20261212, isolate min((n-3)//2, 2) additive faults with subset margin 0.1, precision
+#: within 4% of its bound), rounded to 6 decimals; ``preset_array`` renormalises them.
+OPTIMISED_AXES: dict[str, list[tuple[float, float, float]]] = {
+    "opt-4": [
+        (1.000000, 0.000000, 0.000000),
+        (0.333333, 0.942809, 0.000000),
+        (0.333333, -0.471405, 0.816497),
+        (-0.333333, 0.471405, 0.816497),
+    ],
+    "opt-5": [
+        (1.000000, 0.000000, 0.000000),
+        (0.539345, 0.842085, 0.000000),
+        (0.539345, -0.590088, 0.600753),
+        (-0.206011, 0.772435, 0.600753),
+        (-0.206011, -0.112697, 0.972038),
+    ],
+    "opt-6": [
+        (1.000000, 0.000000, 0.000000),
+        (-0.447214, 0.894427, 0.000000),
+        (0.447214, 0.723607, 0.525731),
+        (0.447214, 0.723607, -0.525731),
+        (0.447214, -0.276393, 0.850651),
+        (-0.447214, 0.276393, 0.850651),
+    ],
+    "opt-7": [
+        (1.000000, 0.000000, 0.000000),
+        (-0.497300, 0.867579, 0.000000),
+        (0.710242, 0.003061, 0.703951),
+        (0.490352, 0.745923, -0.450725),
+        (0.403295, 0.796367, 0.450725),
+        (0.350548, -0.617713, 0.703951),
+        (-0.369486, 0.214091, 0.904237),
+    ],
+    "opt-8": [
+        (1.000000, 0.000000, 0.000000),
+        (0.763328, -0.646011, 0.000000),
+        (0.791128, 0.181094, -0.584228),
+        (0.598521, 0.427468, 0.677528),
+        (0.409049, -0.367152, 0.835391),
+        (0.266334, 0.940046, -0.213025),
+        (-0.319295, 0.662936, 0.677175),
+        (-0.335267, 0.011105, 0.942058),
+    ],
+    "opt-9": [
+        (1.000000, 0.000000, 0.000000),
+        (-0.311034, 0.950399, 0.000000),
+        (0.694744, -0.626278, 0.353705),
+        (0.585398, -0.112720, 0.802872),
+        (0.376679, 0.739224, 0.558266),
+        (0.376679, 0.739224, -0.558266),
+        (0.003803, -0.202160, 0.979345),
+        (-0.398726, 0.670517, 0.625640),
+        (-0.585398, 0.112720, 0.802872),
+    ],
+}
 
 #: Preset name -> labels of catalogue directions (a primed label is a duplicate).
 SEED_LAYOUTS: dict[str, list[str]] = {
@@ -102,10 +139,7 @@ def direction(label: str) -> tuple[float, float, float]:
     if base in CATALOGUE:
         return CATALOGUE[base]
     if base in ("S4", "S5"):
-        axes = OPTIMISED_SKEW_AXES.get(_SEED5_FROM)
-        if axes is None:
-            raise UnknownPresetError(f"direction {label!r}: the optimised S4/S5 are not recorded")
-        return axes[int(base[1]) - 4]
+        return SEED5_SKEW_AXES[int(base[1]) - 4]
     raise UnknownPresetError(f"direction {label!r}: not in the catalogue ({', '.join(CATALOGUE)})")
 
 
@@ -115,10 +149,13 @@ def preset_array(name: str) -> SensorArray:
         labels = SEED_LAYOUTS[name]
         return SensorArray(labels, np.array([direction(lb) for lb in labels]), name=name)
     if name.startswith("opt-") and name in PRESET_NAMES:
-        skew = OPTIMISED_SKEW_AXES.get(name)
-        if skew is None:
+        recorded = OPTIMISED_AXES.get(name)
+        if recorded is None:
             raise UnknownPresetError(f"preset {name!r}: optimised axes not recorded yet")
-        labels = ["x", "y", "z", *(f"A{i + 1}" for i in range(len(skew)))]
-        axes = np.vstack([np.eye(3), np.array(skew, dtype=np.float64)])
-        return SensorArray.from_vectors(labels, axes, name=name)
+        optimised = np.array(recorded, dtype=np.float64)
+        names = [f"A{i + 1}" for i in range(len(recorded))]
+        if OPTIMISED_MODES[name] == "free":
+            return SensorArray.from_vectors(names, optimised, name=name)
+        axes = np.vstack([np.eye(3), optimised])
+        return SensorArray.from_vectors(["x", "y", "z", *names], axes, name=name)
     raise UnknownPresetError(f"preset {name!r}: unknown; choose one of {', '.join(PRESET_NAMES)}")

@@ -7,10 +7,14 @@ Two parts (FDIR.md "Synthesis"):
    (triple redundancy of every measuring direction, relations of at most three sensors,
    optionally a required number of isolable additive faults), the survivors ranked by the
    comparison criteria.
-2. :func:`optimise_layout` goes past the catalogue: N - 3 free unit axes added to x, y, z,
-   chosen to isolate as many additive faults as the sensor count allows (with a conditioning
-   margin), then to maximise the smallest isolation angle, the precision index being the
-   tie-break. Its results for N = 4..9 are recorded in ``fdir.presets.OPTIMISED_SKEW_AXES``.
+2. :func:`optimise_layout` goes past the catalogue: unit axes chosen to isolate as many
+   additive faults as the sensor count allows (with a conditioning margin), then to maximise
+   the smallest isolation angle, the precision index being a constraint and the tie-break.
+   Two axis modes: ``"free"`` (all N axes free, the overall rotation fixed by A1 = +x and A2
+   in the xy plane) and ``"primaries"`` (x, y, z kept, N - 3 free axes added). Its results
+   for N = 4..9 are recorded in ``fdir.presets.OPTIMISED_AXES`` (mode per N in
+   ``fdir.presets.OPTIMISED_MODES``); the document's S4, S5 are the primaries-mode axes for
+   N = 5 (``fdir.presets.SEED5_SKEW_AXES``).
 """
 
 from __future__ import annotations
@@ -33,24 +37,74 @@ MIN_SENSORS = 4
 #: Largest sensor count ``optimise_layout`` accepts (the subset surrogate grows as C(n, k)).
 MAX_OPTIMISED_SENSORS = 12
 
+#: Axis mode: every one of the n axes is free (the overall rotation is fixed by putting A1
+#: on +x and A2 in the xy plane, which leaves 2n - 3 parameters).
+MODE_FREE = "free"
+#: Axis mode: x, y, z are kept (the document's orthogonal primaries), n - 3 axes are free.
+MODE_PRIMARIES = "primaries"
+AXIS_MODES: tuple[str, ...] = (MODE_FREE, MODE_PRIMARIES)
+
+#: Half-angle of the cone on which n equally spaced axes give H^T H = (n/3) I:
+#: cos^2 = 1/3, i.e. acos(1/sqrt 3) = 54.7356 deg.
+CONE_HALF_ANGLE_RAD = float(np.arccos(1.0 / np.sqrt(3.0)))
+
+
+def check_mode(mode: str) -> str:
+    """``mode`` if it is one of :data:`AXIS_MODES`, else ConfigurationError naming it."""
+    if mode not in AXIS_MODES:
+        raise ConfigurationError(f"mode: {mode!r}, expected one of {', '.join(AXIS_MODES)}")
+    return mode
+
+
+def default_mode(n: int) -> str:
+    """The axis mode of the recorded ``opt-N`` preset (``fdir.presets.OPTIMISED_MODES``);
+    :data:`MODE_FREE` for an n without a recorded preset."""
+    from fdir.presets import OPTIMISED_MODES
+
+    return OPTIMISED_MODES.get(f"opt-{int(n)}", MODE_FREE)
+
+
 # -- figures of merit -----------------------------------------------------------------------
 
 
-def precision_bound(n: int) -> float:
-    """Smallest ``trace((H^T H)^-1)`` of n unit axes of which three are x, y, z.
+def precision_bound(n: int, mode: str) -> float:
+    """Smallest ``trace((H^T H)^-1)`` of n unit axes in the given axis mode.
 
-    With ``H^T H = I + M``, ``M`` the sum of the m = n - 3 free axes' outer products
-    (trace m, rank <= min(m, 3)): for m >= 3 ``M = (m/3) I`` is reachable and the bound is the
-    global optimum 9/n. For m < 3 the eigenvalues mu_1..mu_m of M sum to m and the trace is
+    Free axes: ``trace(G^-1) >= 9 / trace(G) = 9/n`` (arithmetic vs harmonic mean of the
+    eigenvalues of G = H^T H, whose trace is n), with equality iff ``G = (n/3) I``, reached
+    for every n >= 3 (e.g. :func:`cone_axes`).
+
+    x, y, z kept: ``H^T H = I + M``, ``M`` the sum of the m = n - 3 free axes' outer products
+    (trace m, rank <= min(m, 3)): for m >= 3 ``M = (m/3) I`` is reachable and the bound is
+    9/n again. For m < 3 the eigenvalues mu_1..mu_m of M sum to m and the trace is
     ``(3 - m) + sum 1/(1 + mu_k)``, smallest (convexity) at mu_k = 1: 2.5 for n = 4, 2.0 for
     n = 5 -- above 9/n (2.25, 1.8) for any layout that keeps the orthogonal primaries.
     """
     if n < MIN_SENSORS:
         raise ConfigurationError(f"n: {n} sensors, at least {MIN_SENSORS} are needed")
     m = n - 3
-    if m >= 3:
+    if check_mode(mode) == MODE_FREE or m >= 3:
         return 9.0 / n
     return (3 - m) + m / 2.0
+
+
+def cone_axes(n: int) -> FloatArray:
+    """n axes equally spaced in azimuth on the cone of half-angle acos(1/sqrt 3) about z.
+
+    ``H^T H = (n/3) I`` for n >= 3: the x and y diagonal terms are n sin^2(theta)/2 = n/3,
+    the z term n cos^2(theta) = n/3, the cross terms sums of cos/sin over a full turn (zero).
+    The first axis is in the xz plane.
+
+    Returns
+    -------
+    ndarray, shape (n, 3)
+    """
+    if n < 3:
+        raise ConfigurationError(f"n: {n} axes, at least 3 are needed for a cone")
+    phi = 2.0 * np.pi * np.arange(n) / n
+    s, c = np.sin(CONE_HALF_ANGLE_RAD), np.cos(CONE_HALF_ANGLE_RAD)
+    h: FloatArray = np.column_stack([s * np.cos(phi), s * np.sin(phi), np.full(n, c)])
+    return h
 
 
 def isolation_target(n: int) -> int:
@@ -102,12 +156,100 @@ class LayoutFigures:
     precision_index: float
 
 
-class _Evaluator:
-    """Vectorised invariants of ``H = [I; free axes]`` for one n and isolation target."""
+def _axes_from_angles(p: FloatArray) -> FloatArray:
+    """Unit vectors from (azimuth, elevation) pairs in radians, p shape (2m,) -> (m, 3)."""
+    az, el = p[0::2], p[1::2]
+    # h = (cos el cos az, cos el sin az, sin el)
+    v: FloatArray = np.column_stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
+    return v
 
-    def __init__(self, n: int, target: int) -> None:
+
+def _angle_derivatives(p: FloatArray) -> FloatArray:
+    """d h / d p for (azimuth, elevation) pairs p, shape (2m,) -> (2m, 3); row j is the
+    derivative of axis j // 2 in p_j."""
+    az, el = p[0::2], p[1::2]
+    m = az.size
+    delta = np.empty((2 * m, 3))
+    # d h / d az = (-cos el sin az, cos el cos az, 0)
+    delta[0::2] = np.column_stack([-np.cos(el) * np.sin(az), np.cos(el) * np.cos(az), np.zeros(m)])
+    # d h / d el = (-sin el cos az, -sin el sin az, cos el)
+    delta[1::2] = np.column_stack([-np.sin(el) * np.cos(az), -np.sin(el) * np.sin(az), np.cos(el)])
+    return delta
+
+
+class _Parametrisation:
+    """The rows of H as functions of the optimiser's parameters p, for one n and axis mode.
+
+    ``primaries``: ``H = [I; h(az_1, el_1); ...; h(az_m, el_m)]``, m = n - 3, p of size 2m.
+    ``free``: ``H = [e_x; (cos a, sin a, 0); h(az_3, el_3); ...; h(az_n, el_n)]``, p =
+    (a, az_3, el_3, ...) of size 2n - 3: the three degrees of freedom of the overall rotation
+    are removed (A1 on +x, A2 in the xy plane), so results differ only by the layout's own
+    finite symmetries and the figures (rotation invariant) are reproducible.
+    """
+
+    def __init__(self, n: int, mode: str) -> None:
+        self.n = n
+        self.mode = check_mode(mode)
+        if mode == MODE_PRIMARIES:
+            self.fixed: FloatArray = np.eye(3)
+            self.size = 2 * (n - 3)
+            #: rows[j]: the row of H that parameter j moves
+            self.rows = 3 + np.arange(self.size) // 2
+        else:
+            self.fixed = np.array([[1.0, 0.0, 0.0]])
+            self.size = 2 * n - 3
+            self.rows = np.concatenate([[1], 2 + np.arange(2 * (n - 2)) // 2])
+
+    def axes(self, p: FloatArray) -> FloatArray:
+        """H, shape (n, 3), for parameters p, shape (size,)."""
+        if self.mode == MODE_PRIMARIES:
+            h: FloatArray = np.vstack([self.fixed, _axes_from_angles(p)])
+            return h
+        a = p[0]
+        second = np.array([[np.cos(a), np.sin(a), 0.0]])
+        h = np.vstack([self.fixed, second, _axes_from_angles(p[1:])])
+        return h
+
+    def deltas(self, p: FloatArray) -> FloatArray:
+        """``d h_{rows[j]} / d p_j``, shape (size, 3)."""
+        if self.mode == MODE_PRIMARIES:
+            return _angle_derivatives(p)
+        a = p[0]
+        d: FloatArray = np.vstack([[-np.sin(a), np.cos(a), 0.0], _angle_derivatives(p[1:])])
+        return d
+
+    def start(self, v: FloatArray) -> FloatArray:
+        """Parameters of the layout nearest to v: the free axes (shape (n - 3, 3)) in
+        primaries mode, all n axes in free mode (rotated so that v_1 -> +x and v_2 into the
+        xy plane; v_1 and v_2 must not be parallel)."""
+        u = v / np.linalg.norm(v, axis=1, keepdims=True)
+        if self.mode == MODE_FREE:
+            # rotation R with rows e1 = u_1, e2 = the part of u_2 orthogonal to e1, e3 = e1 x e2
+            e1 = u[0]
+            e2 = u[1] - (u[1] @ e1) * e1
+            e2 = e2 / np.linalg.norm(e2)
+            r = np.vstack([e1, e2, np.cross(e1, e2)])
+            u = u @ r.T
+            rest = u[2:]
+            lead = [float(np.arctan2(u[1, 1], u[1, 0]))]
+        else:
+            rest = u
+            lead = []
+        angles = np.column_stack(
+            [np.arctan2(rest[:, 1], rest[:, 0]), np.arcsin(np.clip(rest[:, 2], -1.0, 1.0))]
+        ).ravel()
+        p: FloatArray = np.concatenate([lead, angles])
+        return p
+
+
+class _Evaluator:
+    """Vectorised invariants of a layout H for one n and isolation target (and, for the
+    derivatives, one axis mode)."""
+
+    def __init__(self, n: int, target: int, mode: str = MODE_FREE) -> None:
         self.n = n
         self.target = target
+        self.param = _Parametrisation(n, mode)
         k = n - 2 * target
         self.subsets: npt.NDArray[np.intp] | None = (
             np.array(list(itertools.combinations(range(n), k)), dtype=np.intp)
@@ -141,6 +283,16 @@ class _Evaluator:
             )
         return angles, sv, d, float(np.trace(g_inv))
 
+    def precision_gradient(self, p: FloatArray) -> FloatArray:
+        """``d trace((H^T H)^-1) / d p``, shape (size,)."""
+        h = self.param.axes(p)
+        g_inv = np.linalg.inv(h.T @ h)
+        # d trace(G^-1) = -2 delta^T G^-2 h_r (from dG = delta h_r^T + h_r delta^T)
+        grad: FloatArray = -2.0 * np.einsum(
+            "ja,ab,jb->j", self.param.deltas(p), g_inv @ g_inv, h[self.param.rows]
+        )
+        return grad
+
     def jacobian(
         self, p: FloatArray
     ) -> tuple[
@@ -150,38 +302,30 @@ class _Evaluator:
         FloatArray,
         FloatArray,
     ]:
-        """Values of :meth:`parts` for ``H = [I; axes(p)]`` and their derivatives in p.
+        """Values of :meth:`parts` for ``H = param.axes(p)`` and their derivatives in p.
 
         Parameters
         ----------
-        p : ndarray, shape (2m,)
-            (azimuth, elevation) of the m = n - 3 free axes, radians.
+        p : ndarray, shape (size,)
+            The parameters of :class:`_Parametrisation` (angles in radians).
 
         Returns
         -------
-        values, d_angles (pairs, 2m), d_sv (subsets, 2m), d_diag (n, 2m), d_prec (2m,)
+        values, d_angles (pairs, size), d_sv (subsets, size), d_diag (n, size), d_prec (size,)
         """
-        m = self.n - 3
-        free = _axes_from_angles(p)
-        h = np.vstack([np.eye(3), free])
+        size = self.param.size
+        h = self.param.axes(p)
         values = self.parts(h)
         _angles, sv, d, _prec = values
-        # parameter j moves row r_j = 3 + j // 2 by delta_j = d h_r / d p_j
-        az, el = p[0::2], p[1::2]
-        delta = np.empty((2 * m, 3))
-        delta[0::2] = np.column_stack(
-            [-np.cos(el) * np.sin(az), np.cos(el) * np.cos(az), np.zeros(m)]
-        )
-        delta[1::2] = np.column_stack(
-            [-np.sin(el) * np.cos(az), -np.sin(el) * np.sin(az), np.cos(el)]
-        )
-        rows = 3 + np.arange(2 * m) // 2
+        # parameter j moves row rows[j] by delta_j = d h_r / d p_j
+        delta = self.param.deltas(p)
+        rows = self.param.rows
         g_inv = np.linalg.inv(h.T @ h)
         w = np.eye(self.n) - h @ g_inv @ h.T
         # dW = -(q w_r^T + w_r q^T), q = H G^-1 delta (from dG = delta h_r^T + h_r delta^T)
-        q = (h @ g_inv @ delta.T).T  # (2m, n)
-        w_r = w[rows]  # (2m, n)
-        dw = -(q[:, :, None] * w_r[:, None, :] + w_r[:, :, None] * q[:, None, :])  # (2m, n, n)
+        q = (h @ g_inv @ delta.T).T  # (size, n)
+        w_r = w[rows]  # (size, n)
+        dw = -(q[:, :, None] * w_r[:, None, :] + w_r[:, :, None] * q[:, None, :])  # (size, n, n)
         d_diag = np.einsum("jkk->kj", dw)
         i, k = self.pairs
         root = np.sqrt(np.maximum(d[i] * d[k], 1e-300))
@@ -201,7 +345,7 @@ class _Evaluator:
         # d trace(G^-1) = -2 delta^T G^-2 h_r
         d_prec = -2.0 * np.einsum("ja,ab,jb->j", delta, g_inv @ g_inv, h[rows])
         if self.subsets is None:
-            d_sv = np.zeros((1, 2 * m))
+            d_sv = np.zeros((1, size))
         else:
             v = _smallest_eigenvectors_3x3(h, self.subsets, sv**2)
             member = self.member
@@ -310,7 +454,8 @@ class OptimisationSettings:
     Attributes
     ----------
     starts : int
-        Number of random starting layouts (multi-start).
+        Number of starting layouts (multi-start): random ones from the seed; in free mode
+        the first start is the n-cone (:func:`cone_axes`), the optimum of the precision.
     seed : int
         Seed of ``numpy.random.default_rng`` for the starts.
     margin : float
@@ -318,7 +463,7 @@ class OptimisationSettings:
         (f = the isolation target): isolation that survives axis errors and noise, not only
         a rank condition.
     precision_tolerance : float
-        ``precision_index <= (1 + tolerance) * precision_bound(n)``.
+        ``precision_index <= (1 + tolerance) * precision_bound(n, mode)``.
     tie_weight : float
         Weight of ``precision_index / precision_bound`` against the angle in radians.
     max_iterations : int
@@ -330,6 +475,9 @@ class OptimisationSettings:
     isolate : int, optional
         Additive faults to isolate (f of the subset margin); default
         :func:`default_isolation` (n).
+    mode : str, optional
+        Axis mode, one of :data:`AXIS_MODES`; default :func:`default_mode` (n), the mode of
+        the recorded ``opt-N``.
     """
 
     starts: int = 32
@@ -341,6 +489,7 @@ class OptimisationSettings:
     screen_iterations: int = 30
     polish: int = 8
     isolate: int | None = None
+    mode: str | None = None
 
     def __post_init__(self) -> None:
         if self.starts < 1:
@@ -353,6 +502,8 @@ class OptimisationSettings:
             )
         if self.isolate is not None and self.isolate < 0:
             raise ConfigurationError(f"isolate: {self.isolate}, must be >= 0")
+        if self.mode is not None:
+            check_mode(self.mode)
         for field_name in ("max_iterations", "screen_iterations", "polish"):
             value = getattr(self, field_name)
             if value < 1:
@@ -367,12 +518,16 @@ class OptimisedLayout:
     ----------
     n : int
         Number of sensors.
-    free_axes : ndarray, shape (n - 3, 3)
-        The optimised unit axes added to x, y, z (rounded, renormalised, canonical sign/order).
+    mode : str
+        Axis mode (:data:`MODE_FREE` or :data:`MODE_PRIMARIES`).
+    free_axes : ndarray, shape (n, 3) in free mode, (n - 3, 3) in primaries mode
+        The optimised unit axes (rounded, canonical sign; free mode: A1 = +x, A2 in the xy
+        plane, the rest sorted; primaries mode: sorted), to be added to x, y, z in primaries
+        mode.
     figures : LayoutFigures
         Invariants of the rounded layout.
     precision_bound : float
-        :func:`precision_bound` of n.
+        :func:`precision_bound` of n in this mode.
     feasible_starts : int
         How many of the polished candidates ended feasible.
     starts : int
@@ -380,6 +535,7 @@ class OptimisedLayout:
     """
 
     n: int
+    mode: str
     free_axes: FloatArray
     figures: LayoutFigures
     precision_bound: float
@@ -388,28 +544,26 @@ class OptimisedLayout:
 
     @property
     def H(self) -> FloatArray:
-        """Full measurement matrix, shape (n, 3): x, y, z then the (renormalised) free axes."""
-        free = self.free_axes / np.linalg.norm(self.free_axes, axis=1, keepdims=True)
+        """Full measurement matrix, shape (n, 3): the (renormalised) optimised axes, after
+        x, y, z in primaries mode."""
+        free: FloatArray = self.free_axes / np.linalg.norm(self.free_axes, axis=1, keepdims=True)
+        if self.mode == MODE_FREE:
+            return free
         h: FloatArray = np.vstack([np.eye(3), free])
         return h
 
 
-def _axes_from_angles(p: FloatArray) -> FloatArray:
-    """Unit vectors from (azimuth, elevation) pairs in radians, p shape (2m,) -> (m, 3)."""
-    az, el = p[0::2], p[1::2]
-    # h = (cos el cos az, cos el sin az, sin el)
-    v: FloatArray = np.column_stack([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
-    return v
-
-
-def canonical_axes(axes: npt.ArrayLike, decimals: int = 6) -> FloatArray:
-    """Fix the sign (largest component positive), round and sort free axes.
+def canonical_axes(axes: npt.ArrayLike, decimals: int = 6, leading: int = 0) -> FloatArray:
+    """Fix the sign (largest component positive), round and sort axes.
 
     Parameters
     ----------
     axes : array_like, shape (m, 3)
     decimals : int
         Rounding of the recorded numbers.
+    leading : int
+        The first ``leading`` rows keep their place (free mode: A1 on +x and A2 in the xy
+        plane, the rotation gauge); the others are sorted in descending order.
 
     Returns
     -------
@@ -424,22 +578,24 @@ def canonical_axes(axes: npt.ArrayLike, decimals: int = 6) -> FloatArray:
         if row[k] < 0.0:
             row *= -1.0
     a = np.round(a, decimals) + 0.0  # + 0.0 turns -0.0 into 0.0
-    order = sorted(range(a.shape[0]), key=lambda i: tuple(-a[i]))
-    out: FloatArray = a[order]
+    rest = sorted(range(leading, a.shape[0]), key=lambda i: tuple(-a[i]))
+    out: FloatArray = a[[*range(min(leading, a.shape[0])), *rest]]
     return out
 
 
 def optimise_layout(n: int, settings: OptimisationSettings | None = None) -> OptimisedLayout:
-    """Optimise n - 3 free unit axes added to x, y, z.
+    """Optimise the unit axes of an n-sensor layout.
 
+    In free mode all n axes are optimised (A1 fixed on +x and A2 in the xy plane: the overall
+    rotation changes no figure); in primaries mode x, y, z are kept and n - 3 axes added.
     Lexicographic aims, as an epigraph problem solved by SLSQP from ``settings.starts``
-    random starts (fixed seed): every start gets a short screening run, the most promising
+    starts (fixed seed): every start gets a short screening run, the most promising
     ``settings.polish`` are run to convergence, the best feasible one wins:
 
     1. isolate f = ``settings.isolate`` (default :func:`default_isolation` (n)) additive
        faults with a margin: every subset of n - 2f rows has smallest singular value
        >= ``margin`` (constraint);
-    2. precision ``trace((H^T H)^-1) <= (1 + tol) * precision_bound(n)`` (constraint);
+    2. precision ``trace((H^T H)^-1) <= (1 + tol) * precision_bound(n, mode)`` (constraint);
     3. maximise t = the smallest isolation angle (for n = 4, where every isolation angle is
        0, the smallest parity weight ``min_j w_jj`` instead: the best worst-case detection);
     4. minus ``tie_weight * precision / bound`` in the objective as the tie-break.
@@ -462,52 +618,37 @@ def optimise_layout(n: int, settings: OptimisationSettings | None = None) -> Opt
             f"n: {n} sensors, expected {MIN_SENSORS} <= n <= {MAX_OPTIMISED_SENSORS}"
         )
     n = int(n)
-    m = n - 3
+    mode = default_mode(n) if s.mode is None else s.mode
     target = default_isolation(n) if s.isolate is None else s.isolate
     if target > isolation_target(n):
         raise ConfigurationError(
             f"isolate: {target} additive faults need n - 2f >= 3, at most "
             f"{isolation_target(n)} for n = {n}"
         )
-    ev = _Evaluator(n, target)
-    bound = precision_bound(n)
+    ev = _Evaluator(n, target, mode)
+    param = ev.param
+    bound = precision_bound(n, mode)
     limit = (1.0 + s.precision_tolerance) * bound
-    eye = np.eye(3)
-
-    def layout(p: FloatArray) -> FloatArray:
-        h: FloatArray = np.vstack([eye, _axes_from_angles(p)])
-        return h
 
     def aim(p: FloatArray) -> tuple[FloatArray, FloatArray, float]:
-        angles, sv, d, prec = ev.parts(layout(p))
+        angles, sv, d, prec = ev.parts(param.axes(p))
         merit = angles if target > 0 else d
         return merit, sv, prec
 
     def objective(z: FloatArray) -> float:
-        h = layout(z[:-1])
+        h = param.axes(z[:-1])
         prec = float(np.trace(np.linalg.inv(h.T @ h)))
         return float(-z[-1] + s.tie_weight * prec / bound)
 
     def objective_gradient(z: FloatArray) -> FloatArray:
-        # d trace(G^-1) / d h_i = -2 G^-2 h_i (G = H^T H); chain rule through (az, el)
-        p = z[:-1]
-        free = _axes_from_angles(p)
-        h = np.vstack([eye, free])
-        g_inv = np.linalg.inv(h.T @ h)
-        d_h = -2.0 * free @ (g_inv @ g_inv)  # (m, 3), G^-2 symmetric
-        az, el = p[0::2], p[1::2]
-        d_az = np.column_stack([-np.cos(el) * np.sin(az), np.cos(el) * np.cos(az), np.zeros(m)])
-        d_el = np.column_stack([-np.sin(el) * np.cos(az), -np.sin(el) * np.sin(az), np.cos(el)])
-        grad = np.empty(2 * m + 1)
-        grad[0:-1:2] = np.sum(d_h * d_az, axis=1)
-        grad[1:-1:2] = np.sum(d_h * d_el, axis=1)
-        grad[:-1] *= s.tie_weight / bound
+        grad = np.empty(param.size + 1)
+        grad[:-1] = ev.precision_gradient(z[:-1]) * (s.tie_weight / bound)
         grad[-1] = -1.0
         return grad
 
     # SLSQP's cost grows fast with the number of constraints, so it sees only the K smallest
     # merits and subset margins (sorted values are continuous in z; min >= t is unchanged).
-    keep = _KEEP_FACTOR * (2 * m + 1)
+    keep = _KEEP_FACTOR * (param.size + 1)
 
     def constraints(z: FloatArray) -> FloatArray:
         merit, sv, prec = aim(z[:-1])
@@ -556,10 +697,12 @@ def optimise_layout(n: int, settings: OptimisationSettings | None = None) -> Opt
     # convergence (a violated constraint ranks a candidate behind every feasible one).
     rng = np.random.default_rng(s.seed)
     screened: list[tuple[float, float, FloatArray]] = []
-    for _ in range(s.starts):
-        v = rng.standard_normal((m, 3))
-        v /= np.linalg.norm(v, axis=1, keepdims=True)
-        p0 = np.column_stack([np.arctan2(v[:, 1], v[:, 0]), np.arcsin(v[:, 2])]).ravel()
+    for index in range(s.starts):
+        if mode == MODE_FREE and index == 0:
+            v = cone_axes(n)
+        else:
+            v = rng.standard_normal((n - 3 if mode == MODE_PRIMARIES else n, 3))
+        p0 = param.start(v)
         z0 = np.append(p0, aim(p0)[0].min())
         z, value, violation = solve(z0, s.screen_iterations)
         screened.append((violation, value, z))
@@ -575,14 +718,22 @@ def optimise_layout(n: int, settings: OptimisationSettings | None = None) -> Opt
     if best is None:
         raise ConfigurationError(
             f"n: {n}, no feasible layout found from {s.starts} starts "
-            f"(margin {s.margin}, precision tolerance {s.precision_tolerance})"
+            f"(mode {mode}, margin {s.margin}, precision tolerance {s.precision_tolerance})"
         )
-    z = best[0]
-    free = canonical_axes(_axes_from_angles(z[:-1]))
-    figures = ev.figures(np.vstack([eye, free / np.linalg.norm(free, axis=1, keepdims=True)]))
-    log.debug("optimised n=%d: %s (%d/%d feasible starts)", n, figures, feasible, s.starts)
+    h = param.axes(best[0][:-1])
+    if mode == MODE_FREE:
+        free = canonical_axes(h, leading=2)
+        full = free
+    else:
+        free = canonical_axes(h[3:])
+        full = np.vstack([np.eye(3), free])
+    figures = ev.figures(full / np.linalg.norm(full, axis=1, keepdims=True))
+    log.debug(
+        "optimised n=%d (%s): %s (%d/%d feasible starts)", n, mode, figures, feasible, s.starts
+    )
     return OptimisedLayout(
         n=n,
+        mode=mode,
         free_axes=free,
         figures=figures,
         precision_bound=bound,
@@ -594,7 +745,7 @@ def optimise_layout(n: int, settings: OptimisationSettings | None = None) -> Opt
 # -- the morphological analysis over the catalogue --------------------------------------------
 
 #: Directions the enumeration allocates sensors to: the primaries, the catalogue's skew axes
-#: and the document's S4, S5 (our opt-5 free axes, see fdir.presets). Nine directions, as the
+#: and the document's S4, S5 (fdir.presets.SEED5_SKEW_AXES). Nine directions, as the
 #: document's "4 to 9 measurement directions" for nine sensors needs.
 ENUMERATION_DIRECTIONS: tuple[str, ...] = ("x", "y", "z", "S1", "S2", "S3", "S", "S4", "S5")
 #: Largest N the enumeration accepts (the allocations grow as C(N + 5, 8)).
@@ -1046,7 +1197,8 @@ def enumerate_variants(
         Sensors, MIN_SENSORS <= n <= MAX_ENUMERATED_SENSORS.
     require_isolable : int, optional
     free_axes : bool
-        Add the document's S4 and S5 (our opt-5 free axes) to the catalogue.
+        Add the document's S4 and S5 (fdir.presets.SEED5_SKEW_AXES: the
+        primaries-mode optimum for five sensors) to the catalogue.
     """
     _check_enumeration_n(n)
     check_require_isolable(n, require_isolable)

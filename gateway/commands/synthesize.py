@@ -4,8 +4,9 @@ First the document's morphological analysis over the catalogue (fdir.synthesis
 ``enumerate_variants``): how many allocations were enumerated, how many met each requirement,
 the admissible variants ranked by the comparison criteria, and where the document's own
 layout for N (its Table 3, our ``seed-N``) stands. Then the continuous optimisation past the
-catalogue (``optimise_layout``): the free axes of ``opt-N`` with their figures, compared with
-the recorded preset.
+catalogue (``optimise_layout``) in the axis mode of the recorded ``opt-N`` (all N axes free) or
+the one asked for (``--mode primaries``: x, y, z kept), the axes with their figures, compared
+with the recorded preset (``opt-N``; ``seed-5`` for five sensors in primaries mode).
 """
 
 from __future__ import annotations
@@ -21,8 +22,11 @@ import numpy as np
 from fdir.errors import UnknownPresetError
 from fdir.presets import SEED_LAYOUTS, preset_array
 from fdir.synthesis import (
+    AXIS_MODES,
     MAX_ENUMERATED_SENSORS,
     MIN_SENSORS,
+    MODE_FREE,
+    MODE_PRIMARIES,
     REQUIRED_SOURCES,
     LayoutFigures,
     MorphologicalAnalysis,
@@ -34,10 +38,12 @@ from fdir.synthesis import (
     assess_allocation,
     check_require_isolable,
     default_isolation,
+    default_mode,
     enumerate_variants,
     isolation_target,
     layout_figures,
     optimise_layout,
+    precision_bound,
     variant_figures,
 )
 from gateway.cli import UsageError
@@ -81,7 +87,7 @@ def register(sub: Any) -> None:
     parser.add_argument(
         "--free-axes",
         action="store_true",
-        help="add the document's S4, S5 (the opt-5 free axes) to the catalogue",
+        help="add the document's S4, S5 (seed-5's two skew axes) to the catalogue",
     )
     parser.add_argument(
         "--no-optimise", action="store_true", help="skip the continuous optimisation"
@@ -97,6 +103,15 @@ def register(sub: Any) -> None:
         metavar="S",
         default=None,
         help=f"optimiser seed (default {OptimisationSettings().seed})",
+    )
+    parser.add_argument(
+        "--mode",
+        metavar="MODE",
+        default=None,
+        help=(
+            f"optimiser axis mode: {MODE_FREE} (all N axes free) or {MODE_PRIMARIES} (x, y, z "
+            "kept, N - 3 free axes); default the mode of the recorded opt-N"
+        ),
     )
     parser.set_defaults(func=run)
 
@@ -133,7 +148,7 @@ def _parse(args: argparse.Namespace) -> tuple[int, int | None, int, Optimisation
             raise UsageError(str(error).replace("require_isolable", "--require-isolable")) from None
     top = DEFAULT_TOP if args.top is None else _integer("--top", args.top, 0)
     if args.no_optimise:
-        for name in ("starts", "seed"):
+        for name in ("starts", "seed", "mode"):
             if getattr(args, name) is not None:
                 raise UsageError(
                     f"--{name}: {getattr(args, name)!r} has no effect with --no-optimise"
@@ -142,9 +157,15 @@ def _parse(args: argparse.Namespace) -> tuple[int, int | None, int, Optimisation
     defaults = OptimisationSettings()
     starts = defaults.starts if args.starts is None else _integer("--starts", args.starts, 1, 1000)
     seed = defaults.seed if args.seed is None else _integer("--seed", args.seed, 0)
+    mode = None
+    if args.mode is not None:
+        if args.mode not in AXIS_MODES:
+            raise UsageError(f"--mode: {args.mode!r} is not one of {', '.join(AXIS_MODES)}")
+        # the recorded opt-N's own mode is the default: spelling it out changes nothing
+        mode = None if args.mode == default_mode(n) else str(args.mode)
     # requirement (c) applies to the optimised layout too when it asks for more than the default
     isolate = f if f is not None and f > default_isolation(n) else None
-    return n, f, top, OptimisationSettings(starts=starts, seed=seed, isolate=isolate)
+    return n, f, top, OptimisationSettings(starts=starts, seed=seed, isolate=isolate, mode=mode)
 
 
 # -- the report -------------------------------------------------------------------------------
@@ -253,12 +274,26 @@ def _layout_json(figures: LayoutFigures, bound: float) -> dict[str, Any]:
     }
 
 
+def _reference(n: int, mode: str) -> tuple[str, OptimisationSettings]:
+    """The recorded preset an optimiser run in ``mode`` is compared with, and the settings
+    that made it: ``opt-N`` (its own mode, default settings); for five sensors in primaries
+    mode ``seed-5`` (x y z S4 S5, recorded as fdir.presets.SEED5_SKEW_AXES); otherwise
+    ``opt-N`` again, as a comparison only (made in the other mode)."""
+    if mode == default_mode(n):
+        return f"opt-{n}", OptimisationSettings()
+    if n == 5 and mode == MODE_PRIMARIES:
+        return "seed-5", OptimisationSettings(mode=MODE_PRIMARIES)
+    return f"opt-{n}", OptimisationSettings()
+
+
 def _optimised(n: int, settings: OptimisationSettings) -> dict[str, Any]:
     result: OptimisedLayout = optimise_layout(n, settings)
-    name = f"opt-{n}"
-    unit = result.H[3:]
+    name, made_with = _reference(n, result.mode)
+    unit = result.H if result.mode == MODE_FREE else result.H[3:]
     out: dict[str, Any] = {
-        "preset": name,
+        "preset": name if settings == made_with else None,
+        "mode": result.mode,
+        "default_mode": default_mode(n),
         "settings": {
             "starts": settings.starts,
             "seed": settings.seed,
@@ -278,6 +313,7 @@ def _optimised(n: int, settings: OptimisationSettings) -> dict[str, Any]:
         out["recorded"] = None
         return out
     rec = layout_figures(recorded, result.figures.isolation_target)
+    ref_bound = precision_bound(n, made_with.mode or default_mode(n))
     got = result.figures
     reproduced = (
         abs(rec.min_isolation_angle_deg - got.min_isolation_angle_deg) <= REPRODUCTION_ANGLE_DEG
@@ -286,9 +322,10 @@ def _optimised(n: int, settings: OptimisationSettings) -> dict[str, Any]:
         <= REPRODUCTION_MARGIN
     )
     out["recorded"] = {
-        "figures": _layout_json(rec, result.precision_bound),
-        # the recorded preset comes from the default settings; other settings are no check
-        "default_settings": settings == OptimisationSettings(),
+        "preset": name,
+        "figures": _layout_json(rec, ref_bound),
+        # the recorded preset comes from these settings; other settings are no check
+        "default_settings": settings == made_with,
         "reproduced": reproduced,
         "tolerance": {
             "min_isolation_angle_deg": REPRODUCTION_ANGLE_DEG,
@@ -390,9 +427,21 @@ def _print_text(report: MorphologicalAnalysis, obj: dict[str, Any], top: int) ->
     s = opt["settings"]
     g = opt["figures"]
     a = opt["analysis"]
+    if opt["mode"] == MODE_FREE:
+        axes = f"all {n} axes free, A1 on +x and A2 in the xy plane"
+    else:
+        axes = f"x, y, z kept + {n - 3} free axis(es)"
+    mode_note = (
+        f"the mode of the recorded opt-{n}"
+        if opt["mode"] == opt["default_mode"]
+        else f"the recorded opt-{n} uses mode {opt['default_mode']}"
+    )
+    title = "Optimised layout" + (f" {opt['preset']}" if opt["preset"] else "")
+    if opt["preset"] == "seed-5":
+        title += " (its S4, S5 are A1, A2)"
     print(
-        f"\nOptimised layout {opt['preset']}: x, y, z + {n - 3} free axis(es) "
-        f"(SLSQP, {s['starts']} starts, seed {s['seed']}; isolate {s['isolate']} additive "
+        f"\n{title}, mode {opt['mode']} ({mode_note}): {axes}\n"
+        f"  (SLSQP, {s['starts']} starts, seed {s['seed']}; isolate {s['isolate']} additive "
         f"fault(s) with subset margin {s['margin']}, precision within "
         f"{s['precision_tolerance']:.0%} of its bound)"
     )
@@ -424,7 +473,7 @@ def _print_text(report: MorphologicalAnalysis, obj: dict[str, Any], top: int) ->
     )
     rec = opt["recorded"]
     if rec is None:
-        print(f"  preset {opt['preset']}: not recorded")
+        print(f"  preset opt-{n}: not recorded")
         return
     rf = rec["figures"]
     if rec["default_settings"]:
@@ -432,7 +481,7 @@ def _print_text(report: MorphologicalAnalysis, obj: dict[str, Any], top: int) ->
     else:  # the preset was made with the default settings: nothing to reproduce
         verdict = "agrees" if rec["reproduced"] else "differs (non-default settings)"
     print(
-        f"  recorded preset {opt['preset']}: angle {rf['min_isolation_angle_deg']:.3f} deg, "
+        f"  recorded preset {rec['preset']}: angle {rf['min_isolation_angle_deg']:.3f} deg, "
         f"precision {rf['precision_index']:.4f}, subset margin "
         f"{rf['min_subset_singular_value']:.4f}: {verdict} (tolerance "
         f"{REPRODUCTION_ANGLE_DEG} deg, {REPRODUCTION_PRECISION:g}, {REPRODUCTION_MARGIN:g})"

@@ -13,7 +13,14 @@ import pytest
 
 from fdir.errors import UnknownPresetError
 from fdir.geometry import SensorArray
-from fdir.presets import OPTIMISED_SKEW_AXES, PRESET_NAMES, SEED_LAYOUTS, preset_array
+from fdir.presets import (
+    OPTIMISED_AXES,
+    OPTIMISED_MODES,
+    PRESET_NAMES,
+    SEED5_SKEW_AXES,
+    SEED_LAYOUTS,
+    preset_array,
+)
 
 
 def _every_subset_spans(h: np.ndarray, size: int) -> bool:
@@ -45,13 +52,34 @@ def test_every_preset_builds(name: str) -> None:
     assert len(set(array.labels)) == array.n
 
 
+def _isolation_angles_deg(h: np.ndarray) -> np.ndarray:
+    """Every pairwise isolation angle acos(|w_ij| / sqrt(w_ii w_jj)), from an SVD null space."""
+    n = h.shape[0]
+    u, _s, _vt = np.linalg.svd(h)
+    v = u[:, 3:].T  # (n - 3, n), V H = 0, V V^T = I
+    w = v.T @ v
+    i, j = np.triu_indices(n, 1)
+    cos = np.abs(w[i, j]) / np.sqrt(w[i, i] * w[j, j])
+    return np.degrees(np.arccos(np.clip(cos, 0.0, 1.0)))
+
+
 def test_opt_presets_recorded_for_every_n() -> None:
-    assert sorted(OPTIMISED_SKEW_AXES) == [f"opt-{n}" for n in range(4, 10)]
-    for name, axes in OPTIMISED_SKEW_AXES.items():
+    assert sorted(OPTIMISED_AXES) == sorted(OPTIMISED_MODES) == [f"opt-{n}" for n in range(4, 10)]
+    for name, axes in OPTIMISED_AXES.items():
         n = int(name.split("-")[1])
-        assert len(axes) == n - 3
+        mode = OPTIMISED_MODES[name]
+        assert mode in ("free", "primaries")
+        assert len(axes) == (n if mode == "free" else n - 3)
         for axis in axes:
             assert abs(float(np.linalg.norm(axis)) - 1.0) < 2e-6  # 6-decimal rounding
+        array = preset_array(name)
+        assert array.n == n
+        if mode == "free":
+            # labels A1..An; the rotation gauge: A1 on +x, A2 in the xy plane
+            assert array.labels == tuple(f"A{i + 1}" for i in range(n))
+            assert np.allclose(array.H[0], [1.0, 0.0, 0.0]) and array.H[1, 2] == 0.0
+        else:
+            assert array.labels[:3] == ("x", "y", "z")
 
 
 @pytest.mark.parametrize(("name", "isolable"), [("opt-7", 2), ("opt-8", 2), ("opt-9", 2)])
@@ -67,16 +95,46 @@ def test_opt_5_and_6_isolate_any_one_additive_fault(name: str) -> None:
     assert _every_subset_spans(h, h.shape[0] - 2)
 
 
-@pytest.mark.parametrize("n", [6, 7, 8, 9])
+@pytest.mark.parametrize("n", [5, 6, 7, 8, 9])
 def test_opt_precision_within_five_percent_of_optimum(n: int) -> None:
-    assert _precision(preset_array(f"opt-{n}").H) <= 1.05 * 9.0 / n
+    assert 9.0 / n - 1e-9 <= _precision(preset_array(f"opt-{n}").H) <= 1.05 * 9.0 / n
 
 
-def test_opt_5_precision_bound_with_orthogonal_primaries() -> None:
+def test_opt_4_is_a_regular_tetrahedron() -> None:
+    # four sensors detect one additive fault and isolate none; the best precision is
+    # 9/4 (H^T H = (4/3) I) and the best worst-case parity weight min w_jj is
+    # trace(W)/4 = 1/4: the four axes of a regular tetrahedron (|cos| = 1/3 for every pair)
+    h = preset_array("opt-4").H
+    assert _precision(h) == pytest.approx(9.0 / 4.0, abs=1e-5)
+    gram = h @ h.T
+    assert np.allclose(np.abs(gram[np.triu_indices(4, 1)]), 1.0 / 3.0, atol=1e-5)
+    w = np.eye(4) - h @ np.linalg.inv(h.T @ h) @ h.T
+    assert np.allclose(np.diag(w), 0.25, atol=1e-5)
+
+
+def test_opt_5_and_opt_6_reach_the_angle_bounds() -> None:
+    # the parity space of five sensors is a plane: five fault lines in a plane are at most
+    # 180/5 = 36 deg apart; that of six is 3-D, where six lines are at most acos(1/sqrt 5)
+    # = 63.43 deg apart (the six diagonals of the icosahedron)
+    assert _isolation_angles_deg(preset_array("opt-5").H).min() == pytest.approx(36.0, abs=1e-3)
+    six = _isolation_angles_deg(preset_array("opt-6").H)
+    assert six.min() == pytest.approx(np.degrees(np.arccos(1 / np.sqrt(5))), abs=1e-3)
+
+
+@pytest.mark.parametrize("n", [7, 8, 9])
+def test_opt_angles_below_the_welch_bound(n: int) -> None:
+    # n unit vectors in R^d (d = n - 3) have max |cos| >= sqrt((n - d) / (d (n - 1)))
+    bound = np.degrees(np.arccos(np.sqrt(3.0 / ((n - 3) * (n - 1)))))
+    smallest = _isolation_angles_deg(preset_array(f"opt-{n}").H).min()
+    assert 55.0 < smallest <= bound
+
+
+def test_seed_5_precision_bound_with_orthogonal_primaries() -> None:
     """With x, y, z among five sensors, trace((H^T H)^-1) >= 2.0 = 1.11 * 9/5.
 
-    So the 5 % target cannot be met by any layout that keeps the primaries; opt-5 stays
-    within 4 % of the bound 2.0 (reached by two orthogonal free axes).
+    So no layout that keeps the primaries meets the 5 % target: seed-5 (x y z S4 S5) stays
+    within 4 % of the bound 2.0 (reached by two orthogonal free axes); opt-5, whose five axes
+    are all free, is below 2.0.
     """
     rng = np.random.default_rng(5)
     free = rng.standard_normal((20000, 2, 3))
@@ -86,22 +144,19 @@ def test_opt_5_precision_bound_with_orthogonal_primaries() -> None:
     assert traces.min() >= 2.0 - 1e-12
     orthogonal = np.vstack([np.eye(3), [[0.6, 0.8, 0.0], [0.0, 0.0, 1.0]]])
     assert _precision(orthogonal) == pytest.approx(2.0)
-    assert 2.0 <= _precision(preset_array("opt-5").H) <= 1.04 * 2.0 + 1e-5
+    assert 2.0 <= _precision(preset_array("seed-5").H) <= 1.04 * 2.0 + 1e-5
+    assert _precision(preset_array("opt-5").H) < 2.0
 
 
-def test_opt_4_is_the_body_diagonal() -> None:
-    # four sensors: every isolation angle is 0 and the precision 2.5 for any fourth axis;
-    # the best worst-case detection (max min w_jj = 1/6) is the body diagonal S
-    h = preset_array("opt-4").H
-    assert np.allclose(np.abs(h[3]), 1.0 / np.sqrt(3.0), atol=1e-6)
-    assert _precision(h) == pytest.approx(2.5)
-
-
-def test_seed_5_uses_opt_5_free_axes() -> None:
+def test_seed_5_is_x_y_z_and_the_recorded_s4_s5() -> None:
     seed5 = preset_array("seed-5")
-    opt5 = preset_array("opt-5")
     assert seed5.labels == tuple(SEED_LAYOUTS["seed-5"])
-    assert np.allclose(seed5.H, opt5.H)
+    assert np.allclose(seed5.H[:3], np.eye(3))
+    s45 = np.array(SEED5_SKEW_AXES)
+    assert np.allclose(seed5.H[3:], s45 / np.linalg.norm(s45, axis=1, keepdims=True))
+    # S4, S5 are general directions (in no coordinate plane) and isolate one fault with x, y, z
+    assert np.all(np.abs(s45) > 0.1)
+    assert _every_subset_spans(seed5.H, 3)
 
 
 def test_unknown_preset_names_the_choices() -> None:

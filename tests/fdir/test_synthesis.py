@@ -14,15 +14,21 @@ from fdir.errors import ConfigurationError
 from fdir.presets import SEED_LAYOUTS, preset_array
 from fdir.relations import minimal_relations
 from fdir.synthesis import (
+    AXIS_MODES,
     ENUMERATION_DIRECTIONS,
+    MODE_FREE,
+    MODE_PRIMARIES,
     MorphologicalAnalysis,
     OptimisationSettings,
-    _axes_from_angles,
     _Catalogue,
     _Evaluator,
+    _Parametrisation,
     assess_allocation,
     canonical_axes,
+    check_mode,
+    cone_axes,
     default_isolation,
+    default_mode,
     enumerate_allocations,
     enumerate_variants,
     isolation_target,
@@ -200,9 +206,13 @@ def test_enumeration_rejects_bad_n() -> None:
 
 
 def test_precision_bound_and_isolation_targets() -> None:
-    assert precision_bound(4) == 2.5 and precision_bound(5) == 2.0
+    assert precision_bound(4, MODE_PRIMARIES) == 2.5 and precision_bound(5, MODE_PRIMARIES) == 2.0
     for n in range(6, 10):
-        assert precision_bound(n) == pytest.approx(9.0 / n)
+        assert precision_bound(n, MODE_PRIMARIES) == pytest.approx(9.0 / n)
+    for n in range(4, 10):
+        assert precision_bound(n, MODE_FREE) == pytest.approx(9.0 / n)
+    with pytest.raises(ConfigurationError, match=r"mode: 'tilted', expected one of free"):
+        precision_bound(5, "tilted")
     assert [isolation_target(n) for n in range(4, 10)] == [0, 1, 1, 2, 2, 3]
     assert [default_isolation(n) for n in range(4, 10)] == [0, 1, 1, 2, 2, 2]
     # the bound for n = 4: any fourth unit axis gives trace 2.5 (Sherman-Morrison)
@@ -221,17 +231,67 @@ def test_smallest_eigenvalue_closed_form() -> None:
     assert np.allclose(smallest_eigenvalues_3x3(a), np.linalg.eigvalsh(a)[:, 0], atol=1e-12)
 
 
+def test_cone_axes_reach_the_precision_optimum() -> None:
+    # n axes equally spaced on the cone of half-angle acos(1/sqrt 3): H^T H = (n/3) I
+    for n in range(3, 10):
+        h = cone_axes(n)
+        assert np.allclose(np.linalg.norm(h, axis=1), 1.0)
+        assert np.allclose(h.T @ h, n / 3.0 * np.eye(3), atol=1e-12)
+        assert np.degrees(np.arccos(h[0, 2])) == pytest.approx(54.7356, abs=1e-4)
+    # five on the cone: w_ij = -(1 + 2 cos(dphi)) / 5, w_ii = 2/5, so the closest fault
+    # directions (dphi = 72 deg) are cos^-1((1 + 2 cos 72) / 2) = 36 deg apart
+    f = layout_figures(cone_axes(5))
+    assert f.min_isolation_angle_deg == pytest.approx(36.0)
+    assert f.precision_index == pytest.approx(9.0 / 5.0)
+    with pytest.raises(ConfigurationError, match="n: 2 axes"):
+        cone_axes(2)
+
+
+@pytest.mark.parametrize("mode", AXIS_MODES)
+def test_parametrisation_gauge_and_starts(mode: str) -> None:
+    n = 7
+    param = _Parametrisation(n, mode)
+    rng = np.random.default_rng(3)
+    v = rng.standard_normal((n if mode == MODE_FREE else n - 3, 3))
+    p = param.start(v)
+    assert p.shape == (param.size,) == (2 * n - 3 if mode == MODE_FREE else 2 * (n - 3),)
+    h = param.axes(p)
+    u = v / np.linalg.norm(v, axis=1, keepdims=True)
+    if mode == MODE_FREE:
+        # A1 on +x, A2 in the xy plane; the start is v rotated (same Gram matrix)
+        assert np.allclose(h[0], [1.0, 0.0, 0.0]) and abs(h[1, 2]) < 1e-15
+        assert np.allclose(h @ h.T, u @ u.T, atol=1e-12)
+        assert np.isclose(np.linalg.det(h[:3]), np.linalg.det(u[:3]))  # a proper rotation
+    else:
+        assert np.allclose(h[:3], np.eye(3)) and np.allclose(h[3:], u)
+    # deltas are the derivatives of the rows they move
+    eps = 1e-7
+    d = param.deltas(p)
+    for j in range(param.size):
+        e = np.zeros_like(p)
+        e[j] = eps
+        diff = (param.axes(p + e) - param.axes(p - e)) / (2 * eps)
+        moved = np.flatnonzero(np.abs(diff).max(axis=1) > 1e-9)
+        assert moved.tolist() in ([param.rows[j]], [])
+        assert np.allclose(diff[param.rows[j]], d[j], atol=1e-7)
+    with pytest.raises(ConfigurationError, match="mode: 'skew'"):
+        _Parametrisation(n, "skew")
+    assert check_mode(mode) == mode
+
+
+@pytest.mark.parametrize("mode", AXIS_MODES)
 @pytest.mark.parametrize(("n", "target"), [(4, 0), (5, 1), (7, 2), (9, 2)])
-def test_jacobian_matches_finite_differences(n: int, target: int) -> None:
-    ev = _Evaluator(n, target)
-    p = np.random.default_rng(n).uniform(-3.0, 3.0, 2 * (n - 3))
+def test_jacobian_matches_finite_differences(n: int, target: int, mode: str) -> None:
+    ev = _Evaluator(n, target, mode)
+    p = np.random.default_rng(n).uniform(-3.0, 3.0, ev.param.size)
     _values, d_angles, d_sv, d_diag, d_prec = ev.jacobian(p)
+    assert np.allclose(ev.precision_gradient(p), d_prec)
     eps = 1e-6
     for j in range(p.size):
         e = np.zeros_like(p)
         e[j] = eps
-        hi = ev.parts(np.vstack([np.eye(3), _axes_from_angles(p + e)]))
-        lo = ev.parts(np.vstack([np.eye(3), _axes_from_angles(p - e)]))
+        hi = ev.parts(ev.param.axes(p + e))
+        lo = ev.parts(ev.param.axes(p - e))
         assert np.allclose(d_diag[:, j], (hi[2] - lo[2]) / (2 * eps), atol=1e-6)
         assert d_prec[j] == pytest.approx((hi[3] - lo[3]) / (2 * eps), abs=1e-6)
         if target > 0:
@@ -240,10 +300,7 @@ def test_jacobian_matches_finite_differences(n: int, target: int) -> None:
             smooth = np.abs(hi[1] - lo[1]) < 1.0
             numeric = (hi[1] - lo[1]) / (2 * eps)
             gram = np.linalg.eigvalsh(
-                np.einsum(
-                    "ski,skj->sij",
-                    *(2 * [np.vstack([np.eye(3), _axes_from_angles(p)])[ev.subsets]]),
-                )
+                np.einsum("ski,skj->sij", *(2 * [ev.param.axes(p)[ev.subsets]]))
             )
             simple = (gram[:, 1] - gram[:, 0]) > 1e-6
             assert np.allclose(d_sv[smooth & simple, j], numeric[smooth & simple], atol=1e-5)
@@ -269,6 +326,9 @@ def test_canonical_axes_sign_and_rounding() -> None:
     a = canonical_axes([[-0.6, -0.8, 0.0], [0.0, 0.0, -2.0]])
     assert a.tolist() == [[0.6, 0.8, 0.0], [0.0, 0.0, 1.0]]  # descending order
     assert not np.any(np.signbit(a[a == 0.0]))
+    # free mode keeps the gauge rows (A1 on +x, A2 in the xy plane) in front
+    b = canonical_axes([[1.0, 0.0, 0.0], [-0.6, -0.8, 0.0], [0.0, 0.0, 1.0], [0.0, 1.0, 0.0]], 6, 2)
+    assert b.tolist() == [[1.0, 0, 0], [0.6, 0.8, 0], [0, 1.0, 0], [0, 0, 1.0]]
 
 
 def test_optimiser_settings_validated() -> None:
@@ -280,6 +340,8 @@ def test_optimiser_settings_validated() -> None:
         optimise_layout(5, OptimisationSettings(isolate=2))
     with pytest.raises(ConfigurationError, match=r"n: 3 sensors"):
         optimise_layout(3)
+    with pytest.raises(ConfigurationError, match=r"mode: 'both'"):
+        OptimisationSettings(mode="both")
 
 
 # -- the recorded presets are what the optimiser gives ------------------------------------------
@@ -290,9 +352,12 @@ PRECISION_TOL = 1e-3
 MARGIN_TOL = 1e-3
 
 
-def _assert_reproduces(n: int) -> None:
-    result = optimise_layout(n)
-    recorded = layout_figures(preset_array(f"opt-{n}").H)
+def _assert_reproduces(n: int, mode: str, preset: str) -> None:
+    """optimise_layout in ``mode`` gives the recorded preset's figures (rotation invariant:
+    raw vectors are never compared)."""
+    result = optimise_layout(n, OptimisationSettings(mode=mode))
+    assert result.mode == mode
+    recorded = layout_figures(preset_array(preset).H)
     got = result.figures
     assert got.isolation_target == recorded.isolation_target == default_isolation(n)
     assert abs(got.min_isolation_angle_deg - recorded.min_isolation_angle_deg) <= ANGLE_TOL_DEG
@@ -301,17 +366,40 @@ def _assert_reproduces(n: int) -> None:
     assert abs(got.min_parity_weight - recorded.min_parity_weight) <= MARGIN_TOL
     # the requirements hold for the fresh result too
     settings = OptimisationSettings()
-    assert got.precision_index <= (1 + settings.precision_tolerance) * precision_bound(n) + 1e-5
+    assert (
+        got.precision_index <= (1 + settings.precision_tolerance) * precision_bound(n, mode) + 1e-5
+    )
     if default_isolation(n) > 0:
         assert got.min_subset_singular_value >= settings.margin - 1e-5
+    if mode == MODE_FREE:
+        assert np.allclose(result.H[0], [1.0, 0.0, 0.0]) and result.H[1, 2] == 0.0
+
+
+def test_recorded_presets_use_the_default_modes() -> None:
+    assert all(default_mode(n) == MODE_FREE for n in range(4, 10))
+    assert default_mode(11) == MODE_FREE  # nothing recorded: free
 
 
 @pytest.mark.parametrize("n", [5, 6])
 def test_optimiser_reproduces_recorded_presets(n: int) -> None:
-    _assert_reproduces(n)
+    _assert_reproduces(n, MODE_FREE, f"opt-{n}")
+
+
+def test_optimiser_reproduces_seed_5_with_primaries_kept() -> None:
+    # the document's S4, S5: two axes added to x, y, z
+    _assert_reproduces(5, MODE_PRIMARIES, "seed-5")
+
+
+def test_free_axes_beat_kept_primaries_for_six() -> None:
+    # primaries-mode layouts are free-mode layouts too, so the free optimum is at least as
+    # good; for six sensors it is strictly better (63.4 deg against 49.9 deg)
+    kept = optimise_layout(6, OptimisationSettings(mode=MODE_PRIMARIES)).figures
+    free = layout_figures(preset_array("opt-6").H)
+    assert free.min_isolation_angle_deg > kept.min_isolation_angle_deg + 5.0
+    assert free.precision_index < kept.precision_index
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("n", [4, 7, 8, 9])
 def test_optimiser_reproduces_recorded_presets_slow(n: int) -> None:
-    _assert_reproduces(n)
+    _assert_reproduces(n, MODE_FREE, f"opt-{n}")

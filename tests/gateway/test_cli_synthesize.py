@@ -48,13 +48,37 @@ def test_json_optimised_layout_reproduces_preset(capsys: pytest.CaptureFixture[s
     code, out, _err = _run(capsys, "6", "--json")
     assert code == 0
     opt = json.loads(out)["optimised"]
-    assert opt["preset"] == "opt-6" and len(opt["free_axes"]) == 3
+    assert opt["preset"] == "opt-6" and len(opt["free_axes"]) == 6
+    assert opt["mode"] == opt["default_mode"] == "free"
     assert opt["recorded"]["reproduced"] is True and opt["recorded"]["default_settings"] is True
+    assert opt["recorded"]["preset"] == "opt-6"
     recorded = layout_figures(preset_array("opt-6").H)
     assert opt["figures"]["min_isolation_angle_deg"] == pytest.approx(
         recorded.min_isolation_angle_deg, abs=0.05
     )
     assert opt["analysis"]["isolable_faults"] == 1
+
+
+def test_primaries_mode_reproduces_seed_5(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, err = _run(capsys, "5", "--mode", "primaries")
+    assert code == 0 and err == ""
+    assert (
+        "Optimised layout seed-5 (its S4, S5 are A1, A2), mode primaries "
+        "(the recorded opt-5 uses mode free): x, y, z kept + 2 free axis(es)"
+    ) in out
+    assert "precision index 2.0800 (bound 2.0000, 9/n 1.8000)" in out
+    assert "recorded preset seed-5: angle 35.264 deg" in out and ": reproduced (" in out
+    assert "A3 " not in out
+
+
+def test_text_report_names_the_mode(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _err = _run(capsys, "6", "--mode", "free", "--top", "1")
+    assert code == 0
+    assert (
+        "Optimised layout opt-6, mode free (the mode of the recorded opt-6): all 6 axes free, "
+        "A1 on +x and A2 in the xy plane"
+    ) in out
+    assert "  A6 " in out and "recorded preset opt-6:" in out and ": reproduced (" in out
 
 
 def test_require_isolable_filters(capsys: pytest.CaptureFixture[str]) -> None:
@@ -86,6 +110,11 @@ def test_free_axes_bring_in_seed_5(capsys: pytest.CaptureFixture[str]) -> None:
         (["6", "--require-isolable", "2"], "at most 1 for n = 6"),
         (["6", "--no-optimise", "--starts", "4"], "--starts: '4' has no effect with --no-optimise"),
         (["6", "--no-optimise", "--seed", "1"], "--seed: '1' has no effect with --no-optimise"),
+        (
+            ["6", "--no-optimise", "--mode", "free"],
+            "--mode: 'free' has no effect with --no-optimise",
+        ),
+        (["6", "--mode", "skew"], "--mode: 'skew' is not one of free, primaries"),
         (["6", "--starts", "0"], "--starts: 0 is out of range"),
         (["6", "--top", "-2"], "--top: -2 is out of range (expected >= 0)"),
     ],
