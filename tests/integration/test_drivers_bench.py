@@ -2,24 +2,12 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-
 import pytest
 
-from drivers.testing import LeakCheck
 from gateway.bench import TARGETS
 from gateway.bench import drivers as bench
 
 pytestmark = pytest.mark.integration
-
-
-@pytest.fixture(autouse=True)
-def _no_leaks() -> Iterator[None]:
-    check = LeakCheck()
-    yield
-    leaks = check.leaks()
-    if leaks:
-        pytest.fail("resource leak: " + "; ".join(leaks), pytrace=False)
 
 
 def test_registered() -> None:

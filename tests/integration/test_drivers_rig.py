@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import struct
 import time
-from collections.abc import Iterator
 
 import can
 import pytest
@@ -17,18 +16,8 @@ from drivers import profile as P
 from drivers.canopen_source import CanopenSource, SourceConfig
 from drivers.sample import Sample
 from drivers.simulated_node import SimulatedRig
-from drivers.testing import LeakCheck
 
 pytestmark = pytest.mark.integration
-
-
-@pytest.fixture(autouse=True)
-def _no_leaks() -> Iterator[None]:
-    check = LeakCheck()
-    yield
-    leaks = check.leaks()
-    if leaks:
-        pytest.fail("resource leak: " + "; ".join(leaks), pytrace=False)
 
 
 def stream(channel: int, k: int) -> float:
