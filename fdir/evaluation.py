@@ -58,6 +58,8 @@ FAULT_KINDS: tuple[str, ...] = (
     "noise",
     "spike",
     "sign",
+    "bias2",
+    "scale2",
 )
 
 #: Faults the pipeline sees in the data itself; their trials fly ``short_flight_s``.
@@ -74,6 +76,8 @@ SIZE_UNITS: dict[str, str] = {
     "noise": "noise sigma (extra standard deviation)",
     "spike": "noise sigma (spike amplitude)",
     "sign": "-",
+    "bias2": "noise sigma (two sensors, the second 1.5 times the first)",
+    "scale2": "admissible scale-factor error (two sensors, the second 1.5 times the first)",
 }
 
 #: Health states and module modes in the order of their codes (those of fdir.estimate; a test
@@ -675,14 +679,32 @@ def exercise_profile(rng: np.random.Generator, duration: float) -> FlightProfile
     return FlightProfile(segs, duration)
 
 
+def first_sensor(layout: str, fault: str, size: float, trial: int, n: int) -> int:
+    """The faulty sensor of a trial: ``(trial + offset) mod n``, the offset from the cell.
+
+    Consecutive trials of a cell take consecutive sensors (n trials cover every sensor once);
+    the offset (CRC-32 of the cell's name) makes cells with fewer than n trials start at
+    different sensors, so that a campaign covers them all.
+    """
+    offset = _crc(f"{layout}/{fault}/{float(size)!r}") % n
+    return (int(trial) + offset) % n
+
+
+def second_sensor(sensor: int, trial: int, n: int) -> int:
+    """The partner of a double fault: every other sensor in turn as the trials go on."""
+    return (sensor + 1 + (trial // n) % (n - 1)) % n
+
+
 def make_faults(
-    kind: str, size: float, sensor: int, onset: float, trial: int, cfg: CampaignConfig
+    kind: str, size: float, sensor: int, onset: float, trial: int, cfg: CampaignConfig, n: int = 0
 ) -> tuple[list[Fault], list[FaultRecord]]:
     """The scenario faults and the ground-truth records of one campaign fault.
 
     Sizes: ``bias``, ``noise``, ``spike`` in noise sigmas; ``scale`` and ``ramp`` in
     admissible scale-factor errors (a ramp reaches its size after ``ramp_over_s``); ``stuck``,
     ``dead`` (absent data on even trials, NaN on odd ones) and ``sign`` take no size.
+    ``bias2`` and ``scale2`` are two simultaneous faults of different sizes (``size`` and
+    1.5 ``size``) on ``sensor`` and `second_sensor` (``n`` sensors in the layout).
     """
     from fdir.scenario import Fault
 
@@ -711,8 +733,23 @@ def make_faults(
     elif kind == "spike":
         end = onset + cfg.burst_s
         faults = [Fault.spikes(sensor, onset, end, max(s, 1e-9) * sigma, cfg.spike_rate_hz)]
-    else:  # sign
+    elif kind == "sign":
         faults = [Fault.sign_flip(sensor, onset)]
+    else:  # bias2, scale2
+        if n < 2:
+            raise ConfigurationError(f"n: {n!r} sensors, a double fault needs at least 2")
+        other = second_sensor(sensor, trial, n)
+        if kind == "bias2":
+            faults = [
+                Fault.bias_step(sensor, onset, s * sigma),
+                Fault.bias_step(other, onset, 1.5 * s * sigma),
+            ]
+        else:
+            faults = [
+                Fault.scale_step(sensor, onset, s * e_adm),
+                Fault.scale_step(other, onset, 1.5 * s * e_adm),
+            ]
+        return faults, [FaultRecord(sensor, kind, onset), FaultRecord(other, kind, onset)]
     return faults, [FaultRecord(sensor, kind, onset, end)]
 
 
@@ -728,6 +765,29 @@ def true_scale_factors(sc: Scenario) -> FloatArray:
             gain[on, j] += f.size * (sc.t[on] - f.start)
     out: FloatArray = gain * sc.scale_factors[None, :]
     return out
+
+
+#: Methods that run with the self-calibration component (when it exists): the project's own;
+#: the peer baselines have none, and the document's recovery is part of the pipeline.
+RECOVERY_METHODS: frozenset[str] = frozenset({PROJECT_METHOD})
+#: Where the self-calibration component lives (issue: in-flight self-calibration).
+RECOVERY_CLASS = ("fdir.selfcal", "SelfCalibration")
+
+
+def recovery_factory() -> Any:
+    """The self-calibration component's class (``fdir.selfcal.SelfCalibration``), or None.
+
+    Looked up by name so that the campaign runs (without recalibration metrics) before the
+    component exists; the JSON records which one was used.
+    """
+    import importlib
+
+    module_name, attr = RECOVERY_CLASS
+    try:
+        module = importlib.import_module(module_name)
+    except ImportError:
+        return None
+    return getattr(module, attr, None)
 
 
 @dataclass
@@ -828,6 +888,12 @@ class TrialRunner:
             for j in np.flatnonzero(kh != arr.scale_factors):
                 pipe.set_scale_factor(int(j), float(arr.scale_factors[j]))
         pipe.reset()
+        # a fresh self-calibration component per trial, for the project's method only
+        factory = recovery_factory() if variant == "faults" and method in RECOVERY_METHODS else None
+        if factory is not None:
+            rec = factory()
+            pipe.recovery = rec
+            rec.attach(pipe)
         return pipe
 
     # -- the fault campaign -------------------------------------------------------------------
@@ -845,8 +911,8 @@ class TrialRunner:
         duration = cfg.short_flight_s if fault in SHORT_FAULTS else cfg.flight_s
         profile = exercise_profile(rng, duration)
         onset = float(rng.uniform(cfg.onset_min_s, cfg.onset_max_s))
-        sensor = trial % arr.n
-        faults, truth = make_faults(fault, size, sensor, onset, trial, cfg)
+        sensor = first_sensor(layout, fault, size, trial, arr.n)
+        faults, truth = make_faults(fault, size, sensor, onset, trial, cfg, arr.n)
         sc = Scenario(
             arr,
             seed=s,

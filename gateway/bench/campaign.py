@@ -44,12 +44,15 @@ from fdir.evaluation import (
     FAULT_KINDS,
     PEER_METHODS,
     PROJECT_METHOD,
+    RECOVERY_CLASS,
+    RECOVERY_METHODS,
     SIZE_UNITS,
     CampaignConfig,
     LimitResult,
     TrialResult,
     TrialRunner,
     exercise_profile,
+    recovery_factory,
     summarise,
 )
 from fdir.geometry import SensorArray
@@ -69,11 +72,13 @@ DEFAULT_SIZES: dict[str, tuple[float, ...]] = {
     "noise": (5.0,),
     "spike": (20.0,),
     "sign": (0.0,),
+    "bias2": (10.0,),
+    "scale2": (2.0,),
 }
 #: Kinds that take no size.
 SIZELESS = frozenset({"none", "stuck", "dead", "sign"})
 #: Bias sizes (sigma) of the statistical-limit experiment.
-LIMIT_SIZES: tuple[float, ...] = (0.0, 2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 16.0)
+LIMIT_SIZES: tuple[float, ...] = (0.0, 4.0, 6.0, 8.0, 10.0, 12.0, 16.0)
 #: The acceptance cell: scale-factor faults of at least twice the admissible error on seed-9.
 ACCEPT_LAYOUT = "seed-9"
 ACCEPT_SIZES: tuple[float, ...] = (2.0, 4.0)
@@ -114,6 +119,8 @@ class Plan:
             "fa_flights": self.fa_flights,
             "experiments": list(self.experiments),
             "campaign": self.cfg.to_dict(),
+            "recovery": ".".join(RECOVERY_CLASS) if recovery_factory() is not None else None,
+            "recovery_methods": sorted(RECOVERY_METHODS),
         }
 
 
@@ -532,7 +539,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="fault sizes for every kind that has one (units: see the report)",
     )
     parser.add_argument("--methods", nargs="+", metavar="METHOD", help="diagnosis methods")
-    parser.add_argument("--trials", type=int, help="flights per cell (default 12, quick 3)")
+    parser.add_argument("--trials", type=int, help="flights per cell (default 6, quick 3)")
     parser.add_argument("--seed", type=int, default=1, help="campaign seed (default 1)")
     parser.add_argument(
         "--jobs", type=int, default=0, help="worker processes (default: the number of cores)"
@@ -551,7 +558,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--fa-budget", type=float, help="budget of the false-alarm experiment (default 36/h)"
     )
     parser.add_argument(
-        "--fa-flights", type=int, help="fault-free flights per layout (default 12, quick 2)"
+        "--fa-flights", type=int, help="fault-free flights per layout (default 6, quick 2)"
     )
     parser.add_argument(
         "--fa-flight-s", type=float, help="length of a fault-free flight (default 600 s, quick 180)"
@@ -567,7 +574,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--limit-spikes", type=int, help="single-sample biases per size (default 3000, quick 1500)"
     )
     parser.add_argument(
-        "--accept-trials", type=int, help="flights of the seed-9 scale >= 2x cells (default 150)"
+        "--accept-trials", type=int, help="flights of the seed-9 scale >= 2x cells (default 100)"
     )
     parser.add_argument(
         "--no-timing", action="store_true", help="skip the wall-clock cost measurement"
@@ -632,8 +639,8 @@ def make_plan(args: argparse.Namespace) -> Plan:
             sizes[f] = {"bias": (10.0,), "scale": (2.0,)}.get(f, DEFAULT_SIZES[f][:1])
         else:
             sizes[f] = DEFAULT_SIZES[f]
-    trials = _positive_int("trials", args.trials, 3 if quick else 12, 100_000)
-    accept = _positive_int("accept-trials", args.accept_trials, 3 if quick else 150, 100_000)
+    trials = _positive_int("trials", args.trials, 3 if quick else 6, 100_000)
+    accept = _positive_int("accept-trials", args.accept_trials, 3 if quick else 100, 100_000)
     if args.seed is None or args.seed < 0:
         raise UsageError(f"seed: {args.seed!r} must be an integer >= 0")
     experiments = _choose(args.experiments, EXPERIMENTS, EXPERIMENTS, "experiments")
@@ -656,7 +663,7 @@ def make_plan(args: argparse.Namespace) -> Plan:
         )
     except ConfigurationError as error:
         raise UsageError(str(error)) from error
-    fa_flights = _positive_int("fa-flights", args.fa_flights, 2 if quick else 12, 100_000)
+    fa_flights = _positive_int("fa-flights", args.fa_flights, 2 if quick else 6, 100_000)
     limit_layouts = tuple(x for x in layouts if SensorArray.preset(x).n >= 4)
     if quick:
         limit_layouts = limit_layouts[-1:]

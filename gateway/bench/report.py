@@ -203,7 +203,9 @@ def markdown(doc: dict[str, Any], command: str) -> str:
             "## Fault trials",
             "",
             f"Each flight: the exercise profile (fdir.evaluation.exercise_profile, "
-            f"{camp['flight_s']:g} s), one fault on sensor (trial mod n) from a seeded onset in "
+            f"{camp['flight_s']:g} s; stuck and dead faults {camp['short_flight_s']:g} s), one "
+            "fault on sensor (trial + cell offset) mod n (fdir.evaluation.first_sensor; double "
+            "faults also on fdir.evaluation.second_sensor) from a seeded onset in "
             f"[{camp['onset_min_s']:g}, {camp['onset_max_s']:g}] s; the same flights for every "
             "method. Sizes: "
             + "; ".join(f"{k}: {SIZE_UNITS[k]}" for k in cfg["faults"] if SIZE_UNITS[k] != "-")

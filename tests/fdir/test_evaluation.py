@@ -212,3 +212,33 @@ def test_status_codes_agree_with_the_runtime() -> None:
     estimate = pytest.importorskip("fdir.estimate")
     assert estimate.STATUS_NAMES == ev.STATUS_NAMES
     assert estimate.MODE_NAMES == ev.MODE_NAMES
+
+
+def test_trial_sensors_cover_the_layout() -> None:
+    n = 9
+    firsts = [ev.first_sensor("seed-9", "bias", 10.0, k, n) for k in range(n)]
+    assert sorted(firsts) == list(range(n))
+    for k in range(3 * n):
+        s = ev.first_sensor("seed-7", "bias2", 10.0, k, 7)
+        assert ev.second_sensor(s, k, 7) != s
+    partners = {ev.second_sensor(0, k, n) for k in range(0, n * (n - 1), n)}
+    assert partners == set(range(1, n))
+
+
+def test_fault_specs_follow_the_size_units() -> None:
+    cfg = ev.CampaignConfig()
+    faults, truth = ev.make_faults("bias", 10.0, 3, 5.0, 0, cfg)
+    assert faults[0].kind == "bias_step" and faults[0].size == pytest.approx(10 * cfg.noise_sigma)
+    assert truth == [ev.FaultRecord(3, "bias", 5.0)]
+    faults, _ = ev.make_faults("scale", 2.0, 1, 5.0, 0, cfg)
+    assert faults[0].size == pytest.approx(2 * cfg.admissible_scale_error)
+    faults, truth = ev.make_faults("scale2", 2.0, 1, 5.0, 4, cfg, 9)
+    assert [f.size for f in faults] == pytest.approx([2e-3, 3e-3])
+    assert {r.sensor for r in truth} == {1, ev.second_sensor(1, 4, 9)}
+    faults, truth = ev.make_faults("noise", 5.0, 2, 4.0, 0, cfg)
+    assert truth[0].t_end == pytest.approx(4.0 + cfg.burst_s)
+    assert ev.make_faults("none", 0.0, 0, 1.0, 0, cfg) == ([], [])
+    with pytest.raises(ConfigurationError, match="fault"):
+        ev.make_faults("melt", 1.0, 0, 1.0, 0, cfg)
+    with pytest.raises(ConfigurationError, match="double fault"):
+        ev.make_faults("bias2", 1.0, 0, 1.0, 0, cfg)
