@@ -1,11 +1,11 @@
 """Peer baseline (b): the accelerometer consistency check of the ArduPilot flight stack.
 
-What we reproduce. ArduPilot's inertial-sensor consistency check compares every
-accelerometer with the primary one: the sensors count as consistent while the difference
-stays below a limit (an acceleration threshold), and the check passes only when that has held
-*continuously* for a set time; an inconsistency that lasts longer than that time fails the
-sensor. The code below is written from this published description, in our own words; no
-ArduPilot source is used.
+What we reproduce. ArduPilot's inertial-sensor consistency check (its "accels inconsistent"
+arming check) compares every accelerometer with the primary one: the sensors count as
+consistent while the difference stays below a limit (an acceleration threshold), and the check
+passes only when that has held *continuously* for a set time; as the project's evaluation
+issue summarises it, an inconsistency that outlasts that time fails the sensor. The code below
+is written from this description, in our own words; no ArduPilot source is used.
 
 Our adaptation. ArduPilot compares three-axis IMUs with the primary IMU. Our sensors are
 single-axis, so the "primary estimate" of sensor j's input is the least-squares prediction from

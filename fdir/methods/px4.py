@@ -1,13 +1,14 @@
 """Peer baseline (a): the consistency voting of the PX4 flight stack, for single-axis sensors.
 
 What we reproduce. PX4's estimator selector (the ``ekf2`` module's multi-instance selector)
-compares redundant IMUs with one another. Its published parameters describe the logic: an
+compares redundant IMUs with one another. Its parameter reference describes the core: an
 acceleration difference larger than a threshold (``EKF2_SEL_IMU_ACC``, m/s^2) "results in
 accumulated velocity error", and an accumulated error larger than a second threshold
-(``EKF2_SEL_IMU_VEL``, m/s) declares the sensor faulty. The difference is low-pass filtered
-first; with three or more sensors the one with the largest accumulated error is blamed. This
-is a one-sided CUSUM on a filtered inconsistency. The code below is written from that
-description, in our own words; no PX4 source is used.
+(``EKF2_SEL_IMU_VEL``, m/s) declares the sensor faulty. As the project's evaluation issue
+summarises the selector, the difference between a sensor and the consensus is low-pass
+filtered first, and with three or more sensors the one with the largest accumulator is
+blamed. That is a one-sided CUSUM on a filtered inconsistency. The code below is written from
+this description, in our own words; no PX4 source is used.
 
 Our adaptation. PX4 compares three-axis IMUs with the mean of the others. Our sensors are
 single-axis, so each sensor j is compared with the *least-squares prediction of its input from
@@ -31,8 +32,8 @@ the analogue of PX4's fixed acceleration threshold, which leaves room for health
 as scale-factor instability under thrust), and the accumulator limit spends the pipeline's
 false-alarm budget per hour on white noise (`limit_for_budget`), and is at least
 ``accumulation_s`` times the allowance (PX4's two thresholds have that ratio, 2 s; we take
-0.1 s). The campaign then measures
-every method's false alarms on the same fault-free flights.
+0.1 s). The campaign then measures every method's false alarms on the same fault-free
+flights.
 """
 
 from __future__ import annotations
