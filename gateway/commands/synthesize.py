@@ -313,7 +313,8 @@ def _optimised(n: int, settings: OptimisationSettings) -> dict[str, Any]:
         out["recorded"] = None
         return out
     rec = layout_figures(recorded, result.figures.isolation_target)
-    ref_bound = precision_bound(n, made_with.mode or default_mode(n))
+    ref_mode = made_with.mode or default_mode(n)
+    ref_bound = precision_bound(n, ref_mode)
     got = result.figures
     reproduced = (
         abs(rec.min_isolation_angle_deg - got.min_isolation_angle_deg) <= REPRODUCTION_ANGLE_DEG
@@ -323,6 +324,7 @@ def _optimised(n: int, settings: OptimisationSettings) -> dict[str, Any]:
     )
     out["recorded"] = {
         "preset": name,
+        "mode": ref_mode,
         "figures": _layout_json(rec, ref_bound),
         # the recorded preset comes from these settings; other settings are no check
         "default_settings": settings == made_with,
@@ -478,6 +480,8 @@ def _print_text(report: MorphologicalAnalysis, obj: dict[str, Any], top: int) ->
     rf = rec["figures"]
     if rec["default_settings"]:
         verdict = "reproduced" if rec["reproduced"] else "NOT reproduced"
+    elif rec["mode"] != opt["mode"]:  # a layout of the other mode: a comparison, no check
+        verdict = f"for comparison (recorded in mode {rec['mode']})"
     else:  # the preset was made with the default settings: nothing to reproduce
         verdict = "agrees" if rec["reproduced"] else "differs (non-default settings)"
     print(

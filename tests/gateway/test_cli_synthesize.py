@@ -71,6 +71,20 @@ def test_primaries_mode_reproduces_seed_5(capsys: pytest.CaptureFixture[str]) ->
     assert "A3 " not in out
 
 
+def test_other_mode_is_a_comparison_not_a_check(capsys: pytest.CaptureFixture[str]) -> None:
+    code, out, _err = _run(capsys, "4", "--mode", "primaries", "--json")
+    assert code == 0
+    opt = json.loads(out)["optimised"]
+    assert opt["mode"] == "primaries" and opt["default_mode"] == "free"
+    assert opt["preset"] is None and len(opt["free_axes"]) == 1
+    rec = opt["recorded"]
+    assert rec["preset"] == "opt-4" and rec["mode"] == "free" and rec["default_settings"] is False
+    # x, y, z kept: 2.5 whatever the fourth axis; the free tetrahedron reaches 9/4
+    assert opt["figures"]["precision_index"] == pytest.approx(2.5, abs=1e-6)
+    assert rec["figures"]["precision_index"] == pytest.approx(2.25, abs=1e-5)
+    assert opt["figures"]["precision_bound"] == 2.5 and rec["figures"]["precision_bound"] == 2.25
+
+
 def test_text_report_names_the_mode(capsys: pytest.CaptureFixture[str]) -> None:
     code, out, _err = _run(capsys, "6", "--mode", "free", "--top", "1")
     assert code == 0
