@@ -65,7 +65,7 @@ def register(sub: Any) -> None:
         description=(
             "The document's morphological analysis for N sensors (enumeration over the "
             "catalogue, requirements, ranking of the admissible variants), then the "
-            "continuous optimisation of free skew axes that gives the opt-N preset."
+            "continuous optimisation of free axes that gives the opt-N preset."
         ),
     )
     parser.add_argument(
