@@ -50,7 +50,7 @@ from __future__ import annotations
 import logging
 import math
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -336,6 +336,9 @@ class ArrayCalibrator:
         self.blocks_rejected = 0
         #: Normal deviates of the last block's two tests (fit, innovation).
         self.last_z = (math.nan, math.nan)
+        #: Called after every block the filter applies, with that block's proposals (which
+        #: then are not returned by `update` / `update_many`): the same moments in both.
+        self.on_block: Callable[[list[ScaleFactorProposal]], None] | None = None
         self._t_last_proposal = np.full(n, -math.inf)
         # Excitation monitor: discounted moments of a_hat (3,), (3, 3) and their weight.
         self._ex_n = 0.0
@@ -360,21 +363,29 @@ class ArrayCalibrator:
         self._p = np.diag(var)
         self._t = math.nan
 
-    def _prior_sensor(self, j: int, scale_std: float | None) -> None:
+    def _prior_sensor(self, j: int, scale_std: float | None, weights: FloatArray | None) -> None:
         """Sensor j freshly calibrated against the others: its error is theirs plus noise.
 
-        ``e_j = mean_R(e) + nu`` and ``d_j = mean_R(d) + nu_d`` over the other sensors R of
-        the anchor set (a recalibration against the healthy set ties the sensor to the set's
-        common level, not to zero), ``nu ~ N(0, scale_std^2)``, ``nu_d`` from the drift
-        prior; the bias is reset to its prior.
+        ``e_j = c . e + nu`` and ``d_j = c . d + nu_d``: a recalibration against the healthy
+        set ties the sensor to the level of its reference, not to zero. ``c`` are the weights
+        of the reference (sum 1, zero at j; uniform over the other sensors of the anchor set
+        by default), ``nu ~ N(0, scale_std^2)``, ``nu_d`` from the drift prior; the bias is
+        reset to its prior.
         """
         cfg, n = self.config, self.n
-        others = [int(k) for k in self._anchor if int(k) != j] or [k for k in range(n) if k != j]
+        if weights is None:
+            others = [int(k) for k in self._anchor if int(k) != j] or [
+                k for k in range(n) if k != j
+            ]
+            c = np.zeros(n)
+            c[others] = 1.0 / len(others)
+        else:
+            c = weights
         t_mat = np.eye(self._ns)
         for row in (j, n + j):
             t_mat[row, :] = 0.0
             base = row - j
-            t_mat[row, [base + k for k in others]] = 1.0 / len(others)
+            t_mat[row, base : base + n] = c
         noise = np.zeros(self._ns)
         noise[j] = ((scale_std if scale_std is not None else cfg.prior_scale_std) / _E_UNIT) ** 2
         noise[n + j] = (cfg.prior_drift_std / _E_UNIT) ** 2
@@ -540,7 +551,11 @@ class ArrayCalibrator:
         out: list[ScaleFactorProposal] = []
         while len(self._pending) > self.config.delay_blocks:
             self._apply_block(self._pending.popleft())
-            out += self._proposals()
+            new = self._proposals()
+            if self.on_block is not None:
+                self.on_block(new)  # the listener takes them
+            else:
+                out += new
         return out
 
     # -- the block's information ------------------------------------------------------------
@@ -723,6 +738,11 @@ class ArrayCalibrator:
             blocks_rejected=self.blocks_rejected,
         )
 
+    @property
+    def t(self) -> float:
+        """Time of the last block used, s (NaN before any)."""
+        return self._t
+
     def information(self) -> FloatArray:
         """Information of the recent data (no prior) on ``[e, b]``, internal units.
 
@@ -823,18 +843,44 @@ class ArrayCalibrator:
         # Blocks not yet applied were measured with the old belief: drop them.
         self._drop(f"sensor {j} rebased")
 
-    def reset_sensor(self, sensor: int, k_new: float, scale_std: float | None = None) -> None:
+    def reset_sensor(
+        self,
+        sensor: int,
+        k_new: float,
+        scale_std: float | None = None,
+        weights: npt.ArrayLike | None = None,
+    ) -> None:
         """Sensor recalibrated from outside (eq. 6): new belief, its calibration state reset.
 
-        ``scale_std`` is the new value's relative standard deviation (the prior otherwise).
+        Parameters
+        ----------
+        sensor : int
+        k_new : float
+            The new believed scale factor.
+        scale_std : float, optional
+            The new value's relative standard deviation (the prior otherwise).
+        weights : array_like, shape (n,), optional
+            How the reference the sensor was calibrated against weighs the other sensors'
+            errors (normalised to sum 1; zero for the sensor itself). Default: uniform over
+            the other sensors of the anchor set.
         """
         j = self._sensor(sensor)
         if not (math.isfinite(k_new) and k_new > 0.0):
             raise ConfigurationError(f"k_new: {k_new!r} must be finite and > 0")
         if scale_std is not None and not (math.isfinite(scale_std) and scale_std > 0.0):
             raise ConfigurationError(f"scale_std: {scale_std!r} must be finite and > 0")
+        c = None
+        if weights is not None:
+            c = np.array(weights, dtype=np.float64).reshape(-1)
+            if c.shape != (self.n,) or not np.all(np.isfinite(c)):
+                raise ConfigurationError(f"weights: expected {self.n} finite values")
+            c[j] = 0.0
+            total = float(c.sum())
+            if abs(total) < 1e-9:
+                raise ConfigurationError(f"weights: {c.tolist()} sum to zero")
+            c /= total
         self.scale_factors[j] = k_new
-        self._prior_sensor(j, scale_std)
+        self._prior_sensor(j, scale_std, c)
         self._t_last_proposal[j] = -math.inf
         self._drop(f"sensor {j} reset")
 

@@ -20,11 +20,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
 from fdir.geometry import FloatArray
+
+if TYPE_CHECKING:
+    from fdir.selfcal import CalibrationStatus
 
 BoolArray = npt.NDArray[np.bool_]
 Int8Array = npt.NDArray[np.int8]
@@ -51,6 +55,8 @@ EVENT_KINDS: tuple[str, ...] = (
     "offline",  # sensor: -> OFFLINE (no data)
     "online",  # sensor: OFFLINE -> OK (data again)
     "mode",  # module: the mode changed (detail = new mode)
+    "proposed",  # sensor: continuous calibration proposes a scale factor (old, new, confidence)
+    "observability",  # sensor: its scale factor became observable or not (detail = why)
     "rejected",  # module: a sample was rejected (detail = why)
 )
 
@@ -139,6 +145,10 @@ class Estimate:
         Problems with the sample itself (FLAG_NAMES).
     rejected : ndarray of bool, shape (n,)
         Values rejected in this sample (present but NaN, infinite or beyond full scale).
+    calibration : CalibrationStatus or None
+        The self-calibration's state (`fdir.selfcal.CalibrationStatus`: the continuous
+        calibration's estimate, per-sensor observability, the eq. 6 fits in progress) when the
+        Pipeline has that recovery component; None otherwise.
     """
 
     t: float
@@ -157,6 +167,7 @@ class Estimate:
     events: tuple[Event, ...] = ()
     flags: tuple[str, ...] = ()
     rejected: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
+    calibration: CalibrationStatus | None = None
 
 
 class RunResult:

@@ -194,6 +194,37 @@ class Recovery:
         """Look at one processed sample; return actions (usually none)."""
         return ()
 
+    #: True when the component wants `track` / `track_block` on every sample (continuous
+    #: calibration); they never force the per-sample path.
+    tracks: bool = False
+
+    def track(self, t: float, m: FloatArray, in_set: BoolArray, gate: bool) -> None:
+        """Every accepted sample: ``m = raw / Kh`` (n,), the OK sensors in use, and whether
+        nothing is being isolated (``gate``)."""
+
+    def track_block(self, t: FloatArray, m: FloatArray, in_set: BoolArray) -> None:
+        """A quiet block of the vectorised path: t (N,), m (N, n), one set in use."""
+
+    def calibration_status(self) -> Any:
+        """What `Estimate.calibration` carries (None by default)."""
+        return None
+
+    def open_window(self, sensor: int, t: float) -> Any:
+        """Open a manual calibration window (see `Pipeline.open_calibration`)."""
+        raise ConfigurationError("calibration: this recovery component has no manual windows")
+
+    def window_report(self, sensor: int) -> Any:
+        """The open window's fit (see `Pipeline.calibration_report`)."""
+        raise ConfigurationError("calibration: this recovery component has no manual windows")
+
+    def apply_window(self, sensor: int, force: bool, t: float) -> Event:
+        """Adopt the window's result (see `Pipeline.apply_calibration`)."""
+        raise ConfigurationError("calibration: this recovery component has no manual windows")
+
+    def close_window(self, sensor: int) -> None:
+        """Close a manual window (see `Pipeline.close_calibration`)."""
+        raise ConfigurationError("calibration: this recovery component has no manual windows")
+
 
 class _Falses(dict[int, BoolArray]):
     """Read-only all-False masks by length (the usual ``rejected`` field)."""
@@ -502,6 +533,34 @@ class Pipeline:
             j, OK, "recalibrated", t, old=old, new=v, confidence=confidence, detail=detail
         )
 
+    def post_event(self, event: Event) -> None:
+        """Add an event (from a recovery component) to those of the current sample."""
+        self._events.append(event)
+
+    def _calibration(self) -> Recovery:
+        if self.recovery is None:
+            raise ConfigurationError(
+                "calibration: the pipeline has no recovery component "
+                "(Pipeline(..., recovery=fdir.selfcal.SelfCalibration()))"
+            )
+        return self.recovery
+
+    def open_calibration(self, sensor: int, t: float = math.nan) -> Any:
+        """Open a manual calibration window for a sensor now; nothing changes until applied."""
+        return self._calibration().open_window(self._index(sensor), t)
+
+    def calibration_report(self, sensor: int) -> Any:
+        """The window's estimate, its confidence and whether it would be accepted."""
+        return self._calibration().window_report(self._index(sensor))
+
+    def apply_calibration(self, sensor: int, force: bool = False, t: float = math.nan) -> Event:
+        """Adopt the window's scale factor ("recalibrated"); refused unless it passes."""
+        return self._calibration().apply_window(self._index(sensor), force, t)
+
+    def close_calibration(self, sensor: int) -> None:
+        """Close the window without changing anything."""
+        self._calibration().close_window(self._index(sensor))
+
     def apply(self, action: RecoveryAction, t: float = math.nan) -> Event | None:
         """Apply a recovery action (see `RecoveryAction`); returns the event."""
         j = self._index(action.sensor)
@@ -782,6 +841,13 @@ class Pipeline:
         if mode != self._mode_reported:
             self._mode_reported = mode
             self._events.append(Event("mode", -1, t, detail=MODE_NAMES[mode]))
+        rc = self.recovery
+        if rc is not None and rc.tracks:
+            # continuous calibration: the OK sensors in use; shut while anything is blamed
+            gate = verdict is not None and not (
+                verdict.alarm or verdict.isolated or self._n_suspect or self._unisolated
+            )
+            rc.track(t, m, used & (self._status == OK), gate)
         if self.recovery is not None and self.recovery.wants_samples():
             rec = self._record
             rec.t, rec.raw, rec.usable = t, raw, usable
@@ -823,6 +889,7 @@ class Pipeline:
             events,
             flag_names(flags) if flags else (),
             _NO_REJECT[n] if plausible is None else present & ~plausible,
+            None if rc is None else rc.calibration_status(),
         )
 
     def _mode_now(self, geo: SubsetGeometry) -> int:
@@ -1131,6 +1198,11 @@ class Pipeline:
             res.bases[qs] = hg.bases
             if classify:
                 self._accumulate_block(mb[:q], block.u[:q], geo, pb[:q])
+            if self.recovery is not None and self.recovery.tracks:
+                self.recovery.track_block(tb[:q], mb[:q], healthy & (self._status == OK))
+                if self._events:
+                    res.events.extend(self._events)
+                    self._events = []
             self._t_prev = float(tb[q - 1])
             self._prev_raw = rb[q - 1].tolist()
             self._count += q

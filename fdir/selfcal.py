@@ -34,21 +34,28 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
+from fdir.arraycal import ArrayCalConfig, ArrayCalEstimate, ArrayCalibrator, ScaleFactorProposal
 from fdir.errors import ConfigurationError, FdirError
+from fdir.estimate import CALIBRATING, FAILED, SUSPECT, Event
 from fdir.geometry import FloatArray
+from fdir.observability import ObservabilityConfig, ObservabilityReport
+from fdir.pipeline import SCALE_KIND, Pipeline, Recovery, RecoveryAction, StepRecord
 
 logger = logging.getLogger(__name__)
 
 __all__ = [
     "CalibrationRefused",
+    "CalibrationStatus",
     "CalibrationWindow",
     "SelfCalConfig",
     "SelfCalResult",
+    "SelfCalibration",
     "SelfCalibrator",
     "reference_row",
 ]
@@ -87,7 +94,8 @@ class SelfCalConfig:
     max_noise_ratio : float
         Largest accepted RMS of the corrected residuals over the RMS a healthy sensor gives.
     min_samples : int
-        Fewest samples in the window before any decision.
+        Fewest samples in the window before any decision (2000: 10 s at 200 Hz, so that a
+        second fault brewing in the reference set has time to show).
     min_excitation_rms : float
         Smallest RMS of ``u`` (centred when fitting a bias) along the sensor axis, m/s^2.
     min_excitation : float
@@ -111,7 +119,7 @@ class SelfCalConfig:
     plausibility: float = 0.05
     max_bias: float = 0.02
     max_noise_ratio: float = 1.5
-    min_samples: int = 400
+    min_samples: int = 2000
     min_excitation_rms: float = 0.1
     min_excitation: float = 1.0
     max_window_s: float = 600.0
@@ -577,3 +585,416 @@ class CalibrationWindow:
             logger.warning("sensor %s: forced calibration despite: %s", self.label, res.reason)
         self.applied = res
         return res
+
+
+# -- the Pipeline's self-calibration component ---------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CalibrationStatus:
+    """What the self-calibration knows, attached to every `Estimate` (``calibration``).
+
+    Attributes
+    ----------
+    t : float
+        Time of the last update, s.
+    array : ArrayCalEstimate or None
+        The continuous calibration's estimate (None when it is off).
+    observability : ObservabilityReport or None
+        Which sensors' scale factors the recent data determine, and why not.
+    fits : tuple of SelfCalResult
+        The eq. 6 fits in progress (automatic for CALIBRATING sensors, and manual windows),
+        as of their last check.
+    """
+
+    t: float
+    array: ArrayCalEstimate | None
+    observability: ObservabilityReport | None
+    fits: tuple[SelfCalResult, ...] = ()
+
+    def fit(self, sensor: int) -> SelfCalResult | None:
+        """The fit in progress for a sensor, if any."""
+        for res in self.fits:
+            if res.sensor == sensor:
+                return res
+        return None
+
+
+class SelfCalibration(Recovery):
+    """Self-calibration for the Pipeline: eq. 6 for FAILED scale-factor sensors, continuous
+    calibration of the whole array, the observability monitor and manual windows.
+
+    - A sensor the Pipeline confirms FAILED with fault type "scale" goes to CALIBRATING; its raw
+      output is fitted against ``u = h_j . a_hat`` from the sensors in use (`SelfCalibrator`)
+      and, once the fit passes every acceptance test, it returns to OK with the new scale factor
+      (event "recalibrated": ``old``, ``new``, ``confidence = 1 - rel_std``; the detail gives
+      the samples used, the standard error and the excitation).
+    - The continuous calibration (`ArrayCalibrator`) sees every sample the Pipeline accepts;
+      its gate is closed while any sensor is SUSPECT or a fault is unisolated. Its proposals
+      become "proposed" events (and are applied when ``apply_proposals``); the observability
+      of each sensor is in ``Estimate.calibration`` and its changes are "observability" events.
+    - Manual windows (`open_window`, `window_report`, `apply_window`, `close_window`; the
+      Pipeline's ``open_calibration`` and friends call them) fit any sensor against the others
+      and change nothing until applied.
+
+    Parameters
+    ----------
+    config : SelfCalConfig, optional
+        Acceptance rules of eq. 6 (its ``rate_hz`` is replaced by the Pipeline's).
+    continuous : bool
+        Run the continuous array calibration (default True).
+    array_config : ArrayCalConfig, optional
+        Its options (``rate_hz`` replaced by the Pipeline's).
+    apply_proposals : bool
+        Adopt the continuous calibration's proposals at once (default False: they are only
+        reported, for the gateway's calibration policy).
+    observability_config : ObservabilityConfig, optional
+    check_every_s : float
+        Seconds between two acceptance checks of an eq. 6 fit (0.25).
+    """
+
+    def __init__(
+        self,
+        config: SelfCalConfig | None = None,
+        *,
+        continuous: bool = True,
+        array_config: ArrayCalConfig | None = None,
+        apply_proposals: bool = False,
+        observability_config: ObservabilityConfig | None = None,
+        check_every_s: float = 0.25,
+    ) -> None:
+        _check_positive("check_every_s", check_every_s, 3600.0)
+        for name, flag in (("continuous", continuous), ("apply_proposals", apply_proposals)):
+            if not isinstance(flag, bool):
+                raise ConfigurationError(f"{name}: {flag!r} is not a bool")
+        self.config = config if config is not None else SelfCalConfig()
+        self.continuous = continuous
+        self.array_config = array_config if array_config is not None else ArrayCalConfig()
+        self.apply_proposals = apply_proposals
+        self.observability_config = observability_config
+        self.check_every_s = float(check_every_s)
+        self.tracks = continuous
+        self.pipeline: Pipeline | None = None
+        self.array_cal: ArrayCalibrator | None = None
+        self._auto: dict[int, SelfCalibrator] = {}
+        # per fit: [sum u g m (n,), sum u^2] -> the reference's weights on the others' errors
+        self._weights: dict[int, list[Any]] = {}
+        self._window_weights: dict[int, list[Any]] = {}
+        self._windows: dict[int, CalibrationWindow] = {}
+        self._fits: dict[int, SelfCalResult] = {}
+        self._refs: dict[tuple[bytes, int], tuple[FloatArray, float] | None] = {}
+        self._seen = 0
+        self._check_every = 1
+        self._blocks_seen = -1
+        self._observable: npt.NDArray[np.bool_] | None = None
+        self._full_scale = math.inf
+        self._signature: tuple[bytes, tuple[str, ...]] | None = None
+        self.status = CalibrationStatus(math.nan, None, None)
+
+    # -- the Recovery interface -------------------------------------------------------------
+
+    def attach(self, pipeline: Pipeline) -> None:
+        """Bind to the Pipeline (called once by it)."""
+        self.pipeline = pipeline
+        self._full_scale = pipeline.full_scale
+        rate = pipeline.rate_hz
+        self.config = replace(self.config, rate_hz=rate)
+        self._check_every = max(1, round(self.check_every_s * rate))
+        if self.continuous:
+            self.array_cal = ArrayCalibrator(
+                pipeline.array,
+                pipeline.scale_factors,
+                pipeline.noise_sigma,
+                replace(self.array_config, rate_hz=rate),
+            )
+            self.array_cal.on_block = self._proposals
+
+    def calibration_status(self) -> CalibrationStatus:
+        """The status attached to every `Estimate` (``calibration``)."""
+        return self.status
+
+    def _pipe(self) -> Pipeline:
+        if self.pipeline is None:
+            raise ConfigurationError("self-calibration: not attached to a Pipeline")
+        return self.pipeline
+
+    def wants_samples(self) -> bool:
+        """True while an eq. 6 fit runs or is due, or a manual window is open."""
+        if self._auto or self._windows:
+            return True
+        pipe = self._pipe()
+        status, kinds = pipe.status, pipe.fault_types
+        return any(s == "FAILED" and k in _FITTABLE for s, k in zip(status, kinds, strict=True))
+
+    def observe(self, record: StepRecord) -> Sequence[RecoveryAction]:
+        """Feed the eq. 6 fits with one processed sample; return the status changes due."""
+        actions: list[RecoveryAction] = []
+        st = record.status
+        signature = (st.tobytes(), record.fault_types)
+        if signature != self._signature:  # statuses changed: start or stop fits
+            self._signature = signature
+            for j in range(st.shape[0]):
+                code = int(st[j])
+                kind = record.fault_types[j]
+                if code == FAILED and kind in _FITTABLE:
+                    # Collect from the confirmation on (the burn that revealed the fault is
+                    # the best excitation); CALIBRATING once the fault is known to be "scale".
+                    if j not in self._auto:
+                        sig = float(record.sigma[j])
+                        self._auto[j] = SelfCalibrator(
+                            j, float(record.scale_factors[j]), sig, sig, self.config
+                        )
+                    if kind == SCALE_KIND:
+                        actions.append(RecoveryAction("calibrating", j, detail="eq. 6 window open"))
+                elif j in self._auto and code not in (FAILED, CALIBRATING):
+                    del self._auto[j]  # excluded, included or recalibrated by someone else
+                    self._fits.pop(j, None)
+        if not (self._auto or self._windows):
+            return actions
+        # While a fault is being isolated the reference itself is in doubt: skip the sample,
+        # and start the automatic windows again (their last samples may hold the new fault).
+        if (st == SUSPECT).any() or self._pipe().mode == "UNISOLATED":
+            for j, cal in self._auto.items():
+                cal.reset()
+                self._weights.pop(j, None)
+            return actions
+        self._seen += 1
+        check = self._seen % self._check_every == 0
+        mz = np.where(record.usable, record.m, 0.0)
+        for j, cal in list(self._auto.items()):
+            if (
+                self._feed(cal, record, mz, self._weights.setdefault(j, [np.zeros(mz.size), 0.0]))
+                and check
+            ):
+                res = cal.result()
+                self._fits[j] = res
+                if res.accepted and int(st[j]) == CALIBRATING:
+                    actions.append(
+                        RecoveryAction(
+                            "recalibrated",
+                            j,
+                            scale_factor=res.k,
+                            confidence=1.0 - res.rel_std,
+                            detail=_describe(res, "eq. 6"),
+                        )
+                    )
+                    del self._auto[j]
+                    self._fits.pop(j, None)
+                    acc = self._weights.pop(j, None)
+                    if self.array_cal is not None:
+                        self.array_cal.reset_sensor(
+                            j, res.k, max(res.rel_std, 1e-7), _reference_weights(acc)
+                        )
+        for j, win in self._windows.items():
+            if win.is_open and self._feed(
+                win.calibrator,
+                record,
+                mz,
+                self._window_weights.setdefault(j, [np.zeros(mz.size), 0.0]),
+            ):
+                win.t_last = max(win.t_last, record.t)
+                if check:
+                    self._fits[j] = win.calibrator.result()
+        if check:
+            self._refresh(record.t)
+        return actions
+
+    def _feed(
+        self, cal: SelfCalibrator, record: StepRecord, mz: FloatArray, acc: list[Any]
+    ) -> bool:
+        """One sample into a fit; ``acc`` sums ``u g m`` and ``u^2`` for the reference weights."""
+        j = cal.sensor
+        fj = float(record.raw[j])
+        if not (math.isfinite(fj) and abs(fj) <= self._full_scale * cal.k_old):
+            return False
+        row = self._reference(record.used, j, record)
+        if row is None:
+            return False
+        g, sigma_u = row
+        cal.reference_sigma = sigma_u
+        u = float(g @ mz)
+        if not cal.add(u, fj):
+            return False
+        acc[0] += u * (g * mz)
+        acc[1] += u * u
+        return True
+
+    def _reference(
+        self, used: npt.NDArray[np.bool_], j: int, record: StepRecord
+    ) -> tuple[FloatArray, float] | None:
+        """Row g of ``u = h_j . a_hat`` over the sensors in use other than j (cached)."""
+        key = (used.tobytes(), j)
+        if key not in self._refs:
+            ref = used.copy()
+            ref[j] = False
+            try:
+                self._refs[key] = reference_row(record.H, ref, j, record.sigma)
+            except ConfigurationError:
+                self._refs[key] = None  # the reference set does not span 3-D
+        return self._refs[key]
+
+    # -- continuous calibration (every accepted sample) -------------------------------------
+
+    def track(self, t: float, m: FloatArray, in_set: npt.NDArray[np.bool_], gate: bool) -> None:
+        """One sample for the continuous calibration (the Pipeline calls it on each)."""
+        if self.array_cal is not None:
+            self.array_cal.update(t, m, in_set, gate)  # blocks end in `_proposals`
+
+    def track_block(self, t: FloatArray, m: FloatArray, in_set: npt.NDArray[np.bool_]) -> None:
+        """A quiet block of samples, shapes (N,) and (N, n), one healthy set (fast path)."""
+        if self.array_cal is not None:
+            self.array_cal.update_many(t, m, in_set)  # blocks end in `_proposals`
+
+    def _proposals(self, proposals: list[ScaleFactorProposal]) -> None:
+        """After each block the continuous calibration applies: proposals, status, events.
+
+        With ``apply_proposals`` an adopted scale factor acts from the next sample in `step`;
+        in `Pipeline.run` from the end of the vectorised block under way (up to
+        ``block_size`` samples later), so the two paths may then differ slightly.
+        """
+        cal = self.array_cal
+        if cal is None:
+            return
+        pipe = self._pipe()
+        for prop in proposals:
+            j = prop.sensor
+            detail = (
+                f"continuous calibration: {prop.rel_change * 1e6:+.1f} ppm, "
+                f"std {prop.rel_std * 1e6:.1f} ppm"
+            )
+            if self.apply_proposals and pipe.status[j] == "OK":
+                pipe.set_scale_factor(
+                    j, prop.k_new, prop.t, confidence=1.0 - prop.rel_std, detail=detail
+                )
+                cal.rebase(j, prop.k_new)
+            else:
+                pipe.post_event(
+                    Event(
+                        "proposed",
+                        j,
+                        prop.t,
+                        fault=SCALE_KIND,
+                        size=prop.rel_change,
+                        old=prop.k_old,
+                        new=prop.k_new,
+                        confidence=1.0 - prop.rel_std,
+                        detail=detail,
+                    )
+                )
+        self._refresh(cal.t)
+
+    def _refresh(self, t: float) -> None:
+        """Rebuild the status (after a calibration block or an eq. 6 check)."""
+        cal = self.array_cal
+        est, obs = self.status.array, self.status.observability
+        if cal is not None and cal.blocks_used != self._blocks_seen:
+            # the filter moved: its estimate and the observability (about 1 ms) anew
+            self._blocks_seen = cal.blocks_used
+            if cal.blocks_used > 0:
+                pipe = self._pipe()
+                est = cal.estimate()
+                obs = cal.observability(
+                    in_set=pipe.healthy, status=pipe.status, config=self.observability_config
+                )
+                self._observability_events(obs)
+        self.status = CalibrationStatus(t, est, obs, tuple(self._fits.values()))
+
+    def _observability_events(self, obs: ObservabilityReport) -> None:
+        now = obs.observable
+        before = self._observable
+        self._observable = now
+        if before is None:
+            before = np.zeros_like(now)
+        pipe = self._pipe()
+        for s in obs.sensors:
+            if bool(now[s.sensor]) != bool(before[s.sensor]):
+                detail = "observable" if s.observable else f"not observable: {s.reason}"
+                pipe.post_event(
+                    Event("observability", s.sensor, obs.t, size=s.recent_std, detail=detail)
+                )
+
+    # -- manual windows -----------------------------------------------------------------------
+
+    def open_window(self, sensor: int, t: float = math.nan) -> CalibrationWindow:
+        """Open a manual calibration window for a sensor now (replacing an open one)."""
+        pipe = self._pipe()
+        j = _sensor_index(sensor, pipe.n)
+        sig = float(pipe.noise_sigma[j])
+        k_old = float(pipe.scale_factors[j])
+        t_open = t if math.isfinite(t) else 0.0
+        win = CalibrationWindow(
+            SelfCalibrator(j, k_old, sig, sig, self.config), t_open, pipe.array.labels[j]
+        )
+        self._windows[j] = win
+        self._fits.pop(j, None)
+        self._window_weights.pop(j, None)
+        logger.info("manual calibration window opened for sensor %s", pipe.array.labels[j])
+        return win
+
+    def window_report(self, sensor: int) -> SelfCalResult:
+        """The open window's current fit and acceptance."""
+        return self._window(sensor).report()
+
+    def apply_window(self, sensor: int, force: bool = False, t: float = math.nan) -> Event:
+        """Adopt the window's scale factor (raises CalibrationRefused when it is refused)."""
+        win = self._window(sensor)
+        res = win.apply(force=force)
+        pipe = self._pipe()
+        what = "manual calibration" + (" (forced)" if force and not res.accepted else "")
+        event = pipe.set_scale_factor(
+            win.sensor, res.k, t, confidence=1.0 - res.rel_std, detail=_describe(res, what)
+        )
+        del self._windows[win.sensor]
+        self._fits.pop(win.sensor, None)
+        self._auto.pop(win.sensor, None)
+        acc = self._window_weights.pop(win.sensor, None)
+        if self.array_cal is not None:
+            self.array_cal.reset_sensor(
+                win.sensor, res.k, max(res.rel_std, 1e-7), _reference_weights(acc)
+            )
+        return event
+
+    def close_window(self, sensor: int) -> None:
+        """Close a manual window without applying anything."""
+        win = self._window(sensor)
+        del self._windows[win.sensor]
+        self._fits.pop(win.sensor, None)
+        self._window_weights.pop(win.sensor, None)
+
+    def _window(self, sensor: int) -> CalibrationWindow:
+        j = _sensor_index(sensor, self._pipe().n)
+        win = self._windows.get(j)
+        if win is None:
+            raise CalibrationRefused(f"sensor {j}: no calibration window is open")
+        return win
+
+
+#: Fault types for which an eq. 6 window collects samples ("unknown": not yet classified).
+_FITTABLE = (SCALE_KIND, "unknown")
+
+
+def _reference_weights(acc: list[Any] | None) -> FloatArray | None:
+    """``c_i = g_i sum(u m_i) / sum(u^2)``: how the fit's reference weighed sensor i.
+
+    The eq. 6 fit ties the new scale factor to ``u = sum_i g_i m_i``; the relative error it
+    inherits is ``sum_i c_i e_i`` with these weights (they sum to 1).
+    """
+    if acc is None or not acc[1] > 0.0:
+        return None
+    c: FloatArray = acc[0] / acc[1]
+    return c if abs(float(c.sum())) > 1e-6 else None
+
+
+def _describe(res: SelfCalResult, what: str) -> str:
+    return (
+        f"{what}: {res.samples} samples, {res.rel_change * 1e6:+.1f} ppm, "
+        f"std {res.rel_std * 1e6:.1f} ppm, excitation {res.excitation:.3g} (m/s^2)^2 s"
+    )
+
+
+def _sensor_index(sensor: int, n: int) -> int:
+    if isinstance(sensor, bool) or not isinstance(sensor, int | np.integer):
+        raise ConfigurationError(f"sensor: {sensor!r} is not an index")
+    if not 0 <= int(sensor) < n:
+        raise ConfigurationError(f"sensor: {sensor!r} outside 0..{n - 1}")
+    return int(sensor)

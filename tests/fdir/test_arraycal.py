@@ -342,6 +342,27 @@ def test_reset_sensor_returns_it_to_the_prior() -> None:
     assert after.scale_error[0] == pytest.approx(0.0, abs=1e-12)
 
 
+def test_reset_with_reference_weights_ties_the_sensor_to_its_reference() -> None:
+    # After a recalibration against x' alone (weights 1 on x'), e_x must equal e_x' plus the
+    # fit's noise: their difference has the fit's spread only.
+    a = _flight(120.0, 32)
+    t, m, _ = _measure(a, 33, np.zeros(ARRAY.n))
+    cal = ArrayCalibrator(ARRAY, np.ones(ARRAY.n), SIGMA)
+    cal.update_many(t, m)
+    weights = np.zeros(ARRAY.n)
+    weights[1] = 2.0  # normalised to 1
+    cal.reset_sensor(0, 1.0, scale_std=5e-6, weights=weights)
+    est = cal.estimate()
+    cov01 = est.scale_correlation[0, 1] * est.scale_std[0] * est.scale_std[1]
+    var_diff = est.scale_std[0] ** 2 + est.scale_std[1] ** 2 - 2.0 * cov01
+    assert math.sqrt(var_diff) == pytest.approx(5e-6, rel=0.05)
+    assert est.scale_error[0] == pytest.approx(est.scale_error[1], abs=1e-9)
+    with pytest.raises(ConfigurationError, match="weights: expected 9"):
+        cal.reset_sensor(0, 1.0, weights=np.ones(3))
+    with pytest.raises(ConfigurationError, match="sum to zero"):
+        cal.reset_sensor(0, 1.0, weights=np.eye(9)[0])
+
+
 def test_bad_input_is_rejected() -> None:
     with pytest.raises(ConfigurationError, match="scale_factors: expected 9"):
         ArrayCalibrator(ARRAY, np.ones(3), SIGMA)

@@ -231,7 +231,7 @@ def test_auto_model_takes_the_plain_fit_on_a_steady_burn() -> None:
 
 
 def test_window_is_bounded_and_forgets() -> None:
-    cfg = SelfCalConfig(max_window_s=10.0)  # 2000 samples, banks of 1000
+    cfg = SelfCalConfig(max_window_s=10.0, min_samples=100)  # 2000 samples, banks of 1000
     cal = SelfCalibrator(0, 1.0, SIGMA, 1e-3, cfg)
     rng = np.random.default_rng(5)
     u = 5.0 * np.sin(np.arange(5000) / 30.0)
