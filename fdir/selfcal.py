@@ -651,6 +651,9 @@ class SelfCalibration(Recovery):
     observability_config : ObservabilityConfig, optional
     check_every_s : float
         Seconds between two acceptance checks of an eq. 6 fit (0.25).
+    observability_every_s : float
+        Seconds between two observability assessments (10; about 1 ms each), and at once
+        after a sensor's scale factor changed.
     """
 
     def __init__(
@@ -662,6 +665,7 @@ class SelfCalibration(Recovery):
         apply_proposals: bool = False,
         observability_config: ObservabilityConfig | None = None,
         check_every_s: float = 0.25,
+        observability_every_s: float = 10.0,
     ) -> None:
         _check_positive("check_every_s", check_every_s, 3600.0)
         for name, flag in (("continuous", continuous), ("apply_proposals", apply_proposals)):
@@ -673,6 +677,10 @@ class SelfCalibration(Recovery):
         self.apply_proposals = apply_proposals
         self.observability_config = observability_config
         self.check_every_s = float(check_every_s)
+        _check_positive("observability_every_s", observability_every_s, 3600.0)
+        self.observability_every_s = float(observability_every_s)
+        self._obs_t = -math.inf
+        self._obs_dirty = False
         self.tracks = continuous
         self.pipeline: Pipeline | None = None
         self.array_cal: ArrayCalibrator | None = None
@@ -785,6 +793,7 @@ class SelfCalibration(Recovery):
                         self.array_cal.reset_sensor(
                             j, res.k, max(res.rel_std, 1e-7), _reference_weights(acc)
                         )
+                        self._obs_dirty = True
         for j, win in self._windows.items():
             if win.is_open and self._feed(
                 win.calibrator,
@@ -891,12 +900,16 @@ class SelfCalibration(Recovery):
             # the filter moved: its estimate and the observability (about 1 ms) anew
             self._blocks_seen = cal.blocks_used
             if cal.blocks_used > 0:
-                pipe = self._pipe()
                 est = cal.estimate()
-                obs = cal.observability(
-                    in_set=pipe.healthy, status=pipe.status, config=self.observability_config
-                )
-                self._observability_events(obs)
+                due = not (cal.t - self._obs_t < self.observability_every_s)
+                if obs is None or due or self._obs_dirty:
+                    pipe = self._pipe()
+                    obs = cal.observability(
+                        in_set=pipe.healthy, status=pipe.status, config=self.observability_config
+                    )
+                    self._obs_t = cal.t
+                    self._obs_dirty = False
+                    self._observability_events(obs)
         self.status = CalibrationStatus(t, est, obs, tuple(self._fits.values()))
 
     def _observability_events(self, obs: ObservabilityReport) -> None:
@@ -952,6 +965,7 @@ class SelfCalibration(Recovery):
             self.array_cal.reset_sensor(
                 win.sensor, res.k, max(res.rel_std, 1e-7), _reference_weights(acc)
             )
+            self._obs_dirty = True
         return event
 
     def close_window(self, sensor: int) -> None:

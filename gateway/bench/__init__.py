@@ -9,4 +9,5 @@ TARGETS: dict[str, str] = {
     "fdir": "gateway.bench.campaign",
     "drivers": "gateway.bench.drivers",
     "pipeline": "gateway.bench.pipeline",
+    "selfcal": "gateway.bench.selfcal",
 }
