@@ -121,5 +121,18 @@ def run(args: argparse.Namespace) -> int:
                 f"{label:6s} {err:9.1f} {std:8.1f} {abs(err) / std:5.2f} {rec_std:14.1f} "
                 f"{est.excitation_rms[i]:18.3f}"
             )
+        # duplicates on one axis (x and x', ...): the precision of their difference, which
+        # does not depend on the anchor
+        pairs = []
+        for i, label in enumerate(array.labels):
+            if label + "'" in array.labels:
+                j = array.labels.index(label + "'")
+                cov = est.scale_correlation[i, j] * est.scale_std[i] * est.scale_std[j]
+                var = est.scale_std[i] ** 2 + est.scale_std[j] ** 2 - 2.0 * cov
+                err = (est.scale_error[i] - est.scale_error[j]) - (truth[i] - truth[j])
+                std = float(np.sqrt(max(var, 0.0)))
+                pairs.append(f"{label}-{label}' {err * 1e6:+.1f} ppm (std {std * 1e6:.1f})")
+        if pairs:
+            print("differences of duplicates, error (std): " + ", ".join(pairs))
         print(f"blocks used {est.blocks_used}, rejected {est.blocks_rejected}")
     return 0
