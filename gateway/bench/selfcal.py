@@ -93,13 +93,13 @@ def run(args: argparse.Namespace) -> int:
     # -- run(): batch throughput over the whole flight -------------------------------------
     for name, rec in (("off", None), ("on", SelfCalibration())):
         pipe = Pipeline(array, kh, sigma, rate, recovery=rec)
-        w0 = time.perf_counter()
+        w0, p0 = time.perf_counter(), time.process_time()
         res = pipe.run(scen.t, scen.raw, scen.present)
-        dt = time.perf_counter() - w0
+        dt, cpu = time.perf_counter() - w0, time.process_time() - p0
         faults = len(res.events_of("confirmed"))
         print(
-            f"run, calibration {name}: {count / dt:10.0f} samples/s ({dt:.2f} s), "
-            f"faults declared: {faults}"
+            f"run, calibration {name}: {count / dt:10.0f} samples/s wall ({dt:.2f} s), "
+            f"{count / cpu:10.0f} samples/s per core ({cpu:.2f} s CPU), faults declared: {faults}"
         )
         if rec is None:
             continue
