@@ -12,6 +12,7 @@ if TYPE_CHECKING:
     from fdir.estimate import Estimate, RunResult
     from fdir.pipeline import Pipeline
     from fdir.scenario import Scenario
+    from fdir.selfcal import SelfCalibration
 
 #: Names imported on first use (they pull in scipy): name -> module.
 _LAZY = {
@@ -19,6 +20,7 @@ _LAZY = {
     "RunResult": "fdir.estimate",
     "Pipeline": "fdir.pipeline",
     "Scenario": "fdir.scenario",
+    "SelfCalibration": "fdir.selfcal",
 }
 
 
@@ -39,6 +41,7 @@ __all__ = [
     "Pipeline",
     "RunResult",
     "Scenario",
+    "SelfCalibration",
     "SensorArray",
     "UnknownPresetError",
 ]
