@@ -1,0 +1,383 @@
+"""A thin codec over cantools for the gateway's own CAN messages (``accelgw.dbc``).
+
+The DBC file is the single source of truth: frame IDs, layouts, limits and the value tables
+that map health names to codes are read from it, never written a second time in Python.
+
+```python
+from dbc import Codec
+
+codec = Codec()                                  # the packaged dbc/accelgw.dbc
+data = codec.encode("Health", {...})             # strict: every signal, within its limits
+codec.decode(codec.frame_id("Health"), data)     # {"Status0": "OK", ..., "Counter": 3}
+codec.status_codes                               # {"OK": 0, "SUSPECT": 1, ...} from VAL_
+```
+
+The gateway shares the bus with CANopen nodes, so a database whose standard frame IDs fall in
+the CANopen pre-defined connection set (node IDs 1..127) or in a CiA 301 restricted range is
+refused at load time (`canopen_conflict`).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+from collections.abc import Mapping
+from importlib import resources
+from typing import Any
+
+import cantools
+from cantools.database.errors import Error as CantoolsError
+
+from dbc.errors import DatabaseError, DecodeError, EncodeError, UnknownMessageError
+
+__all__ = [
+    "CLASSIC_CAN_MAX_LENGTH",
+    "DEFAULT_DBC",
+    "DIAGNOSIS",
+    "FORCE",
+    "HEALTH",
+    "SCALE_EVENT",
+    "Codec",
+    "SignalValue",
+    "canopen_conflict",
+]
+
+logger = logging.getLogger(__name__)
+
+#: File name of the packaged database (package data of ``dbc``).
+DEFAULT_DBC = "accelgw.dbc"
+
+#: Message names the gateway publishes (their IDs and layouts live in the DBC only).
+FORCE = "SpecificForce"
+HEALTH = "Health"
+DIAGNOSIS = "Diagnosis"
+SCALE_EVENT = "ScaleFactorEvent"
+
+#: Longest payload of a classic CAN frame; the bus carries classic CANopen nodes.
+CLASSIC_CAN_MAX_LENGTH = 8
+
+#: Largest finite float32 (an IEEE single signal cannot carry a larger finite value).
+_FLOAT32_MAX = 3.4028234663852886e38
+
+#: A decoded or to-be-encoded signal value: a number or a value-table name.
+SignalValue = int | float | str
+
+# CANopen pre-defined connection set (CiA 301): (base, name); the object of node n uses the
+# COB-ID base + n for n = 1..127.
+_PER_NODE: tuple[tuple[int, str], ...] = (
+    (0x080, "EMCY"),
+    (0x180, "TPDO1"),
+    (0x200, "RPDO1"),
+    (0x280, "TPDO2"),
+    (0x300, "RPDO2"),
+    (0x380, "TPDO3"),
+    (0x400, "RPDO3"),
+    (0x480, "TPDO4"),
+    (0x500, "RPDO4"),
+    (0x580, "SDO server to client"),
+    (0x600, "SDO client to server"),
+    (0x700, "NMT error control (heartbeat, boot-up)"),
+)
+# Single COB-IDs and the ranges CiA 301 restricts (not to be used by any configurable object).
+_FIXED: tuple[tuple[int, int, str], ...] = (
+    (0x000, 0x000, "NMT"),
+    (0x001, 0x07F, "CiA 301 restricted range 0x001-0x07F"),
+    (0x080, 0x080, "SYNC"),
+    (0x100, 0x100, "TIME"),
+    (0x101, 0x180, "CiA 301 restricted range 0x101-0x180"),
+    (0x6E0, 0x6FF, "CiA 301 restricted range 0x6E0-0x6FF"),
+    (0x780, 0x7FF, "CiA 301 restricted range 0x780-0x7FF (LSS 0x7E4/0x7E5)"),
+)
+
+
+def canopen_conflict(frame_id: int, is_extended: bool = False) -> str | None:
+    """The CANopen use of a standard frame ID, or None when it is free.
+
+    Parameters
+    ----------
+    frame_id : int
+        The CAN identifier.
+    is_extended : bool
+        True for a 29-bit identifier: CANopen uses 11-bit identifiers only, so an extended
+        frame never collides with it.
+
+    Returns
+    -------
+    str or None
+        For example ``"TPDO1 of node 5 (0x185)"`` or ``"SYNC (0x080)"``.
+    """
+    if is_extended:
+        return None
+    for low, high, name in _FIXED:
+        if low <= frame_id <= high:
+            return f"{name} (0x{frame_id:03X})"
+    for base, name in _PER_NODE:
+        node = frame_id - base
+        if 1 <= node <= 127:
+            return f"{name} of node {node} (0x{frame_id:03X})"
+    return None
+
+
+def _default_text() -> str:
+    return resources.files("dbc").joinpath(DEFAULT_DBC).read_text(encoding="utf-8")
+
+
+class Codec:
+    """The gateway's CAN database with strict encoding and checked decoding.
+
+    Parameters
+    ----------
+    path : str or os.PathLike, optional
+        A DBC file; default the packaged ``accelgw.dbc`` (read with `importlib.resources`).
+    check_ids : bool
+        Refuse a database whose standard frame IDs collide with CANopen (`canopen_conflict`).
+
+    Attributes
+    ----------
+    database : cantools.database.can.Database
+        The loaded database (``database.messages`` lists every message).
+    source : str
+        Where it was loaded from (the path, or ``"package dbc/accelgw.dbc"``).
+
+    Raises
+    ------
+    DatabaseError
+        The file cannot be read or parsed, a frame is longer than 8 bytes, or (with
+        ``check_ids``) a frame ID collides with CANopen.
+    """
+
+    def __init__(self, path: str | os.PathLike[str] | None = None, *, check_ids: bool = True):
+        database: Any
+        try:
+            if path is None:
+                self.source = f"package dbc/{DEFAULT_DBC}"
+                database = cantools.database.load_string(
+                    _default_text(), database_format="dbc", strict=True, prune_choices=False
+                )
+            else:
+                self.source = os.fspath(path)
+                database = cantools.database.load_file(
+                    self.source, database_format="dbc", strict=True, prune_choices=False
+                )
+        except (OSError, UnicodeError, CantoolsError, ValueError, KeyError) as error:
+            raise DatabaseError(f"dbc: cannot load {self.source}: {error}") from error
+        self.database: Any = database
+        self._by_name: dict[str, Any] = {m.name: m for m in database.messages}
+        self._by_id: dict[int, Any] = {m.frame_id: m for m in database.messages}
+        for message in database.messages:
+            if message.length > CLASSIC_CAN_MAX_LENGTH:
+                raise DatabaseError(
+                    f"dbc: message {message.name!r} in {self.source} is {message.length} bytes "
+                    f"long, more than classic CAN's {CLASSIC_CAN_MAX_LENGTH}"
+                )
+            if check_ids:
+                use = canopen_conflict(message.frame_id, message.is_extended_frame)
+                if use is not None:
+                    raise DatabaseError(
+                        f"dbc: message {message.name!r} in {self.source} has frame ID "
+                        f"0x{message.frame_id:03X}, which CANopen uses: {use}"
+                    )
+        logger.debug("loaded %d messages from %s", len(self._by_name), self.source)
+
+    # -- look-ups ---------------------------------------------------------------------------
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        """Names of the messages, in the order of the file."""
+        return tuple(self._by_name)
+
+    def message(self, name: str) -> Any:
+        """The cantools message of that name (raises `UnknownMessageError`)."""
+        try:
+            return self._by_name[name]
+        except (KeyError, TypeError):
+            raise UnknownMessageError(
+                f"message: {name!r} is not in {self.source} (messages: {', '.join(self.names)})"
+            ) from None
+
+    def frame_id(self, name: str) -> int:
+        """The frame ID of a message, from the DBC."""
+        return int(self.message(name).frame_id)
+
+    def is_extended(self, name: str) -> bool:
+        """True when the message uses a 29-bit identifier."""
+        return bool(self.message(name).is_extended_frame)
+
+    def signal(self, message: str, signal: str) -> Any:
+        """The cantools signal ``signal`` of ``message`` (raises `UnknownMessageError`)."""
+        msg = self.message(message)
+        for sig in msg.signals:
+            if sig.name == signal:
+                return sig
+        raise UnknownMessageError(
+            f"signal: {message} has no signal {signal!r} "
+            f"(signals: {', '.join(s.name for s in msg.signals)})"
+        )
+
+    def signal_names(self, message: str) -> tuple[str, ...]:
+        """Names of a message's signals, in order of their start bits."""
+        return tuple(s.name for s in self.message(message).signals)
+
+    def limits(self, message: str, signal: str) -> tuple[float, float]:
+        """The physical limits ``[minimum, maximum]`` of a signal (infinite when unset)."""
+        sig = self.signal(message, signal)
+        low = -math.inf if sig.minimum is None else float(sig.minimum)
+        high = math.inf if sig.maximum is None else float(sig.maximum)
+        return low, high
+
+    def choices(self, message: str, signal: str) -> dict[str, int]:
+        """A signal's value table as name -> raw code (empty when it has none)."""
+        table = self.signal(message, signal).choices or {}
+        return {str(name): int(code) for code, name in table.items()}
+
+    @property
+    def status_codes(self) -> dict[str, int]:
+        """Sensor status name -> code, from the value table of ``Health.Status0``."""
+        return self.choices(HEALTH, "Status0")
+
+    @property
+    def mode_codes(self) -> dict[str, int]:
+        """Module mode name -> code, from the value table of ``Health.Mode``."""
+        return self.choices(HEALTH, "Mode")
+
+    @property
+    def reason_codes(self) -> dict[str, int]:
+        """Scale-factor event reason name -> code, from ``ScaleFactorEvent.Reason``."""
+        return self.choices(SCALE_EVENT, "Reason")
+
+    # -- encoding and decoding --------------------------------------------------------------
+
+    def encode(self, name: str, values: Mapping[str, SignalValue]) -> bytes:
+        """Encode one message, strictly.
+
+        Parameters
+        ----------
+        name : str
+            Message name.
+        values : mapping of str to int, float or str
+            Every signal of the message: a physical value, or a name of its value table.
+
+        Returns
+        -------
+        bytes
+            The payload, ``message.length`` bytes.
+
+        Raises
+        ------
+        EncodeError
+            A signal missing or unknown, a name not in the signal's value table, a number that
+            is not finite (integer signals) or outside the signal's limits.
+        """
+        message = self.message(name)
+        expected = [s.name for s in message.signals]
+        missing = [s for s in expected if s not in values]
+        if missing:
+            raise EncodeError(f"{name}: missing signal(s) {', '.join(missing)}")
+        unknown = [s for s in values if s not in expected]
+        if unknown:
+            raise EncodeError(
+                f"{name}: no signal(s) {', '.join(map(repr, unknown))} "
+                f"(signals: {', '.join(expected)})"
+            )
+        data: dict[str, int | float | str] = {}
+        for sig in message.signals:
+            data[sig.name] = self._checked(name, sig, values[sig.name])
+        try:
+            return bytes(message.encode(data, scaling=True, padding=False, strict=True))
+        except (CantoolsError, ValueError, KeyError, OverflowError) as error:
+            text = str(error)  # cantools names the signal, the message, the value and the limit
+            raise EncodeError(text if f'"{name}"' in text else f"{name}: {text}") from error
+
+    def _checked(self, name: str, sig: Any, value: object) -> int | float | str:
+        """One value, checked where cantools would fail obscurely or not at all."""
+        where = f"{name}.{sig.name}"
+        table = {str(v): int(k) for k, v in (sig.choices or {}).items()}
+        if isinstance(value, str):
+            if value not in table:
+                allowed = ", ".join(table) if table else "none: the signal has no value table"
+                raise EncodeError(f"{where}: {value!r} is not in its value table ({allowed})")
+            return value
+        if isinstance(value, bool):
+            return int(value)
+        if not isinstance(value, int | float):
+            try:
+                value = float(value)  # type: ignore[arg-type]  # numpy scalars
+            except (TypeError, ValueError):
+                raise EncodeError(f"{where}: {value!r} is not a number") from None
+        number = value
+        if sig.is_float:
+            bounded = sig.minimum is not None or sig.maximum is not None
+            if bounded and not math.isfinite(number):
+                raise EncodeError(
+                    f"{where}: {number!r} is not finite (limits [{sig.minimum}, {sig.maximum}])"
+                )
+            if sig.length == 32 and math.isfinite(number) and abs(number) > _FLOAT32_MAX:
+                raise EncodeError(
+                    f"{where}: {number!r} exceeds the float32 range (+-{_FLOAT32_MAX:.7g})"
+                )
+            return float(number)
+        if not math.isfinite(number):
+            names = f" (use one of its names: {', '.join(table)})" if table else ""
+            raise EncodeError(f"{where}: {number!r} is not finite{names}")
+        # cantools skips its range check when the rounded raw value is a value-table code, so
+        # that -524.288 would become INVALID; a number must be within the limits, always.
+        slack = abs(sig.scale) * 1e-6
+        if sig.minimum is not None and number < sig.minimum - slack:
+            raise EncodeError(
+                f'Expected signal "{sig.name}" value greater than or equal to {sig.minimum} '
+                f'in message "{name}", but got {number}.'
+            )
+        if sig.maximum is not None and number > sig.maximum + slack:
+            raise EncodeError(
+                f'Expected signal "{sig.name}" value smaller than or equal to {sig.maximum} '
+                f'in message "{name}", but got {number}.'
+            )
+        return number
+
+    def decode(
+        self, frame_id: int, data: bytes | bytearray, *, names: bool = True
+    ) -> dict[str, SignalValue]:
+        """Decode one frame.
+
+        Parameters
+        ----------
+        frame_id : int
+            The frame's CAN identifier.
+        data : bytes
+            Its payload; the length must be the message's.
+        names : bool
+            Give value-table entries as their names (as ``cantools decode`` shows them);
+            False gives the physical number instead.
+
+        Returns
+        -------
+        dict of str to int, float or str
+            Every signal of the message.
+
+        Raises
+        ------
+        UnknownMessageError
+            The ID is not in the database.
+        DecodeError
+            The payload has the wrong length.
+        """
+        message = self._by_id.get(frame_id) if isinstance(frame_id, int) else None
+        if message is None:
+            known = ", ".join(f"0x{i:03X}" for i in self._by_id)
+            shown = f"0x{frame_id:03X}" if isinstance(frame_id, int) else repr(frame_id)
+            raise UnknownMessageError(f"frame ID {shown} is not in {self.source} (IDs: {known})")
+        payload = bytes(data)
+        if len(payload) != message.length:
+            raise DecodeError(
+                f"{message.name} (0x{frame_id:03X}): {len(payload)} data bytes, "
+                f"expected {message.length}"
+            )
+        try:
+            decoded = message.decode(payload, decode_choices=names, scaling=True)
+        except (CantoolsError, ValueError) as error:
+            raise DecodeError(f"{message.name} (0x{frame_id:03X}): {error}") from error
+        out: dict[str, SignalValue] = {}
+        for key, value in decoded.items():
+            out[str(key)] = value if isinstance(value, int | float) else str(value)
+        return out

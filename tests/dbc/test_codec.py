@@ -1,0 +1,377 @@
+"""The gateway's DBC and its codec: round trips, value tables, strictness, frame IDs."""
+
+from __future__ import annotations
+
+import math
+import struct
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import cantools
+import numpy as np
+import pytest
+
+from dbc import (
+    Codec,
+    DatabaseError,
+    DbcError,
+    DecodeError,
+    EncodeError,
+    UnknownMessageError,
+    canopen_conflict,
+)
+from fdir import estimate
+
+SEED = 20261212
+
+
+@pytest.fixture(scope="module")
+def codec() -> Codec:
+    return Codec()
+
+
+def dbc_text() -> str:
+    return resources.files("dbc").joinpath("accelgw.dbc").read_text(encoding="utf-8")
+
+
+# -- round trips ----------------------------------------------------------------------------
+
+
+def raw_limits(sig: Any) -> tuple[int, int]:
+    """The raw integer range of a signal's bit field."""
+    if sig.is_signed:
+        return -(1 << (sig.length - 1)), (1 << (sig.length - 1)) - 1
+    return 0, (1 << sig.length) - 1
+
+
+def value_sets(sig: Any, rng: np.random.Generator) -> list[int | float | str]:
+    """Values to try for one signal: both limits, random values inside, every name."""
+    out: list[int | float | str] = []
+    if sig.is_float:
+        low = -1e6 if sig.minimum is None else sig.minimum
+        high = 1e6 if sig.maximum is None else sig.maximum
+        out += [float(low), float(high)]
+        out += [float(v) for v in rng.uniform(low, high, 6)]
+        if sig.minimum is None and sig.maximum is None:
+            out += [math.nan, math.inf, -math.inf, 0.0]
+    else:
+        # physical = raw * scale + offset; the limits are the raw codes inside [min, max]
+        rlo, rhi = raw_limits(sig)
+        lo = max(rlo, math.ceil((sig.minimum - sig.offset) / sig.scale - 1e-9))
+        hi = min(rhi, math.floor((sig.maximum - sig.offset) / sig.scale + 1e-9))
+        raws = [lo, hi, *rng.integers(lo, hi, 6, endpoint=True).tolist()]
+        raws = [r for r in raws if r not in (sig.choices or {})]
+        out += [r * sig.scale + sig.offset for r in raws]
+        # a value a fraction of a step away must come back within half a step
+        out += [
+            float(np.clip(r * sig.scale + sig.offset + 0.3 * sig.scale, sig.minimum, sig.maximum))
+            for r in raws[:3]
+        ]
+    out += [str(name) for name in (sig.choices or {}).values()]
+    return out
+
+
+def test_every_message_round_trips_within_resolution(codec: Codec) -> None:
+    rng = np.random.default_rng(SEED)
+    assert len(codec.database.messages) >= 4
+    for message in codec.database.messages:
+        candidates = {s.name: value_sets(s, rng) for s in message.signals}
+        rounds = max(len(v) for v in candidates.values())
+        for k in range(rounds):
+            values = {
+                name: vals[(k * 7 + i) % len(vals)]
+                for i, (name, vals) in enumerate(candidates.items())
+            }
+            data = codec.encode(message.name, values)
+            assert len(data) == message.length
+            back = codec.decode(message.frame_id, data)
+            assert set(back) == set(values)
+            for sig in message.signals:
+                sent, got = values[sig.name], back[sig.name]
+                where = f"{message.name}.{sig.name} sent {sent!r} got {got!r}"
+                if isinstance(sent, str):
+                    assert got == sent, where
+                elif sig.is_float:
+                    expect = struct.unpack("<f", struct.pack("<f", sent))[0]
+                    assert isinstance(got, float), where
+                    assert (math.isnan(expect) and math.isnan(got)) or got == expect, where
+                else:
+                    assert isinstance(got, int | float), where
+                    assert abs(got - sent) <= sig.scale / 2 + 1e-9, where
+
+
+def test_round_trip_through_plain_cantools_agrees(codec: Codec) -> None:
+    plain = cantools.database.load_string(dbc_text(), database_format="dbc")
+    values = {
+        "ForceX": 9.80665,
+        "ForceY": -0.001,
+        "ForceZ": "BELOW_MIN",
+        "Valid": 1,
+        "Counter": 5,
+    }
+    data = codec.encode("SpecificForce", values)
+    assert data == plain.get_message_by_name("SpecificForce").encode(values)
+    decoded = plain.decode_message(0x690, data)
+    assert decoded["ForceX"] == pytest.approx(9.807)
+    assert str(decoded["ForceZ"]) == "BELOW_MIN"
+
+
+# -- the file itself ------------------------------------------------------------------------
+
+
+def test_packaged_file_and_default_codec_hold_the_same_database(codec: Codec) -> None:
+    path = Path(str(resources.files("dbc").joinpath("accelgw.dbc")))
+    from_path = Codec(path)
+    assert from_path.names == codec.names
+    for name in codec.names:
+        a, b = codec.message(name), from_path.message(name)
+        assert (a.frame_id, a.length, [s.name for s in a.signals]) == (
+            b.frame_id,
+            b.length,
+            [s.name for s in b.signals],
+        )
+
+
+def test_every_message_and_signal_has_a_comment(codec: Codec) -> None:
+    for message in codec.database.messages:
+        assert message.comment and len(message.comment) > 20, message.name
+        assert message.senders == ["AccelGw"], message.name
+        for sig in message.signals:
+            assert sig.comment and len(sig.comment) > 10, f"{message.name}.{sig.name}"
+
+
+def test_physical_signals_have_units_and_byte_order_is_little_endian(codec: Codec) -> None:
+    with_units = {
+        ("SpecificForce", "ForceX"): "m/s^2",
+        ("SpecificForce", "ForceY"): "m/s^2",
+        ("SpecificForce", "ForceZ"): "m/s^2",
+        ("ScaleFactorEvent", "ScaleFactor"): "raw/(m/s^2)",
+        ("ScaleFactorEvent", "Change"): "ppm",
+        ("ScaleFactorEvent", "Uncertainty"): "ppm",
+    }
+    for (msg, sig), unit in with_units.items():
+        assert codec.signal(msg, sig).unit == unit
+    for message in codec.database.messages:
+        for sig in message.signals:
+            assert sig.byte_order == "little_endian"  # as CANopen's PDOs
+
+
+def test_periods_and_classic_frames(codec: Codec) -> None:
+    for name in ("SpecificForce", "Health", "Diagnosis"):
+        assert codec.message(name).cycle_time == 5  # one per sample at the default 200 Hz
+    assert codec.message("ScaleFactorEvent").cycle_time is None  # sent on events
+    for message in codec.database.messages:
+        assert message.length == 8
+        assert not message.is_fd
+
+
+def test_force_resolution_and_range_meet_the_requirement(codec: Codec) -> None:
+    # +-50 g of range; a step well below the 2e-3 m/s^2 noise of one sensor
+    for axis in "XYZ":
+        sig = codec.signal("SpecificForce", f"Force{axis}")
+        assert sig.scale <= 1e-3
+        assert sig.maximum >= 50 * 9.80665 and sig.minimum <= -50 * 9.80665
+
+
+# -- value tables ---------------------------------------------------------------------------
+
+
+def test_status_and_mode_tables_are_the_health_model(codec: Codec) -> None:
+    status = codec.status_codes
+    for k, name in enumerate(estimate.STATUS_NAMES):
+        assert status[name] == k
+    extra = {n: c for n, c in status.items() if n not in estimate.STATUS_NAMES}
+    assert extra == {"NOT_FITTED": 7}  # the gateway's own code for a sensor the layout lacks
+    assert codec.mode_codes == {name: k for k, name in enumerate(estimate.MODE_NAMES)}
+    for k in range(9):
+        assert codec.choices("Health", f"Status{k}") == status
+
+
+def test_reason_table(codec: Codec) -> None:
+    assert codec.reason_codes == {"RECALIBRATED": 0, "MANUAL": 1, "PROPOSED": 2, "CONTINUOUS": 3}
+
+
+def test_decoded_names_match_the_tables(codec: Codec) -> None:
+    values: dict[str, int | float | str] = {s: 0 for s in codec.signal_names("Health")}
+    values.update({f"Status{k}": estimate.STATUS_NAMES[k % 6] for k in range(9)})
+    values["Mode"] = "UNISOLATED"
+    data = codec.encode("Health", values)
+    back = codec.decode(codec.frame_id("Health"), data)
+    assert [back[f"Status{k}"] for k in range(9)] == [
+        estimate.STATUS_NAMES[k % 6] for k in range(9)
+    ]
+    raw = codec.decode(codec.frame_id("Health"), data, names=False)
+    assert raw["Mode"] == 2
+    assert [raw[f"Status{k}"] for k in range(9)] == [k % 6 for k in range(9)]
+
+
+# -- strict encoding ------------------------------------------------------------------------
+
+
+def force(**over: int | float | str) -> dict[str, int | float | str]:
+    values: dict[str, int | float | str] = {
+        "ForceX": 0.0,
+        "ForceY": 0.0,
+        "ForceZ": 0.0,
+        "Valid": 1,
+        "Counter": 0,
+    }
+    values.update(over)
+    return values
+
+
+def test_out_of_range_names_signal_message_value_and_limit(codec: Codec) -> None:
+    with pytest.raises(EncodeError) as caught:
+        codec.encode("SpecificForce", force(ForceY=600.0))
+    text = str(caught.value)
+    for part in ("ForceY", "SpecificForce", "600", "524.286"):
+        assert part in text
+    assert isinstance(caught.value, ValueError) and isinstance(caught.value, DbcError)
+    with pytest.raises(EncodeError, match=r'"Counter".*greater than or equal to 0.*-1'):
+        codec.encode("SpecificForce", force(Counter=-1))
+    with pytest.raises(EncodeError, match=r'"ScaleFactor".*0\.001.*ScaleFactorEvent'):
+        codec.encode(
+            "ScaleFactorEvent",
+            {"Sensor": 0, "Reason": 0, "ScaleFactor": 0.0, "Change": 0, "Uncertainty": 0},
+        )
+
+
+def test_just_inside_the_limit_encodes_and_just_outside_does_not(codec: Codec) -> None:
+    codec.encode("SpecificForce", force(ForceX=524.286, ForceZ=-524.286))
+    # numbers that would round onto the codes ABOVE_MAX, BELOW_MIN and INVALID
+    for value, name in ((524.2871, "ABOVE_MAX"), (-524.2871, "BELOW_MIN"), (-524.288, "INVALID")):
+        raw = codec.signal("SpecificForce", "ForceX").choices
+        assert name in map(str, raw.values())
+        with pytest.raises(EncodeError, match=rf'"ForceX".*524\.286.*but got {value}'):
+            codec.encode("SpecificForce", force(ForceX=value))
+
+
+def test_names_not_numbers_and_bad_signals_are_refused(codec: Codec) -> None:
+    health: dict[str, int | float | str] = {s: 0 for s in codec.signal_names("Health")}
+    with pytest.raises(EncodeError, match=r"Health\.Status3: 'BROKEN' is not in its value table"):
+        codec.encode("Health", {**health, "Status3": "BROKEN"})
+    with pytest.raises(EncodeError, match=r"Health\.Bases: 'many' .*no value table"):
+        codec.encode("Health", {**health, "Bases": "many"})
+    with pytest.raises(EncodeError, match=r"SpecificForce\.ForceX: nan is not finite.*INVALID"):
+        codec.encode("SpecificForce", force(ForceX=math.nan))
+    with pytest.raises(EncodeError, match=r"Health\.Counter: inf is not finite"):
+        codec.encode("Health", {**health, "Counter": math.inf})
+    with pytest.raises(EncodeError, match=r"SpecificForce: missing signal\(s\) Counter"):
+        codec.encode("SpecificForce", {k: v for k, v in force().items() if k != "Counter"})
+    with pytest.raises(EncodeError, match=r"no signal\(s\) 'Speed'"):
+        codec.encode("SpecificForce", {**force(), "Speed": 1.0})
+    with pytest.raises(EncodeError, match=r"Diagnosis\.Statistic: 1e\+39 exceeds the float32"):
+        codec.encode(
+            "Diagnosis",
+            {"Statistic": 1e39, "Threshold": 1, "Suspect": 0, "SuspectEvidence": 0, "Counter": 0},
+        )
+    with pytest.raises(EncodeError, match=r"ScaleFactorEvent\.ScaleFactor: nan is not finite"):
+        codec.encode(
+            "ScaleFactorEvent",
+            {"Sensor": 0, "Reason": 0, "ScaleFactor": math.nan, "Change": 0, "Uncertainty": 0},
+        )
+
+
+def test_numpy_scalars_encode_like_python_numbers(codec: Codec) -> None:
+    a = codec.encode("SpecificForce", force(ForceX=np.float64(1.5), Counter=np.int64(3)))
+    b = codec.encode("SpecificForce", force(ForceX=1.5, Counter=3))
+    assert a == b
+
+
+# -- decoding -------------------------------------------------------------------------------
+
+
+def test_unknown_frame_id_and_bad_length(codec: Codec) -> None:
+    with pytest.raises(UnknownMessageError, match=r"frame ID 0x123 is not in .*0x690"):
+        codec.decode(0x123, bytes(8))
+    with pytest.raises(DecodeError, match=r"Health \(0x691\): 7 data bytes, expected 8"):
+        codec.decode(0x691, bytes(7))
+    with pytest.raises(DecodeError, match=r"9 data bytes"):
+        codec.decode(0x691, bytes(9))
+
+
+def test_unknown_message_name(codec: Codec) -> None:
+    with pytest.raises(UnknownMessageError, match=r"message: 'Speed' is not in .*Health"):
+        codec.frame_id("Speed")
+    with pytest.raises(UnknownMessageError, match=r"Health has no signal 'Speed'"):
+        codec.signal("Health", "Speed")
+
+
+# -- frame IDs against CANopen --------------------------------------------------------------
+
+
+def canopen_ids() -> set[int]:
+    """Every COB-ID of CANopen's pre-defined connection set and CiA 301's restricted ranges."""
+    ids = {0x000, 0x080, 0x100}  # NMT, SYNC, TIME
+    for base in (
+        0x080,
+        0x180,
+        0x200,
+        0x280,
+        0x300,
+        0x380,
+        0x400,
+        0x480,
+        0x500,
+        0x580,
+        0x600,
+        0x700,
+    ):
+        ids.update(base + node for node in range(1, 128))
+    for low, high in ((0x001, 0x07F), (0x101, 0x180), (0x6E0, 0x6FF), (0x780, 0x7FF)):
+        ids.update(range(low, high + 1))
+    return ids
+
+
+def test_frame_ids_never_collide_with_canopen(codec: Codec) -> None:
+    taken = canopen_ids()
+    for message in codec.database.messages:
+        assert not message.is_extended_frame
+        assert message.frame_id not in taken, message.name
+    # the accelerometer nodes' own IDs in particular
+    own = {0x080} | {b + n for b in (0x180, 0x580, 0x600, 0x700) for n in range(1, 10)}
+    assert not own & {m.frame_id for m in codec.database.messages}
+
+
+def test_canopen_conflict_agrees_with_the_enumeration() -> None:
+    taken = canopen_ids()
+    for frame_id in range(0x800):
+        assert (canopen_conflict(frame_id) is not None) == (frame_id in taken), hex(frame_id)
+    assert canopen_conflict(0x185) == "TPDO1 of node 5 (0x185)"
+    assert canopen_conflict(0x080) == "SYNC (0x080)"
+    assert canopen_conflict(0x185, is_extended=True) is None
+
+
+def write_variant(tmp_path: Path, old: str, new: str) -> Path:
+    text = dbc_text()
+    assert old in text
+    path = tmp_path / "variant.dbc"
+    path.write_text(text.replace(old, new), encoding="utf-8")
+    return path
+
+
+def test_a_database_with_a_canopen_id_is_refused(tmp_path: Path) -> None:
+    path = write_variant(tmp_path, " 1681 ", " 389 ")  # Health at 0x185
+    with pytest.raises(DatabaseError, match=r"'Health'.*0x185.*TPDO1 of node 5"):
+        Codec(path)
+    assert Codec(path, check_ids=False).frame_id("Health") == 0x185
+
+
+def test_unreadable_and_broken_files(tmp_path: Path) -> None:
+    with pytest.raises(DatabaseError, match="cannot load"):
+        Codec(tmp_path / "missing.dbc")
+    broken = tmp_path / "broken.dbc"
+    broken.write_text('BO_ 1680 F: 8 AccelGw\n SG_ X : 0|80@1+ (1,0) [0|1] "" Vector__XXX\n')
+    with pytest.raises(DatabaseError, match=r"cannot load.*does not fit"):
+        Codec(broken)
+    garbage = tmp_path / "garbage.dbc"
+    garbage.write_text("not a dbc {")
+    with pytest.raises(DatabaseError, match=r"cannot load.*syntax"):
+        Codec(garbage)
+
+
+def test_a_frame_longer_than_classic_can_is_refused(tmp_path: Path) -> None:
+    path = write_variant(tmp_path, "BO_ 1682 Diagnosis: 8", "BO_ 1682 Diagnosis: 12")
+    with pytest.raises(DatabaseError, match=r"'Diagnosis'.*12 bytes"):
+        Codec(path)
