@@ -132,6 +132,7 @@ class StepRecord:
     a_hat : (3,) the estimate (from the sensors in ``used``)
     used : (n,) bool
     parity : (r,) whitened parity vector of the sensors in service
+    present : (n,) bool, the sensor delivered a value in this sample
     status : (n,) int8 status codes (`fdir.estimate.STATUS_NAMES`)
     fault_types : tuple of str, per sensor ("" when healthy)
     scale_factors : (n,) current Kh
@@ -146,6 +147,7 @@ class StepRecord:
         "healthy",
         "m",
         "parity",
+        "present",
         "raw",
         "scale_factors",
         "sigma",
@@ -165,6 +167,7 @@ class StepRecord:
         self.a_hat: FloatArray = np.zeros(3)
         self.used: BoolArray = np.zeros(n, dtype=bool)
         self.parity: FloatArray = np.zeros(0)
+        self.present: BoolArray = np.zeros(n, dtype=bool)
         self.status: npt.NDArray[np.int8] = np.zeros(n, dtype=np.int8)
         self.fault_types: tuple[str, ...] = ("",) * n
         self.scale_factors: FloatArray = np.ones(n)
@@ -850,7 +853,7 @@ class Pipeline:
             rc.track(t, m, used & (self._status == OK), gate)
         if self.recovery is not None and self.recovery.wants_samples():
             rec = self._record
-            rec.t, rec.raw, rec.usable = t, raw, usable
+            rec.t, rec.raw, rec.usable, rec.present = t, raw, usable, present
             rec.m = np.where(usable, m, np.nan)
             rec.healthy, rec.a_hat, rec.used, rec.parity = self._healthy_ro, a_hat, used, p
             rec.status, rec.fault_types = self._status.copy(), tuple(self._kinds)

@@ -814,7 +814,9 @@ class SelfCalibration(Recovery):
         """One sample into a fit; ``acc`` sums ``u g m`` and ``u^2`` for the reference weights."""
         j = cal.sensor
         fj = float(record.raw[j])
-        if not (math.isfinite(fj) and abs(fj) <= self._full_scale * cal.k_old):
+        if not (
+            record.present[j] and math.isfinite(fj) and abs(fj) <= self._full_scale * cal.k_old
+        ):
             return False
         row = self._reference(record.used, j, record)
         if row is None:

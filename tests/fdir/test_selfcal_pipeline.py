@@ -135,3 +135,16 @@ def test_continuous_off_still_recalibrates_failed_sensors() -> None:
     ev = res.events_of("recalibrated", 0)
     assert len(ev) == 1 and math.isfinite(ev[0].confidence)
     assert 1.0 - ev[0].confidence <= 20e-6
+
+
+def test_dropouts_of_a_calibrating_sensor_are_skipped() -> None:
+    # S1 fails at 20 s and drops out for 0.1 s while its window collects: the absent samples
+    # (raw 0) must not enter the fit, which would then fail its relations test for minutes.
+    faults = [Fault.scale_step(6, 20.0, 5e-3), Fault.dead(6, 25.0, mode="absent", end=25.1)]
+    scen = Scenario(ARRAY, seed=25, profile=_profile(), faults=faults)
+    pipe = Pipeline(ARRAY, scen.scale_factors, SIGMA, RATE, recovery=SelfCalibration())
+    res = pipe.run(scen.t, scen.raw, scen.present)
+    ev = res.events_of("recalibrated", 6)
+    assert len(ev) == 1 and ev[0].t < 45.0
+    truth = scen.scale_factors[6] * (1.0 + scen.scale_error[6] + scen.drift[6] * ev[0].t + 5e-3)
+    assert abs(ev[0].new / truth - 1.0) < 100e-6
