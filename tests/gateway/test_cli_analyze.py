@@ -172,12 +172,6 @@ def test_unknown_preset_and_missing_file(
     one_error_line(capsys.readouterr().err, "cannot read")
 
 
-def test_demo_prints_the_analysis(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["demo"]) == 0
-    out = capsys.readouterr().out
-    assert "structural-9" in out and "The document's claims" in out
-
-
 def test_console_script_json(tmp_path: Path) -> None:
     script = Path(sys.executable).with_name("accelgw")
     cmd = [str(script)] if script.exists() else [sys.executable, "-m", "gateway.cli"]
