@@ -375,3 +375,27 @@ def test_a_frame_longer_than_classic_can_is_refused(tmp_path: Path) -> None:
     path = write_variant(tmp_path, "BO_ 1682 Diagnosis: 8", "BO_ 1682 Diagnosis: 12")
     with pytest.raises(DatabaseError, match=r"'Diagnosis'.*12 bytes"):
         Codec(path)
+
+
+def test_force_quantisation_is_small_against_the_estimate_noise(codec: Codec) -> None:
+    # seed-9 with 2e-3 m/s^2 per sensor: WLS noise per axis sigma sqrt(diag((H^T H)^-1))
+    from fdir import SensorArray
+
+    H = SensorArray.preset("seed-9").H
+    sigma = float(np.sqrt(np.diag(2e-3**2 * np.linalg.inv(H.T @ H))).max())
+    rng = np.random.default_rng(SEED)
+    truth = 9.80665 + 3.3e-4  # between two codes
+    samples = truth + sigma * rng.standard_normal(5000)
+    fid = codec.frame_id("SpecificForce")
+    back = np.array(
+        [
+            codec.decode(fid, codec.encode("SpecificForce", force(ForceX=float(v))))["ForceX"]
+            for v in samples
+        ]
+    )
+    q = codec.signal("SpecificForce", "ForceX").scale
+    assert np.abs(back - samples).max() <= q / 2 + 1e-12
+    # the noise grows as sqrt(sigma^2 + q^2/12): under 4 % here
+    assert back.std() / samples.std() < 1.04
+    # dithered by that noise, the quantisation leaves the mean unbiased (q/sqrt(12 N) ~ 4e-6)
+    assert abs(back.mean() - samples.mean()) < 2e-5
