@@ -6,6 +6,8 @@ import itertools
 import logging
 import math
 import struct
+import subprocess
+import sys
 from collections.abc import Iterator
 from importlib import resources
 from pathlib import Path
@@ -99,6 +101,36 @@ def test_frames_decode_with_plain_cantools(codec: Codec, plain: Any) -> None:
     assert diag["Threshold"] == pytest.approx(47.65, abs=0.005)
     assert diag["Suspect"] == 8 and diag["SuspectEvidence"] == pytest.approx(0.4, abs=0.005)
     assert health["Counter"] == diag["Counter"] == force["Counter"]
+
+
+def test_cantools_decode_command_shows_the_names(codec: Codec) -> None:
+    # what a bench engineer runs: candump -L can0 | python -m cantools decode dbc/accelgw.dbc
+    est = make_estimate(
+        status=("OK", "FAILED") + ("OK",) * 7,
+        mode="DEGRADED",
+        specific_force=np.array([np.nan, 1.0, 2.0]),
+        events=(event("proposed"),),
+    )
+    lines = [
+        f"({k}.000000) can0 {m.arbitration_id:03X}#{bytes(m.data).hex().upper()}"
+        for k, m in enumerate(Publisher(codec).frames(est))
+    ]
+    with resources.as_file(resources.files("dbc").joinpath("accelgw.dbc")) as path:
+        done = subprocess.run(
+            [sys.executable, "-m", "cantools", "decode", "-s", str(path)],
+            input="\n".join(lines) + "\n",
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=True,
+        )
+    out = done.stdout.splitlines()
+    assert len(out) == 4
+    assert "SpecificForce(ForceX: INVALID, ForceY: 1.0 m/s^2" in out[0]
+    assert "Valid: NOT_VALID" in out[0]
+    assert "Status1: FAILED" in out[1] and "Mode: DEGRADED" in out[1]
+    assert "Diagnosis(" in out[2]
+    assert "ScaleFactorEvent(Sensor: 6, Reason: PROPOSED" in out[3]
 
 
 def test_codec_decodes_what_plain_cantools_decodes(codec: Codec, plain: Any) -> None:
