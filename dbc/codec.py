@@ -123,6 +123,66 @@ def _default_text() -> str:
     return resources.files("dbc").joinpath(DEFAULT_DBC).read_text(encoding="utf-8")
 
 
+class _SignalSpec:
+    """What `Codec.encode` checks for one signal, taken from the DBC once."""
+
+    def __init__(self, message: str, sig: Any) -> None:
+        self.name: str = sig.name
+        self.message = message
+        self.where = f"{message}.{sig.name}"
+        self.table: dict[str, int] = {str(v): int(k) for k, v in (sig.choices or {}).items()}
+        self.is_float = bool(sig.is_float)
+        self.float32 = self.is_float and sig.length == 32
+        self.minimum: float | None = None if sig.minimum is None else float(sig.minimum)
+        self.maximum: float | None = None if sig.maximum is None else float(sig.maximum)
+        self.shown = (sig.minimum, sig.maximum)  # the limits as the DBC writes them
+        # cantools' own tolerance on the limits
+        self.slack = abs(float(sig.conversion.scale)) * 1e-6
+
+    def checked(self, value: object) -> int | float | str:
+        """One value, checked where cantools would fail obscurely or not at all."""
+        if isinstance(value, str):
+            if value not in self.table:
+                allowed = ", ".join(self.table) or "none: the signal has no value table"
+                raise EncodeError(f"{self.where}: {value!r} is not in its value table ({allowed})")
+            return value
+        if isinstance(value, bool):
+            return int(value)
+        if not isinstance(value, int | float):
+            try:
+                value = float(value)  # type: ignore[arg-type]  # numpy scalars
+            except (TypeError, ValueError):
+                raise EncodeError(f"{self.where}: {value!r} is not a number") from None
+        number = value
+        low, high = self.shown
+        if self.is_float:
+            bounded = self.minimum is not None or self.maximum is not None
+            if bounded and not math.isfinite(number):
+                raise EncodeError(
+                    f"{self.where}: {number!r} is not finite (limits [{low}, {high}])"
+                )
+            if self.float32 and math.isfinite(number) and abs(number) > _FLOAT32_MAX:
+                raise EncodeError(
+                    f"{self.where}: {number!r} exceeds the float32 range (+-{_FLOAT32_MAX:.7g})"
+                )
+        elif not math.isfinite(number):
+            names = f" (use one of its names: {', '.join(self.table)})" if self.table else ""
+            raise EncodeError(f"{self.where}: {number!r} is not finite{names}")
+        # cantools skips its range check when the rounded raw value is a value-table code, so
+        # that -524.288 would become INVALID; a number must be within the limits, always.
+        if self.minimum is not None and number < self.minimum - self.slack:
+            raise EncodeError(
+                f'Expected signal "{self.name}" value greater than or equal to {low} '
+                f'in message "{self.message}", but got {number}.'
+            )
+        if self.maximum is not None and number > self.maximum + self.slack:
+            raise EncodeError(
+                f'Expected signal "{self.name}" value smaller than or equal to {high} '
+                f'in message "{self.message}", but got {number}.'
+            )
+        return float(number) if self.is_float else number
+
+
 class Codec:
     """The gateway's CAN database with strict encoding and checked decoding.
 
@@ -165,6 +225,7 @@ class Codec:
         self.database: Any = database
         self._by_name: dict[str, Any] = {m.name: m for m in database.messages}
         self._by_id: dict[int, Any] = {m.frame_id: m for m in database.messages}
+        self._specs: dict[str, tuple[Any, tuple[_SignalSpec, ...]]] = {}
         for message in database.messages:
             if message.length > CLASSIC_CAN_MAX_LENGTH:
                 raise DatabaseError(
@@ -269,71 +330,36 @@ class Codec:
             A signal missing or unknown, a name not in the signal's value table, a number that
             is not finite (integer signals) or outside the signal's limits.
         """
-        message = self.message(name)
-        expected = [s.name for s in message.signals]
-        missing = [s for s in expected if s not in values]
-        if missing:
-            raise EncodeError(f"{name}: missing signal(s) {', '.join(missing)}")
-        unknown = [s for s in values if s not in expected]
-        if unknown:
+        message, specs = self._spec(name)
+        if len(values) != len(specs) or any(sp.name not in values for sp in specs):
+            expected = [sp.name for sp in specs]
+            missing = [s for s in expected if s not in values]
+            if missing:
+                raise EncodeError(f"{name}: missing signal(s) {', '.join(missing)}")
+            unknown = [s for s in values if s not in expected]
             raise EncodeError(
                 f"{name}: no signal(s) {', '.join(map(repr, unknown))} "
                 f"(signals: {', '.join(expected)})"
             )
-        data: dict[str, int | float | str] = {}
-        for sig in message.signals:
-            data[sig.name] = self._checked(name, sig, values[sig.name])
+        data = {sp.name: sp.checked(values[sp.name]) for sp in specs}
         try:
-            return bytes(message.encode(data, scaling=True, padding=False, strict=True))
+            # Every check cantools' strict mode makes has been made above (all signals given,
+            # none unknown, names in their tables, numbers within limits), and more; only
+            # multiplexed messages, which this codec does not check itself, keep it.
+            strict = bool(message.is_multiplexed() or message.is_container)
+            return bytes(message.encode(data, scaling=True, padding=False, strict=strict))
         except (CantoolsError, ValueError, KeyError, OverflowError) as error:
             text = str(error)  # cantools names the signal, the message, the value and the limit
             raise EncodeError(text if f'"{name}"' in text else f"{name}: {text}") from error
 
-    def _checked(self, name: str, sig: Any, value: object) -> int | float | str:
-        """One value, checked where cantools would fail obscurely or not at all."""
-        where = f"{name}.{sig.name}"
-        table = {str(v): int(k) for k, v in (sig.choices or {}).items()}
-        if isinstance(value, str):
-            if value not in table:
-                allowed = ", ".join(table) if table else "none: the signal has no value table"
-                raise EncodeError(f"{where}: {value!r} is not in its value table ({allowed})")
-            return value
-        if isinstance(value, bool):
-            return int(value)
-        if not isinstance(value, int | float):
-            try:
-                value = float(value)  # type: ignore[arg-type]  # numpy scalars
-            except (TypeError, ValueError):
-                raise EncodeError(f"{where}: {value!r} is not a number") from None
-        number = value
-        if sig.is_float:
-            bounded = sig.minimum is not None or sig.maximum is not None
-            if bounded and not math.isfinite(number):
-                raise EncodeError(
-                    f"{where}: {number!r} is not finite (limits [{sig.minimum}, {sig.maximum}])"
-                )
-            if sig.length == 32 and math.isfinite(number) and abs(number) > _FLOAT32_MAX:
-                raise EncodeError(
-                    f"{where}: {number!r} exceeds the float32 range (+-{_FLOAT32_MAX:.7g})"
-                )
-            return float(number)
-        if not math.isfinite(number):
-            names = f" (use one of its names: {', '.join(table)})" if table else ""
-            raise EncodeError(f"{where}: {number!r} is not finite{names}")
-        # cantools skips its range check when the rounded raw value is a value-table code, so
-        # that -524.288 would become INVALID; a number must be within the limits, always.
-        slack = abs(sig.scale) * 1e-6
-        if sig.minimum is not None and number < sig.minimum - slack:
-            raise EncodeError(
-                f'Expected signal "{sig.name}" value greater than or equal to {sig.minimum} '
-                f'in message "{name}", but got {number}.'
-            )
-        if sig.maximum is not None and number > sig.maximum + slack:
-            raise EncodeError(
-                f'Expected signal "{sig.name}" value smaller than or equal to {sig.maximum} '
-                f'in message "{name}", but got {number}.'
-            )
-        return number
+    def _spec(self, name: str) -> tuple[Any, tuple[_SignalSpec, ...]]:
+        """The message and the encoding checks of its signals (built once per message)."""
+        found = self._specs.get(name)
+        if found is None:
+            message = self.message(name)
+            found = (message, tuple(_SignalSpec(name, sig) for sig in message.signals))
+            self._specs[name] = found
+        return found
 
     def decode(
         self, frame_id: int, data: bytes | bytearray, *, names: bool = True

@@ -132,10 +132,14 @@ class Publisher:
                         f"codec: {message}.Counter counts to a different modulus than "
                         f"{FORCE}.Counter ({self._modulus})"
                     )
-            self._force_limits = {a: codec.limits(FORCE, f"Force{a}") for a in "XYZ"}
-            self._ids = {name: codec.frame_id(name) for name in (FORCE, HEALTH, DIAGNOSIS)}
-            self._ids[SCALE_EVENT] = codec.frame_id(SCALE_EVENT)
-            self._extended = {name: codec.is_extended(name) for name in self._ids}
+            names = (FORCE, HEALTH, DIAGNOSIS, SCALE_EVENT)
+            self._ids = {name: codec.frame_id(name) for name in names}
+            self._extended = {name: codec.is_extended(name) for name in names}
+            self._limits = {
+                (message, signal): codec.limits(message, signal)
+                for message in names
+                for signal in codec.signal_names(message)
+            }
         except DbcError as error:
             raise PublishError(f"codec: {error}") from error
         self._counter = 0
@@ -154,7 +158,7 @@ class Publisher:
 
     def _bounded(self, message: str, signal: str, value: float, missing: str = _NA) -> SignalValue:
         """A number within the signal's limits, else its reserved code (NaN: ``missing``)."""
-        low, high = self.codec.limits(message, signal)
+        low, high = self._limits[message, signal]
         if math.isnan(value):
             return missing
         if value > high or value < low:
