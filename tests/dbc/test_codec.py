@@ -85,6 +85,7 @@ def test_every_message_round_trips_within_resolution(codec: Codec) -> None:
             }
             data = codec.encode(message.name, values)
             assert len(data) == message.length
+            assert data == message.encode(values, strict=True)  # cantools' strict path agrees
             back = codec.decode(message.frame_id, data)
             assert set(back) == set(values)
             for sig in message.signals:
