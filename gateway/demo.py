@@ -12,16 +12,19 @@ The flight is short and busy on purpose: a 2 g burn along +x with translation pu
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import logging
 import math
 import tempfile
+from collections import Counter
 from dataclasses import dataclass, field
 from typing import TextIO
 
 import can
 import numpy as np
 
+from dbc import SCALE_EVENT, Codec
 from drivers.canopen_source import CanopenSource, SourceConfig
 from drivers.errors import DriverError
 from drivers.simulated_node import SimulatedRig
@@ -30,6 +33,7 @@ from fdir.estimate import Estimate, Event
 from fdir.profile import GRAVITY, FlightProfile, Segment
 from fdir.scenario import Fault
 from fdir.selfcal import SelfCalibration
+from gateway.publisher import Publisher
 
 logger = logging.getLogger(__name__)
 
@@ -119,11 +123,35 @@ class DemoReport:
     force_errors: list[float] = field(default_factory=list)
     final_status: tuple[str, ...] = ()
     final_mode: str = ""
+    published: dict[str, int] = field(default_factory=dict)
+    scale_frames: list[dict[str, object]] = field(default_factory=list)
+    publish_errors: int = 0
 
     @property
     def force_rms(self) -> float:
         e = np.asarray(self.force_errors)
         return float(np.sqrt(np.mean(e**2))) if e.size else math.nan
+
+
+class _BusMonitor(can.Listener):
+    """A third station on the bus: counts the gateway's frames and decodes them with the DBC.
+
+    Memory stays bounded: counts per message, and the decoded scale-factor events only.
+    """
+
+    def __init__(self, codec: Codec) -> None:
+        self.codec = codec
+        self.names = {codec.frame_id(m.name): m.name for m in codec.database.messages}
+        self.counts: Counter[str] = Counter()
+        self.scale_frames: list[dict[str, object]] = []
+
+    def on_message_received(self, msg: can.Message) -> None:
+        name = self.names.get(msg.arbitration_id)
+        if name is None:
+            return  # SYNC, TPDO, SDO, heartbeat: the nodes' traffic
+        self.counts[name] += 1
+        if name == SCALE_EVENT:
+            self.scale_frames.append(dict(self.codec.decode(msg.arbitration_id, msg.data)))
 
 
 class _Printer:
@@ -203,11 +231,28 @@ def run_demo(config: DemoConfig, out: TextIO) -> DemoReport:
     rig = SimulatedRig.on_virtual_bus(
         config.channel, stream, node_ids=range(1, array.n + 1), store_dir=nvm.name
     )
-    bus = can.Bus(
-        interface="virtual", channel=config.channel, receive_own_messages=False, ignore_config=True
-    )
-    source = CanopenSource(bus, source_config, own_bus=True)
-    with nvm, rig, source:
+
+    def connect() -> can.BusABC:
+        bus: can.BusABC = can.Bus(
+            interface="virtual",
+            channel=config.channel,
+            receive_own_messages=False,
+            ignore_config=True,
+        )
+        return bus
+
+    codec = Codec()
+    monitor = _BusMonitor(codec)
+    source = CanopenSource(connect(), source_config, own_bus=True)
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(nvm)
+        stack.enter_context(rig)
+        stack.enter_context(source)
+        publish_bus = stack.enter_context(connect())
+        monitor_bus = stack.enter_context(connect())
+        notifier = can.Notifier(monitor_bus, [monitor], timeout=0.05)
+        stack.callback(notifier.stop)
+        publisher = Publisher(codec, publish_bus)
         calibration = source.store.read_all()
         kh = np.array([c.scale for c in calibration])
         pipeline = Pipeline(
@@ -232,6 +277,7 @@ def run_demo(config: DemoConfig, out: TextIO) -> DemoReport:
             report.complete += int(sample.complete)
             t = k / config.rate_hz
             est = pipeline.step(t, np.asarray(sample.raw), np.asarray(sample.present))
+            publisher.publish(est)
             truth = scenario.specific_force[k]
             if est.valid:
                 report.valid += 1
@@ -258,6 +304,9 @@ def run_demo(config: DemoConfig, out: TextIO) -> DemoReport:
         report.final_status = tuple(pipeline.status)
         report.final_mode = pipeline.mode
         counters = source.counters()
+        report.publish_errors = publisher.send_errors + publisher.encode_errors
+    report.published = dict(monitor.counts)
+    report.scale_frames = list(monitor.scale_frames)
 
     screen.line()
     screen.line(
@@ -269,6 +318,13 @@ def run_demo(config: DemoConfig, out: TextIO) -> DemoReport:
         f"specific force error RMS over valid samples: {1e3 * report.force_rms:.3f} mm/s^2 "
         f"(noise sigma 2 mm/s^2 per sensor)"
     )
+    published = ", ".join(f"{name} {count}" for name, count in sorted(report.published.items()))
+    screen.line(
+        f"published (decoded by a bus monitor with dbc/accelgw.dbc): {published}; "
+        f"errors {report.publish_errors}"
+    )
+    for frame in report.scale_frames:
+        screen.line("  ScaleFactorEvent " + " ".join(f"{k}={v}" for k, v in frame.items()))
     true_k = scenario.scale_factors * (1.0 + scenario.scale_error)
     for sensor, new, written in report.device_writes:
         label = array.labels[sensor]

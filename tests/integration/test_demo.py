@@ -35,6 +35,13 @@ def test_scale_fault_is_recalibrated_and_written_to_the_device() -> None:
     assert report.samples >= 0.95 * 24.0 * 200.0
     assert report.force_rms < 5e-3
     assert "written, read back and stored" in text and "event recalibrated" in text
+    # what the gateway published, as a third station decoded it with the DBC
+    assert report.publish_errors == 0
+    for name in ("SpecificForce", "Health", "Diagnosis"):
+        assert report.published[name] >= 0.99 * report.samples
+    assert [f["Sensor"] for f in report.scale_frames] == [s1]
+    assert report.scale_frames[0]["Reason"] == "RECALIBRATED"
+    assert report.scale_frames[0]["ScaleFactor"] == stored
 
 
 @pytest.mark.parametrize(
