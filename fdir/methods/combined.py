@@ -9,7 +9,12 @@ is the sequential test's job, from the excitation. The sequential verdict is ret
 names a culprit or raises an alarm the GLT did not. The statistic reported is the GLT's
 chi-square; the per-sensor evidence is the larger of the two methods' normalised evidence.
 
-Options: ``glt`` and ``sequential`` mappings, passed to the two parts.
+An unisolated GLT alarm in a sample where no sensor's axis reading reaches the sequential test's
+``min_excitation`` cannot be any scale error: for ``offset_memory_s`` afterwards the
+sequential test may detect but not name a culprit (in a four-sensor layout an offset that
+appears just as another axis gets excited looks exactly like that axis's scale fault).
+
+Options: ``glt`` and ``sequential`` mappings, passed to the two parts; ``offset_memory_s``.
 """
 
 from __future__ import annotations
@@ -36,7 +41,16 @@ def _sub_options(options: Mapping[str, Any], key: str) -> Mapping[str, Any]:
 
 @register_method("combined")
 class Combined(DiagnosisMethod):
-    """GLT first, sequential on the samples the GLT accepts (see the module docstring)."""
+    """GLT first, sequential on the samples the GLT accepts (see the module docstring).
+
+    Options
+    -------
+    glt, sequential : mapping
+        Options of the two parts.
+    offset_memory_s : float
+        How long an unisolated alarm in a sample without excitation blocks scale-factor
+        culprits (default 60 s): no scale error can explain a parity seen with no input.
+    """
 
     def __init__(self, context: MethodContext, options: Mapping[str, Any] | None = None) -> None:
         super().__init__(context, options)
@@ -44,23 +58,46 @@ class Combined(DiagnosisMethod):
         self.glt = GLT(context, _sub_options(opts, "glt"))
         self.sequential = Sequential(context, _sub_options(opts, "sequential"))
         self._used.update({"glt", "sequential"})
+        memory = self.take_option("offset_memory_s", 60.0, minimum=0.0)
         self.finish_options()
+        self._memory = round(memory * context.rate_hz)
+        self._count = 0
+        self._offset_until = -1
 
     def reset(self) -> None:
         self.glt.reset()
         self.sequential.reset()
+        self._offset_until = -1
 
     def step(self, s: Sample) -> Verdict:
+        self._count += 1
         vg = self.glt.step(s)
         if vg.isolated:
             return vg
+        if vg.alarm and float(np.abs(s.u).max()) < self.sequential.min_excitation:
+            self._offset_until = self._count + self._memory
         vs = self.sequential.step(s)
+        return self._merge(vg, vs)
+
+    def _merge(self, vg: Verdict, vs: Verdict) -> Verdict:
         if vg.evidence is None or vs.evidence is None:
             ev = vg.evidence if vs.evidence is None else vs.evidence
         else:
             ev = np.maximum(vg.evidence, vs.evidence)
-        if vs.isolated or (vs.alarm and not vg.alarm):
-            return Verdict(vg.statistic, vg.threshold, ev, True, vs.isolated, vs.sizes, vs.kind)
+        culprits = vs.isolated
+        if culprits and self._count <= self._offset_until:
+            culprits = ()
+            self.sequential.unlatch()
+        if culprits or (vs.alarm and not vg.alarm):
+            return Verdict(
+                vg.statistic,
+                vg.threshold,
+                ev,
+                True,
+                culprits,
+                vs.sizes if culprits else (),
+                vs.kind if culprits else "",
+            )
         vg.evidence = ev
         return vg
 
@@ -92,16 +129,14 @@ class Combined(DiagnosisMethod):
         block.statistic[:last] = block.D[:last]
         block.threshold[:last] = thr
         if vs is not None:
-            v = Verdict(
-                float(block.D[q2]),
-                thr,
-                block.evidence[q2].copy(),
-                True,
-                vs.isolated,
-                vs.sizes,
-                vs.kind,
-            )
+            # sample q2: the GLT was quiet there
+            self._count += q2 + 1
+            quiet = Verdict(float(block.D[q2]), thr, ev_glt[q2].copy())
+            v = self._merge(quiet, vs)
+            if v.evidence is not None:
+                block.evidence[q2] = v.evidence
             return q2, v
+        self._count += q1
         if q1 == count:
             return count, None
         vg = self.step(block.sample(q1, Sample(self.context.n, block.geo)))

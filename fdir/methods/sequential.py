@@ -31,18 +31,26 @@ lateral sensor during a 3 g burn along x) adds nothing. The memory is driven by 
 time: during a coast ``u = 0`` and the evidence waits for the next burn. Decision ``g > h``,
 h from the false-alarm budget (Lorden's bound).
 
+Excitation: a batch whose largest axis reading is below ``min_excitation`` (0.1 m/s^2: a 1 %
+scale error there is 1e-3 m/s^2, half the noise) neither adds to the window nor ages it, so
+a coast does not let old burn data and new noise drift against each other in the window GLRs.
+
 Rate: the scale-factor test needs no 200 Hz. Samples are averaged in batches of ``decimate``
 (default 4) with one sensor set (a batch is dropped when the set changes); each batch enters
 the sums and CUSUMs with weight ``c`` = its sample count (``x1 = c u_bar z_bar / sigma`` and so
 on), which equals the per-sample sums while u is steady over the batch. The verdict of the
 last batch stands for the samples until the next one.
 
-Isolation: when a CUSUM fires, the culprit is the sensor with the largest window GLR, named only
-when it beats every other sensor by ``max(isolation_margin, relative_margin * GLR)`` and its
-estimated error exceeds the windowed threshold ``max((e0 + e1) / 2, z_window * se)`` (the
-minimum-error midpoint, bounded below by the false-alarm budget); otherwise unisolated. A named
-culprit stays named while its own CUSUM stays above h (the window estimates hover around their
-thresholds while a drift crosses them). Two
+Isolation: when a CUSUM fires, the culprit is the sensor with the largest window GLR (the CUSUMs,
+with their worst-case leak bounds, detect but are not fair to compare), named only when its own
+CUSUM fired, it beats every other explanation -- a scale error or an offset of any other sensor,
+``GLR_bias_i = (sum lambda^k c z_i)^2 / (sum lambda^2k c w_ii)`` on the same window -- by
+``max(isolation_margin, relative_margin * GLR_j)`` (small model errors, such as the other
+sensors' healthy scale errors, grow with the GLR), its estimated error exceeds the windowed
+threshold ``max((e0 + e1) / 2, z_window * se)`` (the minimum-error midpoint, bounded below by the
+false-alarm budget), and it has won ``hold`` batches in a row; otherwise unisolated. A named
+culprit stays named while its own CUSUM stays above h and no other explanation overtakes it
+(the window estimates hover around their thresholds while a drift crosses them). Two
 sensors whose ``u`` sequences are proportional over the window (a burn along one axis only)
 cannot be told apart, and are not.
 """
@@ -54,12 +62,31 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-from scipy import signal
 
 from fdir.geometry import FloatArray
 from fdir.methods import register_method
 from fdir.methods.base import Block, DiagnosisMethod, MethodContext, Sample, Verdict
 from fdir.reconstruction import SubsetGeometry
+
+
+def _recursive(x: FloatArray, ell: FloatArray, a0: FloatArray) -> FloatArray:
+    """``A_k = exp(-ell_k) A_{k-1} + x_k`` for rows k of x (K, n), from ``A_{-1} = a0``.
+
+    Vectorised as ``A_k = exp(-L_k) (a0 + sum_{i<=k} x_i exp(L_i))`` with ``L`` the running sum
+    of ``ell``, in chunks over which L grows by at most 30 (no overflow).
+    """
+    out = np.empty_like(x)
+    total = np.cumsum(ell)
+    prev = a0
+    start, count = 0, x.shape[0]
+    while start < count:
+        base = float(total[start - 1]) if start > 0 else 0.0
+        end = max(int(np.searchsorted(total, base + 30.0, side="right")), start + 1)
+        w = np.exp(total[start:end] - base)[:, None]
+        out[start:end] = (prev + np.cumsum(x[start:end] * w, axis=0)) / w
+        prev = out[end - 1]
+        start = end
+    return out
 
 
 @register_method("sequential")
@@ -79,6 +106,11 @@ class Sequential(DiagnosisMethod):
         CUSUM decision level (default from the false-alarm budget).
     decimate : int
         Samples per batch (default 4; 1 = every sample on its own).
+    hold : int
+        Batches in a row the same culprit must win before it is named (default 25: 0.5 s).
+    min_excitation : float
+        A batch whose largest axis reading is below this (m/s^2, default 0.1) carries no
+        scale-factor information: it neither adds to the window nor ages it.
     """
 
     def __init__(self, context: MethodContext, options: Mapping[str, Any] | None = None) -> None:
@@ -89,6 +121,8 @@ class Sequential(DiagnosisMethod):
         self.relative_margin = self.take_option("relative_margin", 0.05, minimum=0.0, maximum=1.0)
         self.h = self.take_option("cusum_h", th.cusum_h, minimum=0.0)
         self.decimate = int(self.take_option("decimate", 4, minimum=1, maximum=1000, integer=True))
+        self.min_excitation = self.take_option("min_excitation", 0.1, minimum=0.0)
+        self.hold = int(self.take_option("hold", 25, minimum=1, integer=True))
         self.finish_options()
         n = context.n
         self.lam = math.exp(-1.0 / (window * context.rate_hz))
@@ -104,14 +138,16 @@ class Sequential(DiagnosisMethod):
         self._inv_sigma2: FloatArray = self._inv_sigma**2
         self._inv_h = 1.0 / self.h if self.h > 0.0 else math.inf
         self._n = n
-        # state rows: A, B, B2, g+, g-
-        self.state: FloatArray = np.zeros((5, n))
+        # state rows: A, B, B2, g+, g-, and the bias windows Ab = sum lambda^k c z_bar,
+        # B2b = sum lambda^2k c w (the competing explanation "sensor i has an offset")
+        self.state: FloatArray = np.zeros((7, n))
         self._batch_mask = -1
         self._sum: FloatArray = np.zeros(0)
         self._count = 0
         self._quiet = Verdict(0.0, self.h, np.zeros(n))
         self._last = self._quiet
         self._latched = -1
+        self._candidate, self._streak = -1, 0
 
     def reset(self) -> None:
         self.state[:] = 0.0
@@ -120,6 +156,7 @@ class Sequential(DiagnosisMethod):
         self._quiet = Verdict(0.0, self.h, np.zeros(self._n))
         self._last = self._quiet
         self._latched = -1
+        self._candidate, self._streak = -1, 0
 
     def _geometry_terms(
         self, geo: SubsetGeometry
@@ -163,11 +200,14 @@ class Sequential(DiagnosisMethod):
         labs, inv_var, kb, loo = self._geometry_terms(geo)
         u = u - z * loo  # each sensor's reading rebuilt from the others
         # window sums: x1 = c u b / var(b) = c u z / sigma, x2 = c u^2 / var(b)
-        x2 = (c * u * u) * inv_var
-        lam = self.lam**c
-        st[0] = lam * st[0] + (c * u * z) * self._inv_sigma
-        st[1] = lam * st[1] + x2
-        st[2] = lam * lam * st[2] + x2
+        if float(np.abs(u).max()) >= self.min_excitation:
+            x2 = (c * u * u) * inv_var
+            lam = self.lam**c
+            st[0] = lam * st[0] + (c * u * z) * self._inv_sigma
+            st[1] = lam * st[1] + x2
+            st[2] = lam * lam * st[2] + x2
+            st[5] = lam * st[5] + c * z
+            st[6] = lam * lam * st[6] + c * geo.w
         # CUSUM increments: c D (+-sign(u) b - mid) / var(b)
         au = np.abs(u)
         d = np.maximum(self._k1 * au - self._k2 * (labs @ au), 0.0) * (c * inv_var)
@@ -182,6 +222,11 @@ class Sequential(DiagnosisMethod):
             return Verdict(gmax, self.h, evidence)
         return self._isolate(g, gmax, evidence)
 
+    def unlatch(self) -> None:
+        """Forget a named culprit and the streak towards one (a caller overruled them)."""
+        self._latched = -1
+        self._candidate, self._streak = -1, 0
+
     def estimates(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """Window estimates per sensor: (scale error e, its standard error, GLR)."""
         a, b, b2 = self.state[0], self.state[1], self.state[2]
@@ -194,20 +239,40 @@ class Sequential(DiagnosisMethod):
 
     def _isolate(self, g: FloatArray, gmax: float, evidence: FloatArray) -> Verdict:
         e, se, glr = self.estimates()
+        ab, b2b = self.state[5], self.state[6]
+        glr_bias = np.where(b2b > 0.0, ab * ab / np.where(b2b > 0.0, b2b, 1.0), 0.0)
         held = self._latched
-        if held >= 0 and g[held] > self.h:
-            # a culprit once named stays named while its own CUSUM stays above h
-            return Verdict(gmax, self.h, evidence, True, (held,), (float(e[held]),), "scale")
+        if held >= 0:
+            rivals = np.concatenate([np.delete(glr, held), np.delete(glr_bias, held)])
+            if g[held] > self.h and glr[held] >= float(rivals.max(initial=0.0)):
+                # a culprit once named stays named while its own CUSUM stays above h and it
+                # is still the best explanation of the window
+                return Verdict(gmax, self.h, evidence, True, (held,), (float(e[held]),), "scale")
         self._latched = -1
+        # the culprit is the best single-sensor explanation of the window (its GLR); the
+        # CUSUMs are detectors with worst-case leak bounds and are not compared
         j = int(np.argmax(glr))
         best = float(glr[j])
-        others = np.delete(glr, j)
+        # competitors: a scale error, or an offset, of any other sensor (an offset of j itself
+        # names the same culprit; its type is the classifier's business)
+        others = np.concatenate([np.delete(glr, j), np.delete(glr_bias, j)])
         second = float(others.max()) if others.size else 0.0
-        margin = max(self.margin, self.relative_margin * best)
+        # the healthy errors of the other sensors (up to e0) can shift each GLR by a cross term
+        # of about 2 e0 / |e_j| of itself: a culprit must win by more than that
+        e_j = abs(float(e[j]))
+        rel = self.relative_margin
+        margin = max(self.margin, rel * best)
         threshold_e = max(self.midpoint, self.z_window * float(se[j]))
-        if g[j] > self.h and best - second >= margin and abs(float(e[j])) > threshold_e:
-            self._latched = j
-            return Verdict(gmax, self.h, evidence, True, (j,), (float(e[j]),), "scale")
+        if g[j] > self.h and best - second >= margin and e_j > threshold_e:
+            # the same culprit must win `hold` batches in a row (a wrong one can win briefly
+            # while a burn ramps up and the regressors are still small and noisy)
+            self._streak = self._streak + 1 if j == self._candidate else 1
+            self._candidate = j
+            if self._streak >= self.hold:
+                self._latched = j
+                return Verdict(gmax, self.h, evidence, True, (j,), (float(e[j]),), "scale")
+        else:
+            self._candidate, self._streak = -1, 0
         return Verdict(gmax, self.h, evidence, True)
 
     # -- vectorised block -------------------------------------------------------------------
@@ -244,14 +309,18 @@ class Sequential(DiagnosisMethod):
         st = self.state
         labs, inv_var, kb, loo = self._geometry_terms(geo)
         u = u - z * loo
-        x1 = (dec * u * z) * self._inv_sigma
-        x2 = (dec * u * u) * inv_var
-        lam = self.lam**dec
-        # A_k = lam A_{k-1} + x1_k (and B, B2 likewise): a first-order recursive filter
-        a = signal.lfilter([1.0], [1.0, -lam], x1, axis=0, zi=(lam * st[0])[None, :])[0]
-        b = signal.lfilter([1.0], [1.0, -lam], x2, axis=0, zi=(lam * st[1])[None, :])[0]
-        lam2 = lam * lam
-        b2 = signal.lfilter([1.0], [1.0, -lam2], x2, axis=0, zi=(lam2 * st[2])[None, :])[0]
+        # batches without excitation neither add to the window nor age it
+        informative = np.abs(u).max(axis=1) >= self.min_excitation
+        x1 = (dec * u * z) * self._inv_sigma * informative[:, None]
+        x2 = (dec * u * u) * inv_var * informative[:, None]
+        ell = informative * (-dec * math.log(self.lam))
+        # A_k = lam_k A_{k-1} + x1_k (and B, B2 likewise) with lam_k = exp(-ell_k)
+        a = _recursive(x1, ell, st[0])
+        b = _recursive(x2, ell, st[1])
+        b2 = _recursive(x2, 2.0 * ell, st[2])
+        ab = _recursive(dec * z * informative[:, None], ell, st[5])
+        wb = np.broadcast_to(dec * geo.w, z.shape) * informative[:, None]
+        b2b = _recursive(wb, 2.0 * ell, st[6])
         au = np.abs(u)
         d = np.maximum(self._k1 * au - self._k2 * (au @ labs.T), 0.0) * (dec * inv_var)
         pos = d * (np.sign(u) * z * kb)
@@ -276,6 +345,7 @@ class Sequential(DiagnosisMethod):
             block.evidence[idx] = ev[which]
             st[0], st[1], st[2] = a[kq - 1], b[kq - 1], b2[kq - 1]
             st[3], st[4] = gp[kq - 1], gm[kq - 1]
+            st[5], st[6] = ab[kq - 1], b2b[kq - 1]
             self._last = Verdict(float(gmax[kq - 1]), self.h, ev[kq - 1].copy())
         if kq == k:
             # no alarm: the samples after the last batch end start the next batch
