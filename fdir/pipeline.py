@@ -91,6 +91,8 @@ _G = 9.80665
 
 #: Fault types that a recalibration can repair.
 SCALE_KIND = "scale"
+#: Fault types of a FAILED sensor that more evidence may still change.
+_RECLASSIFIABLE = ("unknown", SCALE_KIND, "bias", "sign")
 
 
 @dataclass(frozen=True)
@@ -471,6 +473,10 @@ class Pipeline:
         self._n_suspect = int((st == SUSPECT).sum())
         self._n_track = int(((st == SUSPECT) | (st == FAILED)).sum())
         self._offline = [int(j) for j in np.flatnonzero(st == OFFLINE)]
+        # FAILED sensors whose fault type the data checks may still name (stuck, dead)
+        self._watch = [
+            int(j) for j in np.flatnonzero(st == FAILED) if self._kinds[j] in _RECLASSIFIABLE
+        ]
         self._mode = self._mode_now(self._hgeo)
 
     @property
@@ -729,6 +735,13 @@ class Pipeline:
                     self._fail(j, t, "stuck", detail=f"{self._repeat[j]} identical outputs")
             elif st == OFFLINE and self._online[j] >= self.online_after:
                 self._set_status(j, OK, "online", t)
+            elif st == FAILED and self._kinds[j] in _RECLASSIFIABLE:
+                # a gross fault is often confirmed by the test before the data checks have
+                # counted enough repeats or rejected values; they still name its type
+                if self._bad[j] >= self.dead_after:
+                    self._reclassify(j, t, "dead", f"{self._bad[j]} rejected values")
+                elif self.stuck_after and self._repeat[j] >= self.stuck_after:
+                    self._reclassify(j, t, "stuck", f"{self._repeat[j]} identical outputs")
 
     def _fail(self, j: int, t: float, kind: str, size: float = math.nan, detail: str = "") -> None:
         """Confirm sensor j as failed with fault type ``kind`` (and exclude it if need be)."""
@@ -774,6 +787,10 @@ class Pipeline:
                 (pl is None or all(pl[j] for j in hidx))
                 and all(-fs <= ml[j] <= fs for j in hidx)
                 and not (self.stuck_after and any(rl[j] == prev[j] for j in hidx))
+                and all(
+                    -fs <= ml[j] <= fs and not (self.stuck_after and rl[j] == prev[j])
+                    for j in self._watch
+                )
                 and not (self._offline and pl is not None and any(pl[j] for j in self._offline))
             )
         if regular and not self._dirty:
@@ -1037,16 +1054,22 @@ class Pipeline:
     def _classify_all(self, t: float, geo: SubsetGeometry) -> None:
         for jj in np.flatnonzero(self._status == FAILED):
             j = int(jj)
-            if self._kinds[j] not in ("unknown", SCALE_KIND, "bias", "sign"):
+            if self._kinds[j] not in _RECLASSIFIABLE:
                 continue
             kind = self._classify(j, geo)
             if kind == "noisy" and self._intermittent[j]:
                 kind = "intermittent"
             if kind and kind != self._kinds[j]:
-                self._kinds[j] = kind
-                self._events.append(Event("classified", j, t, fault=kind))
-                if self.exclude_other_faults and kind != SCALE_KIND:
-                    self._set_status(j, EXCLUDED, "excluded", t, detail=f"{kind} fault")
+                self._reclassify(j, t, kind)
+
+    def _reclassify(self, j: int, t: float, kind: str, detail: str = "") -> None:
+        """A FAILED sensor's fault type became clear: event, and exclusion if not "scale"."""
+        self._kinds[j] = kind
+        self._events.append(Event("classified", j, t, fault=kind, detail=detail))
+        if self.exclude_other_faults and kind != SCALE_KIND:
+            self._set_status(j, EXCLUDED, "excluded", t, detail=f"{kind} fault")
+        else:
+            self._refresh()
 
     # -- batch ------------------------------------------------------------------------------
 
