@@ -304,8 +304,8 @@ class DiagnosisMethod:
         Returns ``(q, verdict)``: samples ``[0, q)`` were processed and quiet (their
         statistic, threshold and evidence are written into the block's output arrays); when
         ``q < B`` sample q was processed as well and ``verdict`` is its verdict (normally not
-        quiet; the Pipeline treats it like any verdict of `step`), else ``verdict`` is None. The default loops over `step`; vectorised methods override
-        it for `Pipeline.run`.
+        quiet; the Pipeline treats it like any verdict of `step`), else ``verdict`` is None.
+        The default loops over `step`; vectorised methods override it for `Pipeline.run`.
         """
         s = Sample(self.context.n, block.geo)
         for k in range(block.t.shape[0]):
