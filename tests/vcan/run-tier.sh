@@ -30,5 +30,8 @@ if [ ! -x "$vng_bin" ] || [ -z "$kernel" ] || ! command -v qemu-system-x86_64 >/
 fi
 echo "vcan tier: booting $(basename "$kernel") under virtme-ng (software emulation)"
 export PATH="$(dirname "$vng_bin"):$PATH"
-exec timeout 900 "$vng_bin" --disable-kvm --memory 2G --cpus 2 --run "$kernel" --cwd "$root" -- \
-    "$setup_vcan && cd $root && $pytest_cmd"
+# Through a pipe: the VM's console handling reopens its output, which truncates a log file
+# that make's output is redirected to.
+timeout 900 "$vng_bin" --disable-kvm --memory 2G --cpus 2 --run "$kernel" --cwd "$root" -- \
+    "$setup_vcan && cd $root && $pytest_cmd" </dev/null 2>&1 | cat
+exit "${PIPESTATUS[0]}"
