@@ -413,7 +413,9 @@ def acceptance(
     if comps:
         wins = [c for c in comps if c["peer_better"]]
         out["default_never_worse_than_peers"] = {
-            "holds": not any(c["peer_significantly_better"] for c in comps),
+            # strict: no cell where a peer has more trials that only it isolated correctly
+            "holds": not wins,
+            "holds_at_5pct_significance": not any(c["peer_significantly_better"] for c in comps),
             "cells_compared": len(comps),
             "cells_where_a_peer_wins": len(wins),
             "cells_where_a_peer_wins_significantly": sum(

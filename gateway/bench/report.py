@@ -71,7 +71,7 @@ def summary(doc: dict[str, Any]) -> str:
     if cmp_:
         lines.append(
             f"    a peer wins in {cmp_['cells_where_a_peer_wins']} of {cmp_['cells_compared']} "
-            f"cells ({cmp_['cells_where_a_peer_wins_significantly']} significantly)"
+            f"cells ({cmp_['cells_where_a_peer_wins_significantly']} significantly at 5 %)"
         )
     timing = doc.get("timing")
     if timing:
