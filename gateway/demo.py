@@ -225,6 +225,8 @@ def run_demo(config: DemoConfig, out: TextIO) -> DemoReport:
         # the simulated nodes are threads of this process on a possibly busy machine: a
         # generous deadline (answers are matched to their SYNC by the counter echo anyway)
         deadline_s=min(0.25, 50.0 / sync_hz),
+        # bounded, but deep enough for the stalls of a busy machine (10 s at 200 Hz)
+        sample_queue=2048,
     )
     # the nodes' non-volatile memory ("store" 0x1010) lives in a directory of the run's own
     nvm = tempfile.TemporaryDirectory(prefix="accelgw-demo-")
@@ -312,7 +314,8 @@ def run_demo(config: DemoConfig, out: TextIO) -> DemoReport:
     screen.line(
         f"samples {report.samples} (complete {report.complete}), valid estimates {report.valid}; "
         f"late {sum(counters.late)}, missing {sum(counters.missing)}, "
-        f"malformed {sum(counters.malformed)}"
+        f"malformed {sum(counters.malformed)}, dropped by a slow consumer "
+        f"{counters.samples_dropped}"
     )
     screen.line(
         f"specific force error RMS over valid samples: {1e3 * report.force_rms:.3f} mm/s^2 "
