@@ -37,7 +37,6 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from types import TracebackType
 from typing import Any, cast
 
 import can
@@ -46,6 +45,7 @@ import canopen
 from drivers import profile as P
 from drivers.calibration import Calibration
 from drivers.errors import DeviceError, DriverConfigError, SourceStateError
+from drivers.lifecycle import Lifecycle
 from drivers.sample import Sample
 from drivers.sdo_store import SdoScaleStore
 
@@ -416,7 +416,7 @@ class _Listener(can.Listener):
         """Nothing to release."""
 
 
-class CanopenSource:
+class CanopenSource(Lifecycle):
     """Nine (or n) accelerometer channels over CANopen.
 
     Parameters
@@ -619,17 +619,6 @@ class CanopenSource:
             notifier.stop(2.0)
         if self._own_bus:
             self._bus.shutdown()
-
-    def __enter__(self) -> CanopenSource:
-        return self.start()
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     # ---------------------------------------------------------------- set-up
     def _install_dispatch(self) -> None:

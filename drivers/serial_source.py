@@ -10,12 +10,12 @@ import logging
 import time
 from collections import deque
 from dataclasses import dataclass
-from types import TracebackType
 from typing import Any, Protocol
 
 import serial
 
 from drivers.errors import DeviceError, DriverConfigError, SourceStateError
+from drivers.lifecycle import Lifecycle
 from drivers.sample import Sample
 from drivers.serial_protocol import BoardFrame, DecoderCounters, FrameDecoder
 
@@ -56,7 +56,7 @@ class SerialCounters:
     overruns: int
 
 
-class SerialSource:
+class SerialSource(Lifecycle):
     """Samples from the serial board.
 
     Parameters
@@ -100,17 +100,6 @@ class SerialSource:
         except (serial.SerialException, ValueError) as error:
             raise DeviceError(f"serial port {url!r}: cannot open: {error}") from error
         return cls(port, **kwargs)
-
-    def __enter__(self) -> SerialSource:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def close(self) -> None:
         """Close the port (if owned). Safe to call twice."""

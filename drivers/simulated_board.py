@@ -18,9 +18,9 @@ import tty
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
-from types import TracebackType
 
 from drivers.errors import DriverConfigError, SourceStateError
+from drivers.lifecycle import Lifecycle
 from drivers.serial_protocol import N_CHANNELS, encode_frame
 
 __all__ = ["RawStream", "SentFrame", "SimulatedBoard"]
@@ -43,7 +43,7 @@ class SentFrame:
     intact: bool
 
 
-class SimulatedBoard:
+class SimulatedBoard(Lifecycle):
     """Frames at a fixed rate on a pty.
 
     Open the reader on :attr:`port_name` before :meth:`start`: opening a serial port flushes
@@ -123,17 +123,6 @@ class SimulatedBoard:
         for fd in (self._master, self._slave):
             with contextlib.suppress(OSError):
                 os.close(fd)
-
-    def __enter__(self) -> SimulatedBoard:
-        return self.start()
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def wait_finished(self, timeout: float) -> bool:
         """Wait until an iterable stream is exhausted; True if it was."""

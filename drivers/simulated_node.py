@@ -24,7 +24,6 @@ from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from types import TracebackType
 from typing import Any, Literal
 
 import can
@@ -34,6 +33,7 @@ from canopen.sdo.exceptions import SdoAbortedError
 from drivers import profile as P
 from drivers.atomic import atomic_write_text
 from drivers.errors import DriverConfigError, SourceStateError, StoreFileError
+from drivers.lifecycle import Lifecycle
 
 __all__ = ["Malformation", "SentAnswer", "SimulatedNode", "SimulatedRig"]
 
@@ -492,7 +492,7 @@ class _ChannelStream:
         return self._fn(self._channel, k)
 
 
-class SimulatedRig:
+class SimulatedRig(Lifecycle):
     """Several simulated nodes (nine by default) sharing one bus and one canopen network.
 
     Parameters
@@ -586,17 +586,6 @@ class SimulatedRig:
             self.network.notifier.stop(2.0)
         if self._own_bus:
             self._bus.shutdown()
-
-    def __enter__(self) -> SimulatedRig:
-        return self.start()
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     def __getitem__(self, channel: int) -> SimulatedNode:
         return self.nodes[channel]

@@ -28,13 +28,13 @@ import os
 import select
 import threading
 import tty
-from types import TracebackType
 from typing import Any
 
 import can
 
 from drivers.canopen_source import open_bus
 from drivers.errors import DriverConfigError, SourceStateError
+from drivers.lifecycle import Lifecycle
 
 __all__ = ["SLCAN_BITRATES", "SimulatedSlcanAdapter", "open_slcan_bus"]
 
@@ -92,7 +92,7 @@ def open_slcan_bus(
     )
 
 
-class SimulatedSlcanAdapter:
+class SimulatedSlcanAdapter(Lifecycle):
     """An slcan adapter on a pseudo-terminal, bridged to a python-can bus.
 
     Parameters
@@ -161,17 +161,6 @@ class SimulatedSlcanAdapter:
                 os.close(fd)
         if self._own_bus:
             self._bus.shutdown()
-
-    def __enter__(self) -> SimulatedSlcanAdapter:
-        return self.start()
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
 
     # ---------------------------------------------------------------- serial side
     def _serial_side(self) -> None:
