@@ -15,6 +15,8 @@ from typing import Any
 from fdir.evaluation import PEER_METHODS, PROJECT_METHOD, SIZE_UNITS
 from gateway.cli import UsageError
 
+#: Line styles of the methods, in the configured order.
+MARKERS: tuple[str, ...] = ("s-", "o-", "^-", "D-", "v--", "x--", "*-", "+-")
 #: Fault kinds whose cells are plotted as correct isolation against size.
 PLOTTED_FAULTS: tuple[str, ...] = ("bias", "scale")
 
@@ -397,8 +399,8 @@ def plots(doc: dict[str, Any], folder: Path) -> list[str]:
 
     fa = doc.get("false_alarms", [])
     if fa:
-        lays = list(dict.fromkeys(r["layout"] for r in fa))
-        methods = list(dict.fromkeys(r["method"] for r in fa))
+        lays = [x for x in cfg["fa_layouts"] if any(r["layout"] == x for r in fa)]
+        methods = [m for m in cfg["methods"] if any(r["method"] == m for r in fa)]
         fig, ax = plt.subplots(figsize=(max(6.0, 0.7 * len(lays) * len(methods) / 3), 3.2))
         width = 0.8 / max(len(methods), 1)
         for i, m in enumerate(methods):
@@ -422,18 +424,28 @@ def plots(doc: dict[str, Any], folder: Path) -> list[str]:
         fc = [c for c in cells if c["fault"] == fault]
         if not fc:
             continue
-        lays = list(dict.fromkeys(c["layout"] for c in fc))
-        methods = list(dict.fromkeys(c["method"] for c in fc))
+        present = {c["layout"] for c in fc}
+        lays = [x for x in cfg["layouts"] if x in present]
+        methods = [m for m in cfg["methods"] if any(c["method"] == m for c in fc)]
         cols = min(4, len(lays))
         rows = math.ceil(len(lays) / cols)
         fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.6 * rows), squeeze=False)
         for ax, lay in zip(axes.flat, lays, strict=False):
-            for m in methods:
+            for k, m in enumerate(methods):
                 cs = sorted(
                     (c for c in fc if c["layout"] == lay and c["method"] == m),
                     key=lambda c: c["size"],
                 )
-                ax.plot([c["size"] for c in cs], [c["p_correct"] for c in cs], "o-", ms=3, label=m)
+                # a small horizontal shift per method keeps coinciding curves visible
+                shift = 2.0 ** (0.04 * (k - (len(methods) - 1) / 2))
+                ax.plot(
+                    [c["size"] * shift for c in cs],
+                    [c["p_correct"] for c in cs],
+                    MARKERS[k % len(MARKERS)],
+                    ms=4,
+                    lw=1,
+                    label=m,
+                )
             ax.set_title(lay, fontsize=9)
             ax.set_ylim(-0.02, 1.02)
             ax.set_xscale("log", base=2)
