@@ -388,10 +388,13 @@ def acceptance(
                 "per_hour": count / hours if hours else 0.0,
                 "holds": (count / hours if hours else 0.0) <= 1.5 * budget,
             }
+        hours_default = per_method.get(PROJECT_METHOD, {}).get("hours", 0.0)
         out["false_alarms_le_1p5_budget"] = {
             "budget_per_hour": budget,
             "per_method": per_method,
             "holds_for_default": per_method.get(PROJECT_METHOD, {}).get("holds", False),
+            # fewer than 30 alarms expected at the budget: Poisson noise decides the verdict
+            "conclusive": hours_default * budget >= 30.0,
         }
     acc = [
         c

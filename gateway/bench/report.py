@@ -52,7 +52,10 @@ def summary(doc: dict[str, Any]) -> str:
     acc = doc.get("acceptance", {})
     for name, item in acc.items():
         holds = item.get("holds", item.get("holds_for_default"))
-        lines.append(f"  {name}: {'holds' if holds else 'DOES NOT HOLD'}")
+        verdict = "holds" if holds else "DOES NOT HOLD"
+        if item.get("conclusive") is False:
+            verdict += " (inconclusive: too few flight hours)"
+        lines.append(f"  {name}: {verdict}")
     lim = acc.get("limit_within_3pp")
     if lim:
         lines.append(
