@@ -46,3 +46,14 @@ def test_only_the_chosen_subcommand_is_registered(argv: list[str], chosen: str |
     sub = next(a for a in parser._actions if a.dest == "command")
     names = set(getattr(sub, "choices", {}))
     assert names == ({chosen} if chosen else set(cli.COMMANDS))
+
+
+def test_bench_lists_every_target_and_all() -> None:
+    from gateway.bench import TARGETS
+
+    parser = cli.build_parser("bench")
+    sub = next(a for a in parser._actions if a.dest == "command")
+    bench = getattr(sub, "choices", {})["bench"]
+    targets = next(a for a in bench._actions if a.dest == "target")
+    assert set(getattr(targets, "choices", {})) == {*TARGETS, "all"}
+    assert {"pipeline", "drivers", "selfcal", "fdir"} <= set(TARGETS)
