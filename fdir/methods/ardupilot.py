@@ -50,14 +50,11 @@ from fdir.errors import ConfigurationError
 from fdir.geometry import FloatArray
 from fdir.methods import register_method
 from fdir.methods.base import Block, DiagnosisMethod, MethodContext, Sample, Verdict
-from fdir.methods.px4 import admissible_floor
+from fdir.methods.px4 import admissible_floor, unique_largest
 
 BoolArray = npt.NDArray[np.bool_]
 
 logger = logging.getLogger(__name__)
-
-#: Relative gap below which the two largest residuals count as a tie (no isolation).
-TIE_TOLERANCE = 1e-6
 
 
 @dataclass(frozen=True)
@@ -96,14 +93,7 @@ def _decide(
     """
     if not (run >= hold).any():
         return False, None
-    if int(checked.sum()) < 3:
-        return True, None
-    score = np.where(checked, window_mean, -np.inf)
-    top = int(np.argmax(score))
-    rest = np.delete(score, top)
-    if rest.size and rest.max() >= score[top] * (1.0 - TIE_TOLERANCE):
-        return True, None
-    return True, top
+    return True, unique_largest(np.where(checked, window_mean, -np.inf), checked)
 
 
 class ArduConsistency:

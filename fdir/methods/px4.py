@@ -101,17 +101,23 @@ class Px4Params:
                 raise ConfigurationError(f"px4 {name}: {v!r} must be finite and > 0")
 
 
+def unique_largest(score: FloatArray, checked: BoolArray) -> int | None:
+    """Index of the largest score when it stands alone (beyond `TIE_TOLERANCE`) among at
+    least three compared sensors; None otherwise (a voter cannot blame out of two)."""
+    if int(checked.sum()) < 3:
+        return None
+    top = int(np.argmax(score))
+    rest = np.delete(score, top)
+    if rest.size and rest.max() >= score[top] * (1.0 - TIE_TOLERANCE):
+        return None
+    return top
+
+
 def _decide(s: FloatArray, checked: BoolArray, limit: float) -> tuple[bool, int | None]:
     """Alarm when the largest accumulator exceeds the limit; blame it when unique among >= 3."""
-    top = int(np.argmax(s))
-    if s[top] <= limit:
+    if s.max() <= limit:
         return False, None
-    if int(checked.sum()) < 3:
-        return True, None
-    others = np.delete(s, top)
-    if others.size and others.max() >= s[top] * (1.0 - TIE_TOLERANCE):
-        return True, None
-    return True, top
+    return True, unique_largest(s, checked)
 
 
 class Px4Voter:
