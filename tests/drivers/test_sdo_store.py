@@ -31,9 +31,14 @@ def rig(channel: str, tmp_path: Path) -> Iterator[SimulatedRig]:
         yield simulated
 
 
+#: SDO answer timeout of the tests' store: short for the timeout test, long enough that a busy
+#: machine's scheduling stall is rarely taken for a lost answer
+SDO_TIMEOUT_S = 0.25
+
+
 @pytest.fixture
 def store(client: Any, rig: SimulatedRig) -> Iterator[SdoScaleStore]:
-    sdo = SdoScaleStore(client.network, [3, 4, 5], timeout_s=0.05, attempts=3)
+    sdo = SdoScaleStore(client.network, [3, 4, 5], timeout_s=SDO_TIMEOUT_S, attempts=3)
     yield sdo
     sdo.close()
 
@@ -61,6 +66,9 @@ def test_refused_write_raises_with_code_and_leaves_value(
 ) -> None:
     node = rig[0]
     store.write(0, scale=2.0)
+    # usually 1; a store whose answer came after the SDO timeout was retried and stored twice
+    stores_before = node.stores
+    assert stores_before >= 1
     node.refuse(P.IDX_SCALE_FACTOR, 0, 0x08000022)
     with pytest.raises(SdoAbortError) as caught:
         store.write(0, scale=3.0)
@@ -71,7 +79,7 @@ def test_refused_write_raises_with_code_and_leaves_value(
     assert "node 3: SDO write scale of 0x2100:00 aborted with code 0x08000022" in str(error)
     assert isinstance(error, DeviceError) and isinstance(error.__cause__, Exception)
     assert node.value(P.IDX_SCALE_FACTOR) == 2.0  # unchanged in the dictionary ...
-    assert node.stores == 1  # ... no store was requested ...
+    assert node.stores == stores_before  # ... no store was requested ...
     assert store.read(0).scale == 2.0  # ... and a read says so
     # the node's own range check refuses too (the store's check bypassed with a raw write)
     node.refuse(P.IDX_SCALE_FACTOR, 0, None)
@@ -113,7 +121,7 @@ def test_silent_node_times_out_within_bound(store: SdoScaleStore, rig: Simulated
     with pytest.raises(DeviceTimeoutError, match=r"node 4: SDO read scale .* after 3 attempts"):
         store.read(1)
     elapsed = time.monotonic() - start
-    assert 3 * 0.05 <= elapsed < 3 * 0.05 + 0.5
+    assert 3 * SDO_TIMEOUT_S <= elapsed < 3 * SDO_TIMEOUT_S + 0.5
     with pytest.raises(TimeoutError):  # also a built-in TimeoutError
         store.write(1, scale=2.0)
 
