@@ -846,42 +846,23 @@ class TrialRunner:
         arr = self.array(layout)
         if pipe is None:
             cfg = self.cfg
-            if variant == "faults":
-                pipe = Pipeline(
-                    arr,
-                    arr.scale_factors,
-                    cfg.noise_sigma,
-                    cfg.rate_hz,
-                    method,
-                    false_alarm_budget=cfg.budget,
-                    admissible_scale_error=cfg.admissible_scale_error,
-                )
-            elif variant == "fa":
-                pipe = Pipeline(
-                    arr,
-                    arr.scale_factors,
-                    cfg.noise_sigma,
-                    cfg.rate_hz,
-                    method,
-                    false_alarm_budget=cfg.fa_budget,
-                    admissible_scale_error=cfg.admissible_scale_error,
-                )
-            elif variant == "limit":
+            if variant not in ("faults", "fa", "limit"):
+                raise ConfigurationError(f"variant: {variant!r} is not faults, fa or limit")
+            extra: dict[str, Any] = {}
+            if variant == "limit":
                 # the per-sample test alone: no intermittent-fault logic on repeated spikes, and
                 # a blamed sensor cleared after one clean sample (the spikes are one sample)
-                pipe = Pipeline(
-                    arr,
-                    arr.scale_factors,
-                    cfg.noise_sigma,
-                    cfg.rate_hz,
-                    method,
-                    false_alarm_budget=cfg.budget,
-                    admissible_scale_error=cfg.admissible_scale_error,
-                    intermittent_limit=10**9,
-                    clear_samples=1,
-                )
-            else:
-                raise ConfigurationError(f"variant: {variant!r} is not faults, fa or limit")
+                extra = {"intermittent_limit": 10**9, "clear_samples": 1}
+            pipe = Pipeline(
+                arr,
+                arr.scale_factors,
+                cfg.noise_sigma,
+                cfg.rate_hz,
+                method,
+                false_alarm_budget=cfg.fa_budget if variant == "fa" else cfg.budget,
+                admissible_scale_error=cfg.admissible_scale_error,
+                **extra,
+            )
             self._pipes[key] = pipe
         else:
             kh = pipe.scale_factors
