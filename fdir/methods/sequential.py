@@ -41,11 +41,16 @@ the sums and CUSUMs with weight ``c`` = its sample count (``x1 = c u_bar z_bar /
 on), which equals the per-sample sums while u is steady over the batch. The verdict of the
 last batch stands for the samples until the next one.
 
-Isolation: when a CUSUM fires, the culprit is the sensor with the largest window GLR (the CUSUMs,
-with their worst-case leak bounds, detect but are not fair to compare), named only when its own
-CUSUM fired, it beats every other explanation -- a scale error or an offset of any other sensor,
-``GLR_bias_i = (sum lambda^k c z_i)^2 / (sum lambda^2k c w_ii)`` on the same window -- by
-``max(isolation_margin, relative_margin * GLR_j)`` (small model errors, such as the other
+Isolation: when a CUSUM fires, the culprit is the sensor whose window estimate lies farthest
+outside the healthy band, ``X_j = ((|e_j| - e0)+ / se_j)^2`` (the CUSUMs, with their
+worst-case leak bounds, detect but are not fair to compare; the plain GLR ``(e_j / se_j)^2``
+is not either: after a 3 g burn it measures a healthy x sensor's 1e-4 to a few ppm and
+outweighs a lateral sensor's fault seen on a 1 m/s^2 burn), named only when its own CUSUM
+fired, it beats every other explanation -- a scale error or an offset of any other sensor,
+the offset's likewise beyond what a healthy scale error can fake,
+``X_bias_i = ((|sum lambda^k c z_i| - e0 sum lambda^k c w_ii |u_i| / sigma_i)+)^2 /
+(sum lambda^2k c w_ii)`` on the same window -- by
+``max(isolation_margin, relative_margin * X_j)`` (small model errors, such as the other
 sensors' healthy scale errors, grow with the GLR), its estimated error exceeds the windowed
 threshold ``max((e0 + e1) / 2, z_window * se)`` (the minimum-error midpoint, bounded below by the
 false-alarm budget), and it has won ``hold`` batches in a row; otherwise unisolated. A named
@@ -139,8 +144,10 @@ class Sequential(DiagnosisMethod):
         self._inv_h = 1.0 / self.h if self.h > 0.0 else math.inf
         self._n = n
         # state rows: A, B, B2, g+, g-, and the bias windows Ab = sum lambda^k c z_bar,
-        # B2b = sum lambda^2k c w (the competing explanation "sensor i has an offset")
-        self.state: FloatArray = np.zeros((7, n))
+        # B2b = sum lambda^2k c w (the competing explanation "sensor i has an offset"),
+        # Bb = sum lambda^k c w and Ub = sum lambda^k c w |u| (the offset a healthy scale error
+        # can fake: e0 |u|)
+        self.state: FloatArray = np.zeros((9, n))
         self._batch_mask = -1
         self._sum: FloatArray = np.zeros(0)
         self._count = 0
@@ -208,6 +215,8 @@ class Sequential(DiagnosisMethod):
             st[2] = lam * lam * st[2] + x2
             st[5] = lam * st[5] + c * z
             st[6] = lam * lam * st[6] + c * geo.w
+            st[7] = lam * st[7] + c * geo.w
+            st[8] = lam * st[8] + (c * geo.w) * np.abs(u)
         # CUSUM increments: c D (+-sign(u) b - mid) / var(b)
         au = np.abs(u)
         d = np.maximum(self._k1 * au - self._k2 * (labs @ au), 0.0) * (c * inv_var)
@@ -237,10 +246,27 @@ class Sequential(DiagnosisMethod):
         glr = np.where(b2 > 0.0, a * a / np.where(b2 > 0.0, b2, 1.0), 0.0)
         return e, se, glr
 
+    def excess(self) -> tuple[FloatArray, FloatArray]:
+        """Window evidence beyond what healthy sensors may show: (scale, offset) per sensor.
+
+        A healthy sensor's scale error may reach e0, and under a strong burn the window
+        measures it to a few ppm, so the plain GLR ``(e / se)^2`` of a healthy x sensor after a
+        3 g burn dwarfs that of a lateral sensor whose scale fault was seen on a 1 m/s^2 burn.
+        What tells a fault is the distance from the healthy band: ``((|e| - e0)+ / se)^2`` for
+        the scale error, and for the offset explanation ``((|Ab| - e0 Ub / sigma)+)^2 / B2b``,
+        the offset beyond what a healthy scale error e0 makes of the sensor's own reading.
+        """
+        st = self.state
+        a, b, b2 = st[0], st[1], st[2]
+        scale = np.maximum(np.abs(a) - self.e0 * b, 0.0) ** 2 / np.where(b2 > 0.0, b2, np.inf)
+        ab, b2b, ub = st[5], st[6], st[8]
+        band = self.e0 * ub * self._inv_sigma
+        offset = np.maximum(np.abs(ab) - band, 0.0) ** 2 / np.where(b2b > 0.0, b2b, np.inf)
+        return scale, offset
+
     def _isolate(self, g: FloatArray, gmax: float, evidence: FloatArray) -> Verdict:
-        e, se, glr = self.estimates()
-        ab, b2b = self.state[5], self.state[6]
-        glr_bias = np.where(b2b > 0.0, ab * ab / np.where(b2b > 0.0, b2b, 1.0), 0.0)
+        e, se, _glr = self.estimates()
+        glr, glr_bias = self.excess()
         held = self._latched
         if held >= 0:
             rivals = np.concatenate([np.delete(glr, held), np.delete(glr_bias, held)])
@@ -249,12 +275,12 @@ class Sequential(DiagnosisMethod):
                 # is still the best explanation of the window
                 return Verdict(gmax, self.h, evidence, True, (held,), (float(e[held]),), "scale")
         self._latched = -1
-        # the culprit is the best single-sensor explanation of the window (its GLR); the
-        # CUSUMs are detectors with worst-case leak bounds and are not compared
+        # the culprit is the sensor whose scale error lies farthest outside the healthy band
+        # (the CUSUMs are detectors with worst-case leak bounds and are not compared)
         j = int(np.argmax(glr))
         best = float(glr[j])
-        # competitors: a scale error, or an offset, of any other sensor (an offset of j itself
-        # names the same culprit; its type is the classifier's business)
+        # competitors: a scale error, or an offset, of any other sensor beyond the healthy band
+        # (an offset of j itself names the same culprit; its type is the classifier's business)
         others = np.concatenate([np.delete(glr, j), np.delete(glr_bias, j)])
         second = float(others.max()) if others.size else 0.0
         # the healthy errors of the other sensors (up to e0) can shift each GLR by a cross term
@@ -321,6 +347,8 @@ class Sequential(DiagnosisMethod):
         ab = _recursive(dec * z * informative[:, None], ell, st[5])
         wb = np.broadcast_to(dec * geo.w, z.shape) * informative[:, None]
         b2b = _recursive(wb, 2.0 * ell, st[6])
+        bb = _recursive(wb, ell, st[7])
+        ub = _recursive(wb * np.abs(u), ell, st[8])
         au = np.abs(u)
         d = np.maximum(self._k1 * au - self._k2 * (au @ labs.T), 0.0) * (dec * inv_var)
         pos = d * (np.sign(u) * z * kb)
@@ -346,6 +374,7 @@ class Sequential(DiagnosisMethod):
             st[0], st[1], st[2] = a[kq - 1], b[kq - 1], b2[kq - 1]
             st[3], st[4] = gp[kq - 1], gm[kq - 1]
             st[5], st[6] = ab[kq - 1], b2b[kq - 1]
+            st[7], st[8] = bb[kq - 1], ub[kq - 1]
             self._last = Verdict(float(gmax[kq - 1]), self.h, ev[kq - 1].copy())
         if kq == k:
             # no alarm: the samples after the last batch end start the next batch

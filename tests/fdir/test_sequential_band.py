@@ -1,0 +1,121 @@
+"""The sequential test names the sensor farthest outside the healthy band, not the best measured.
+
+A healthy sensor's scale error may reach e0 (3e-4); a strong burn measures it to a few ppm, so
+its plain GLR ``(e / se)^2`` grows into the thousands and outweighs a lateral sensor's real
+fault seen on a weak burn. These tests build that situation on seed-9 and check the rule and
+its arithmetic.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from fdir import Pipeline, SensorArray
+from fdir.methods.base import Sample
+from fdir.methods.sequential import Sequential
+
+SIGMA = 2e-3
+RATE = 200.0
+
+
+def _samples(pipe: Pipeline, m: np.ndarray) -> list[Sample]:
+    geo = pipe.geometry.get(pipe.geometry.full_mask)
+    n = m.shape[1]
+    out = []
+    for k, row in enumerate(m):
+        s = Sample(n, geo)
+        y = geo.stack @ row
+        s.t, s.m, s.geo, s.y = k / RATE, row, geo, y
+        s.a_hat, s.u = y[:3], y[3 : 3 + n]
+        s.p, s.z = y[3 + n : 3 + n + geo.dof], y[3 + n + geo.dof :]
+        s.D = float(s.p @ s.p)
+        s.healthy = s.usable = np.ones(n, dtype=bool)
+        out.append(s)
+    return out
+
+
+def _flight() -> tuple[Pipeline, np.ndarray]:
+    """20 s at 3 g along x (x's healthy error -1.3e-4), then 10 s at 1.4 m/s^2 along y + z.
+
+    S2 (sensor 7, axis (0, 1, 1) / sqrt 2) has a scale error of 2e-3 throughout.
+    """
+    array = SensorArray.preset("seed-9")
+    pipe = Pipeline(array, noise_sigma=SIGMA, rate_hz=RATE)
+    rng = np.random.default_rng(11)
+    burn = np.tile([29.4, 0.3, 0.1], (int(20 * RATE), 1))
+    lateral = np.tile([0.0, 1.0, 1.0], (int(10 * RATE), 1))
+    a = np.vstack([burn, lateral])
+    gain = np.ones(array.n)
+    gain[0] += -1.3e-4
+    gain[7] += 2e-3
+    m = (a @ array.H.T) * gain + rng.normal(0.0, SIGMA, (a.shape[0], array.n))
+    return pipe, m
+
+
+def test_the_faulty_lateral_sensor_is_named_though_a_healthy_one_is_measured_better() -> None:
+    pipe, m = _flight()
+    seq = Sequential(pipe.context)
+    verdicts = [seq.step(s) for s in _samples(pipe, m)]
+    named = {v.isolated for v in verdicts if v.isolated}
+    assert named == {(7,)}
+    _e, _se, glr = seq.estimates()
+    scale, _offset = seq.excess()
+    # the plain GLR would have pointed at x, whose error lies inside the healthy band
+    assert int(np.argmax(glr)) == 0
+    assert int(np.argmax(scale)) == 7
+    assert scale[0] == 0.0
+
+
+def test_excess_statistics_follow_their_definitions() -> None:
+    pipe, m = _flight()
+    seq = Sequential(pipe.context)
+    for s in _samples(pipe, m[:5000]):
+        seq.step(s)
+    st = seq.state
+    e, se, _glr = seq.estimates()
+    scale, offset = seq.excess()
+    e0 = seq.e0
+    # ((|e| - e0)+ / se)^2, with e = A / B and se = sqrt(B2) / B
+    np.testing.assert_allclose(scale, np.maximum(np.abs(e) - e0, 0.0) ** 2 / se**2, rtol=1e-9)
+    # offset: b_hat = sigma Ab / Bb with standard error sigma sqrt(B2b) / Bb; the band is the
+    # mean |u| a healthy scale error e0 turns into an apparent offset
+    b_hat = SIGMA * st[5] / st[7]
+    b_se = SIGMA * np.sqrt(st[6]) / st[7]
+    band = e0 * st[8] / st[7]
+    expected = np.maximum(np.abs(b_hat) - band, 0.0) ** 2 / b_se**2
+    np.testing.assert_allclose(offset, expected, rtol=1e-9, atol=1e-12)
+    assert (offset >= 0.0).all() and (scale >= 0.0).all()
+
+
+@pytest.mark.parametrize("decimate", [1, 4])
+def test_step_and_scan_keep_the_same_band_sums(decimate: int) -> None:
+    from fdir.methods.base import Block
+
+    pipe, m = _flight()
+    one = Sequential(pipe.context, {"decimate": decimate})
+    for s in _samples(pipe, m[:3000]):
+        one.step(s)
+    two = Sequential(pipe.context, {"decimate": decimate})
+    geo = pipe.geometry.get(pipe.geometry.full_mask)
+    y = m[:3000] @ geo.stack.T
+    n, r = m.shape[1], geo.dof
+    count = y.shape[0]
+    block = Block(
+        t=np.arange(count) / RATE,
+        m=m[:3000],
+        healthy=np.ones(n, dtype=bool),
+        geo=geo,
+        y=y,
+        a_hat=y[:, :3],
+        u=y[:, 3 : 3 + n],
+        p=y[:, 3 + n : 3 + n + r],
+        z=y[:, 3 + n + r :],
+        D=np.einsum("ij,ij->i", y[:, 3 + n : 3 + n + r], y[:, 3 + n : 3 + n + r]),
+        statistic=np.zeros(count),
+        threshold=np.zeros(count),
+        evidence=np.zeros((count, n)),
+    )
+    q, verdict = two.scan(block)
+    assert q == count and verdict is None
+    np.testing.assert_allclose(two.state, one.state, rtol=1e-9, atol=1e-12)
