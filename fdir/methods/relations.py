@@ -9,7 +9,10 @@ For the set G of sensors in use, `fdir.relations.select_relations` picks minimal
 - tolerance ``eps_k``: the larger of the document's minimum-error threshold for the admissible
   error mapped onto the relation (``mu_k = eps_adm * min_i |c_ki|``, the smallest shift an
   admissible error of one of its sensors produces) and the Neyman-Pearson threshold of the
-  per-sample false-alarm budget (`fdir.thresholds.gaussian_combined`);
+  per-sample false-alarm budget shared out over the K relations tested together
+  (`fdir.thresholds.gaussian_combined` at ``P_I / K``: a sample raises an alarm when any
+  relation exceeds its tolerance, so K tests at ``P_I`` each would spend up to K times the
+  budget);
 - logical variable ``s_k = |r_k| > eps_k``; the syndrome is decoded with the diagnosis table
   (`fdir.relations.DiagnosisTable`, up to two faults): "isolated" names the culprits,
   "unisolated" and "inconsistent" raise an alarm without one;
@@ -129,10 +132,12 @@ class Relations(DiagnosisMethod):
                 th = ctx.thresholds
                 sig = np.sqrt((c * c) @ (ctx.sigma**2))
                 thresholds = []
+                # Bonferroni: the union of the K relation tests spends at most P_I per sample
+                p_relation = th.p_sample / c.shape[0]
                 for k in range(c.shape[0]):
                     nz = np.abs(c[k][c[k] != 0.0])
                     shift = th.admissible_error * float(nz.min())
-                    thresholds.append(gaussian_combined(float(sig[k]), shift, th.p_sample))
+                    thresholds.append(gaussian_combined(float(sig[k]), shift, p_relation))
                 eps = np.array([t.value for t in thresholds])
                 member = c != 0.0
                 table = DiagnosisTable(member, self.max_faults)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -279,12 +280,36 @@ def test_relation_tolerances_follow_the_threshold_rule() -> None:
     test = rel.test_for(ctx.geometry.full_mask)
     assert test is not None
     th = ctx.thresholds
+    relations = test.C.shape[0]
     for k, c in enumerate(test.C):
         sig = float(np.sqrt(np.sum(c**2)) * SIGMA)
         shift = th.admissible_error * float(np.abs(c[c != 0]).min())
-        expected = gaussian_combined(sig, shift, th.p_sample)
+        # the per-sample budget is shared out over the relations tested together
+        expected = gaussian_combined(sig, shift, th.p_sample / relations)
         assert 1.0 / test.inv_eps[k] == pytest.approx(expected.value, rel=1e-9)
         assert test.thresholds[k].p_false_alarm == pytest.approx(expected.p_false_alarm)
+
+
+@pytest.mark.parametrize("preset", ["seed-5", "seed-9", "opt-9"])
+def test_relations_spend_at_most_the_per_sample_budget_on_white_noise(preset: str) -> None:
+    # at 80 alarms per hour of budget (P_I = 1.1e-4 per sample at 200 Hz) the Neyman-Pearson
+    # tolerances dominate, and the union of the K relation tests must stay within P_I
+    array = SensorArray.preset(preset)
+    pipe = Pipeline(array, noise_sigma=SIGMA, method="relations", false_alarm_budget=80.0)
+    rel = pipe.method
+    assert isinstance(rel, Relations)
+    test = rel.test_for(pipe.geometry.full_mask)
+    assert test is not None and test.C.shape[0] > 1
+    p_sample = pipe.thresholds.p_sample
+    rng = np.random.default_rng(5)
+    samples = 400_000
+    noise = rng.normal(0.0, SIGMA, (samples, array.n))
+    alarms = int(((np.abs(noise @ test.C.T) * test.inv_eps).max(axis=1) > 1.0).sum())
+    # binomial upper bound: mean + 4 standard deviations
+    bound = samples * p_sample + 4.0 * math.sqrt(samples * p_sample)
+    assert alarms <= bound
+    # and it spends a real part of it (more than a single relation's share)
+    assert alarms > samples * p_sample / test.C.shape[0]
 
 
 def test_relations_doubtful_bits_prevent_a_wrong_culprit() -> None:
