@@ -20,7 +20,9 @@ method does not blame in this sample, and every other sensor's raw output is reb
 Health state machine (per sensor):
 
 - OK -> SUSPECT ("isolated") when the method blames it;
-- SUSPECT -> FAILED ("confirmed") after ``confirm_samples`` blamed samples; -> OK ("cleared")
+- SUSPECT -> FAILED ("confirmed") after ``confirm_samples`` blamed samples, once the method
+  agrees (`DiagnosisMethod.confirmable`: the GLT waits until its episode fit has tested the
+  culprit); -> OK ("cleared")
   after ``clear_samples`` consecutive samples without blame; a sensor that turns SUSPECT
   ``intermittent_limit`` times within ``intermittent_window_s`` is confirmed at once (its type
   then comes from the classifier: "intermittent" for spikes, "scale" for a drift growing through
@@ -984,7 +986,12 @@ class Pipeline:
             sizes = dict(zip(blamed, verdict.sizes, strict=False))
             for jj in confirm:
                 j = int(jj)
-                kind = self._kinds[j] or self._classify(j, s.geo) or "unknown"
+                if not self.method.confirmable(j):
+                    continue
+                # an output repeating right now is left to the stuck check (a frozen value
+                # under a steady input fits the bias model as well)
+                fit = "" if self._repeat[j] else self._classify(j, s.geo)
+                kind = self._kinds[j] or fit or "unknown"
                 # from here on the residual is m - h . a_hat without the sensor: start afresh
                 self._acc[:, j] = 0.0
                 self._fail(j, t, kind, sizes.get(j, math.nan))

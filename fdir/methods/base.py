@@ -294,6 +294,14 @@ class DiagnosisMethod:
     def reset(self) -> None:
         """Forget accumulated evidence; called when the set of healthy sensors changes."""
 
+    def confirmable(self, sensor: int) -> bool:
+        """May the Pipeline confirm ``sensor`` failed now that it has been blamed often enough?
+
+        The default says yes; a method that tests its culprit on a window of samples (the GLT's
+        episode fit) says no until the window has tested it.
+        """
+        return True
+
     def step(self, s: Sample) -> Verdict:
         """Test one sample; return the verdict (see `Verdict`)."""
         raise NotImplementedError

@@ -101,9 +101,13 @@ class Combined(DiagnosisMethod):
         vg.evidence = ev
         return vg
 
+    def confirmable(self, sensor: int) -> bool:
+        return self.glt.confirmable(sensor)
+
     def scan(self, block: Block) -> tuple[int, Verdict | None]:
         count = block.t.shape[0]
-        if block.geo.dof <= 0:
+        if block.geo.dof <= 0 or self.glt.active:
+            # (an open GLT episode takes every sample into its fit window, one by one)
             return super().scan(block)
         thr = float(self.glt._thr[block.geo.dof])
         over = np.flatnonzero(thr < block.D)

@@ -11,7 +11,19 @@ On the whitened parity vector p (r = |G| - 3 components, unit variance when heal
   ``D_S = z_S^T (V_S^T V_S)^-1 z_S`` with ``z_S = V_S^T p``, best pair kept when ``D - D_S``
   passes with r - 2 degrees of freedom (or r = 2, where every pair fits exactly: unisolated);
 - a culprit is named only when its statistic beats every other hypothesis by the isolation
-  margin; otherwise the fault is reported unisolated (detected, culprit unknown).
+  margin; otherwise the fault is reported unisolated (detected, culprit unknown);
+- and only when its hypothesis also fits the episode: from the first alarm until
+  ``fit_samples`` quiet samples in a row, the test keeps the last ``fit_samples`` samples'
+  remainders ``D - T_j`` (and ``D - D_S`` per pair). Under "sensor j alone is faulty, by any
+  amount, varying or not" their sum over N samples is chi-square with N (r - 1) degrees of
+  freedom, so j is named only while that sum stays below its ``1 - fit_level`` quantile plus
+  what healthy scale errors may add (``sum_i w_ii (e0 u_i / sigma_i)^2`` per sample, e0 the
+  healthy scale error: zero in a coast, generous under a burn). One sample cannot tell a
+  double fault whose parity happens to lie near a third sensor's direction from that sensor's
+  own fault; the sum over the window can, because its remainder does not average away. The
+  Pipeline asks `confirmable` before it confirms a culprit, and the GLT agrees only once the
+  window is full, so a sensor is confirmed failed only on a hypothesis tested on
+  ``fit_samples`` samples.
 """
 
 from __future__ import annotations
@@ -21,6 +33,7 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
+from scipy.stats import chi2
 
 from fdir.geometry import FloatArray
 from fdir.methods import register_method
@@ -39,6 +52,11 @@ class GLT(DiagnosisMethod):
         the ThresholdSet, the chi-square(1) quantile at 1 - 1e-3).
     max_faults : int
         1 or 2 (default 2): the largest fault set one sample may isolate.
+    fit_samples : int
+        Length of the episode window the named hypothesis must fit (default 40: 0.2 s at
+        200 Hz; 1 = the per-sample test alone).
+    fit_level : float
+        Probability that a true hypothesis fails the episode fit (default 1e-3).
     """
 
     def __init__(self, context: MethodContext, options: Mapping[str, Any] | None = None) -> None:
@@ -46,9 +64,47 @@ class GLT(DiagnosisMethod):
         th = context.thresholds
         self.margin = self.take_option("isolation_margin", th.isolation_margin, minimum=0.0)
         self.max_faults = int(self.take_option("max_faults", 2, minimum=1, maximum=2, integer=True))
+        self.fit_samples = int(
+            self.take_option("fit_samples", 40, minimum=1, maximum=100_000, integer=True)
+        )
+        self.fit_level = self.take_option("fit_level", 1e-3, minimum=1e-12, maximum=0.5)
         self.finish_options()
         self._thr: FloatArray = np.array([th.chi2_value(k) for k in range(len(th.chi2))])
         self._inv_thr: FloatArray = np.where(np.isfinite(self._thr), 1.0 / self._thr, 0.0)
+        # per-sample allowance of healthy scale errors: sum_i w_ii (e0 u_i / sigma_i)^2
+        self._allow_gain: FloatArray = (th.healthy_scale_error / context.sigma) ** 2
+        self._quantiles: dict[int, FloatArray] = {}
+        self._fit = _FitWindow(self.fit_samples)
+
+    @property
+    def active(self) -> bool:
+        """An alarm episode is open (the fit window is collecting samples)."""
+        return self._fit.active
+
+    def reset(self) -> None:
+        self._fit.close()
+
+    def confirmable(self, sensor: int) -> bool:
+        """May the Pipeline confirm ``sensor``? Not before the fit window has tested it."""
+        return sensor not in self._fit.named or self._fit.count >= self.fit_samples
+
+    def _quantile(self, count: int, dof: int) -> float:
+        """``chi2_inv(1 - fit_level, count dof)`` for count = 1 .. fit_samples (cached)."""
+        table = self._quantiles.get(dof)
+        if table is None:
+            k = np.arange(1, self.fit_samples + 1) * max(dof, 1)
+            table = np.asarray(chi2.isf(self.fit_level, k), dtype=np.float64)
+            self._quantiles[dof] = table
+        return float(table[count - 1])
+
+    def _fits(self, column: int, pair: bool, dof: int) -> bool:
+        """Does hypothesis ``column`` (a sensor, or a pair's index) fit the episode window?"""
+        fit = self._fit
+        rest = dof - (2 if pair else 1)
+        if rest <= 0:
+            return True
+        total = float(fit.total(pair)[column])
+        return total <= self._quantile(fit.count, rest) + fit.allowance()
 
     def step(self, s: Sample) -> Verdict:
         geo = s.geo
@@ -59,9 +115,30 @@ class GLT(DiagnosisMethod):
         d = s.D
         t = s.z * s.z * geo.inv_w
         evidence = t * self._inv_thr[dof]
+        fit = self._fit
         if d <= thr:
+            if fit.active:
+                self._remember(s, t, d, geo)
+                fit.quiet += 1
+                if fit.quiet >= self.fit_samples:
+                    fit.close()
             return Verdict(d, thr, evidence)
+        if not fit.active or fit.mask != geo.mask:
+            fit.open(geo.mask, self.context.n, int(geo.pair_i.shape[0]))
+        fit.quiet = 0
+        self._remember(s, t, d, geo)
         return self.isolate(s.z, d, geo, thr, evidence)
+
+    def _remember(self, s: Sample, t: FloatArray, d: float, geo: SubsetGeometry) -> None:
+        """Push this sample's remainders of every hypothesis into the fit window."""
+        if self._fit.mask != geo.mask:
+            self._fit.open(geo.mask, self.context.n, int(geo.pair_i.shape[0]))
+        z = s.z
+        zi, zj = z[geo.pair_i], z[geo.pair_j]
+        g = geo.pair_g
+        ds = g[:, 0] * zi * zi + 2.0 * g[:, 1] * zi * zj + g[:, 2] * zj * zj
+        allow = float(np.dot(geo.w * self._allow_gain, s.u * s.u))
+        self._fit.push(d - t, d - ds, allow)
 
     def isolate(
         self, z: FloatArray, d: float, geo: SubsetGeometry, thr: float, evidence: FloatArray
@@ -76,7 +153,8 @@ class GLT(DiagnosisMethod):
         if single_fits or self.max_faults < 2 or geo.pair_i.shape[0] == 0:
             others = np.delete(t, j)
             second = float(others.max()) if others.size else 0.0
-            if single_fits and tj - second >= self.margin:
+            if single_fits and tj - second >= self.margin and self._fits(j, False, dof):
+                self._fit.named.add(j)
                 size = float(sigma[j] * z[j] * geo.inv_w[j])
                 return Verdict(d, thr, evidence, True, (j,), (size,))
             return Verdict(d, thr, evidence, True)
@@ -89,8 +167,9 @@ class GLT(DiagnosisMethod):
         rest_ok = dof == 2 or d - dbest <= self._thr[dof - 2]
         ds[best] = -math.inf
         second = float(ds.max()) if ds.size > 1 else -math.inf
-        if rest_ok and dof > 2 and dbest - second >= self.margin:
+        if rest_ok and dof > 2 and dbest - second >= self.margin and self._fits(best, True, dof):
             a, b = int(geo.pair_i[best]), int(geo.pair_j[best])
+            self._fit.named.update((a, b))
             # sizes: [b_a, b_b] = sigma * G^-1 [z_a, z_b]
             g11, g12, g22 = g[best]
             size_a = float(sigma[a] * (g11 * z[a] + g12 * z[b]))
@@ -99,6 +178,9 @@ class GLT(DiagnosisMethod):
         return Verdict(d, thr, evidence, True)
 
     def scan(self, block: Block) -> tuple[int, Verdict | None]:
+        if self._fit.active:
+            # an episode is open: every sample goes into its window, one by one
+            return super().scan(block)
         dof = block.geo.dof
         count = block.t.shape[0]
         if dof <= 0:
@@ -121,3 +203,59 @@ class GLT(DiagnosisMethod):
         if v.evidence is not None:
             block.evidence[q] = v.evidence
         return q, v
+
+
+class _FitWindow:
+    """The last ``size`` samples' remainders of every hypothesis during an alarm episode.
+
+    ``single`` (size, n) holds ``D - T_j``, ``pairs`` (size, q) ``D - D_S``, ``allow`` (size,)
+    the healthy-error allowance of each sample; ``named`` the sensors the episode blamed.
+    """
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self.active = False
+        self.mask = -1
+        self.count = 0
+        self.quiet = 0
+        self.named: set[int] = set()
+        self._next = 0
+        self.single: FloatArray = np.zeros((size, 0))
+        self.pairs: FloatArray = np.zeros((size, 0))
+        self.allow: FloatArray = np.zeros(size)
+
+    def open(self, mask: int, n: int, pairs: int) -> None:
+        self.active = True
+        self.mask = mask
+        self.count = 0
+        self.quiet = 0
+        self._next = 0
+        self.named = set()
+        if self.single.shape[1] != n:
+            self.single = np.zeros((self.size, n))
+        if self.pairs.shape[1] != pairs:
+            self.pairs = np.zeros((self.size, pairs))
+        self.allow[:] = 0.0
+
+    def close(self) -> None:
+        self.active = False
+        self.mask = -1
+        self.count = 0
+        self.quiet = 0
+        self.named = set()
+
+    def push(self, single: FloatArray, pairs: FloatArray, allow: float) -> None:
+        k = self._next
+        self.single[k] = single
+        self.pairs[k] = pairs
+        self.allow[k] = allow
+        self._next = (k + 1) % self.size
+        self.count = min(self.count + 1, self.size)
+
+    def total(self, pair: bool) -> FloatArray:
+        rows = (self.pairs if pair else self.single)[: self.count]
+        out: FloatArray = rows.sum(axis=0)
+        return out
+
+    def allowance(self) -> float:
+        return float(self.allow[: self.count].sum())

@@ -67,6 +67,12 @@ def test_step_and_run_agree_on_the_classification() -> None:
         for ev in Pipeline(array).run(flight.t, flight.raw, flight.present).events
     ]
     assert stepped == ran
-    classified = [(s, f) for k, s, t, f in stepped if k == "classified" and 3.0 <= t < 4.0]
-    assert classified == [(7, "stuck")]  # S2 is sensor 7 of seed-9
+    # named "stuck" within a second: by the data check itself, or by reclassifying the sensor
+    # the parity test confirmed first
+    named = [
+        (s, f)
+        for k, s, t, f in stepped
+        if k in ("confirmed", "classified") and f == "stuck" and 3.0 <= t < 4.0
+    ]
+    assert named == [(7, "stuck")]  # S2 is sensor 7 of seed-9
     assert np.all(np.asarray(by_step.status) != "SUSPECT")

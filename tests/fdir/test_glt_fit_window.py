@@ -1,0 +1,66 @@
+"""The GLT names a culprit only while its hypothesis fits the episode's window of samples.
+
+Two of structural-9's three y sensors with offsets of 10 and 15 sigma: in one sample the third
+y sensor, off by the opposite of their mean, explains the parity nearly as well, and the
+per-sample test (which accepts a single fault when the remainder passes the detection
+threshold) blames it. Over 40 samples the remainder of that wrong hypothesis, about 12.5 per
+sample, cannot hide: the sensor is never confirmed and the fault is reported unisolated.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from fdir import Pipeline, Scenario, SensorArray
+from fdir.errors import ConfigurationError
+from fdir.methods.glt import GLT
+from fdir.profile import FlightProfile
+from fdir.scenario import ErrorModel, Fault
+
+SIGMA = 2e-3
+
+
+def _coast(preset: str, faults: list[Fault], seed: int) -> Scenario:
+    return Scenario(
+        SensorArray.preset(preset),
+        seed=seed,
+        profile=FlightProfile([], 4.0),
+        faults=faults,
+        errors=ErrorModel.ideal(SIGMA),
+    )
+
+
+def _confirmed(sc: Scenario, fit_samples: int) -> list[tuple[int, float]]:
+    pipe = Pipeline(
+        sc.array, noise_sigma=SIGMA, method="glt", method_options={"fit_samples": fit_samples}
+    )
+    res = pipe.run(sc.t, sc.raw, sc.present)
+    return [(e.sensor, e.t) for e in res.events if e.kind == "confirmed"]
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_a_double_fault_is_not_blamed_on_a_third_sensor(seed: int) -> None:
+    faults = [Fault.bias_step("y'", 1.0, 10 * SIGMA), Fault.bias_step("y''", 1.0, 15 * SIGMA)]
+    sc = _coast("structural-9", faults, seed)
+    # the per-sample test alone blames y (sensor 3), which is healthy
+    assert 3 in [j for j, _t in _confirmed(sc, fit_samples=1)]
+    assert 3 not in [j for j, _t in _confirmed(sc, fit_samples=40)]
+
+
+@pytest.mark.parametrize("preset", ["seed-9", "structural-9", "opt-6"])
+def test_a_single_fault_is_confirmed_once_the_window_has_tested_it(preset: str) -> None:
+    sc = _coast(preset, [Fault.bias_step(2, 1.0, 12 * SIGMA)], 7)
+    confirmed = _confirmed(sc, fit_samples=40)
+    assert [j for j, _t in confirmed] == [2]
+    delay = confirmed[0][1] - 1.0
+    # not before the episode's 40th sample (39 intervals after its first, at 200 Hz), and
+    # soon after it
+    assert 39 / 200.0 - 1e-9 <= delay < 0.5
+
+
+def test_fit_window_options_are_validated() -> None:
+    ctx = Pipeline(SensorArray.preset("seed-9")).context
+    with pytest.raises(ConfigurationError, match="fit_samples: 0 is below the minimum 1"):
+        GLT(ctx, {"fit_samples": 0})
+    with pytest.raises(ConfigurationError, match=r"fit_level: 0\.9 is above the maximum 0\.5"):
+        GLT(ctx, {"fit_level": 0.9})
