@@ -23,7 +23,12 @@ On the whitened parity vector p (r = |G| - 3 components, unit variance when heal
   own fault; the sum over the window can, because its remainder does not average away. The
   Pipeline asks `confirmable` before it confirms a culprit, and the GLT agrees only once the
   window is full, so a sensor is confirmed failed only on a hypothesis tested on
-  ``fit_samples`` samples.
+  ``fit_samples`` samples;
+- when no sample names a culprit, the full window may: a persistent fault too small for one
+  sample (an offset at the admissible error, 5 sigma) stands out of the window's mean parity,
+  ``D_win = |sum p_k|^2 / N`` against the same detection threshold, with the culprit, margin
+  and fit tests of the single-sample stage on ``T_win_j = (sum z_j)^2 / (N w_jj)``. It names
+  the culprit in quiet samples as well, and keeps the episode open while it does.
 """
 
 from __future__ import annotations
@@ -117,28 +122,71 @@ class GLT(DiagnosisMethod):
         evidence = t * self._inv_thr[dof]
         fit = self._fit
         if d <= thr:
-            if fit.active:
-                self._remember(s, t, d, geo)
-                fit.quiet += 1
-                if fit.quiet >= self.fit_samples:
-                    fit.close()
+            if not fit.active:
+                return Verdict(d, thr, evidence)
+            self._remember(s, t, d, geo)
+            v = self._window_verdict(geo, d, thr, evidence)
+            if v is not None:
+                fit.quiet = 0
+                return v
+            fit.quiet += 1
+            if fit.quiet >= self.fit_samples:
+                fit.close()
             return Verdict(d, thr, evidence)
         if not fit.active or fit.mask != geo.mask:
-            fit.open(geo.mask, self.context.n, int(geo.pair_i.shape[0]))
+            fit.open(geo.mask, self.context.n, int(geo.pair_i.shape[0]), dof)
         fit.quiet = 0
         self._remember(s, t, d, geo)
-        return self.isolate(s.z, d, geo, thr, evidence)
+        v = self.isolate(s.z, d, geo, thr, evidence)
+        if not v.isolated:
+            return self._window_verdict(geo, d, thr, evidence) or v
+        return v
+
+    def _window_verdict(
+        self, geo: SubsetGeometry, d: float, thr: float, evidence: FloatArray
+    ) -> Verdict | None:
+        """A culprit named from the mean parity of the full episode window, or None.
+
+        A persistent fault too small for one sample (an offset at the admissible error is
+        5 sigma) stands out of the window's mean parity ``P = sum p_k`` over N samples:
+        ``D_win = |P|^2 / N`` against the per-sample detection threshold, culprit
+        ``j = argmax T_win_j = (v_j . P)^2 / (N w_jj)``, named when it beats every other
+        sensor by the isolation margin and the remainder ``D_win - T_win_j`` passes the fit
+        test (chi-square, r - 1 degrees of freedom, at ``fit_level``, plus the healthy
+        allowance). Size ``sigma_j (v_j . P) / (N w_jj)``.
+        """
+        fit = self._fit
+        dof = geo.dof
+        if fit.count < self.fit_samples or dof < 2:
+            return None
+        count = fit.count
+        pm, zs = fit.means()
+        d_win = float(pm @ pm) * count
+        if d_win <= thr:
+            return None
+        t_win = zs * zs * geo.inv_w / count
+        j = int(np.argmax(t_win))
+        tj = float(t_win[j])
+        others = np.delete(t_win, j)
+        second = float(others.max()) if others.size else 0.0
+        remainder = d_win - tj
+        limit = float(chi2.isf(self.fit_level, dof - 1)) + fit.allowance()
+        if tj - second < self.margin or remainder > limit:
+            return None
+        fit.named.add(j)
+        size = float(self.context.sigma[j] * zs[j] * geo.inv_w[j] / count)
+        return Verdict(d, thr, evidence, True, (j,), (size,))
 
     def _remember(self, s: Sample, t: FloatArray, d: float, geo: SubsetGeometry) -> None:
         """Push this sample's remainders of every hypothesis into the fit window."""
         if self._fit.mask != geo.mask:
-            self._fit.open(geo.mask, self.context.n, int(geo.pair_i.shape[0]))
+            self._fit.open(geo.mask, self.context.n, int(geo.pair_i.shape[0]), geo.dof)
         z = s.z
         zi, zj = z[geo.pair_i], z[geo.pair_j]
         g = geo.pair_g
         ds = g[:, 0] * zi * zi + 2.0 * g[:, 1] * zi * zj + g[:, 2] * zj * zj
         allow = float(np.dot(geo.w * self._allow_gain, s.u * s.u))
-        self._fit.push(d - t, d - ds, allow)
+        self._fit.push(d - t, d - ds, allow, s.p, z)
 
     def isolate(
         self, z: FloatArray, d: float, geo: SubsetGeometry, thr: float, evidence: FloatArray
@@ -206,10 +254,11 @@ class GLT(DiagnosisMethod):
 
 
 class _FitWindow:
-    """The last ``size`` samples' remainders of every hypothesis during an alarm episode.
+    """The last ``size`` samples of an alarm episode, for the window tests of the GLT.
 
     ``single`` (size, n) holds ``D - T_j``, ``pairs`` (size, q) ``D - D_S``, ``allow`` (size,)
-    the healthy-error allowance of each sample; ``named`` the sensors the episode blamed.
+    the healthy-error allowance of each sample, ``parity`` (size, r) and ``z`` (size, n) the
+    samples' p and z; ``named`` the sensors the episode blamed.
     """
 
     def __init__(self, size: int) -> None:
@@ -222,9 +271,11 @@ class _FitWindow:
         self._next = 0
         self.single: FloatArray = np.zeros((size, 0))
         self.pairs: FloatArray = np.zeros((size, 0))
+        self.parity: FloatArray = np.zeros((size, 0))
+        self.z: FloatArray = np.zeros((size, 0))
         self.allow: FloatArray = np.zeros(size)
 
-    def open(self, mask: int, n: int, pairs: int) -> None:
+    def open(self, mask: int, n: int, pairs: int, dof: int) -> None:
         self.active = True
         self.mask = mask
         self.count = 0
@@ -233,8 +284,11 @@ class _FitWindow:
         self.named = set()
         if self.single.shape[1] != n:
             self.single = np.zeros((self.size, n))
+            self.z = np.zeros((self.size, n))
         if self.pairs.shape[1] != pairs:
             self.pairs = np.zeros((self.size, pairs))
+        if self.parity.shape[1] != max(dof, 0):
+            self.parity = np.zeros((self.size, max(dof, 0)))
         self.allow[:] = 0.0
 
     def close(self) -> None:
@@ -244,11 +298,15 @@ class _FitWindow:
         self.quiet = 0
         self.named = set()
 
-    def push(self, single: FloatArray, pairs: FloatArray, allow: float) -> None:
+    def push(
+        self, single: FloatArray, pairs: FloatArray, allow: float, p: FloatArray, z: FloatArray
+    ) -> None:
         k = self._next
         self.single[k] = single
         self.pairs[k] = pairs
         self.allow[k] = allow
+        self.parity[k] = p
+        self.z[k] = z
         self._next = (k + 1) % self.size
         self.count = min(self.count + 1, self.size)
 
@@ -256,6 +314,13 @@ class _FitWindow:
         rows = (self.pairs if pair else self.single)[: self.count]
         out: FloatArray = rows.sum(axis=0)
         return out
+
+    def means(self) -> tuple[FloatArray, FloatArray]:
+        """(mean parity vector, sum of z) over the samples held."""
+        k = self.count
+        pm: FloatArray = self.parity[:k].mean(axis=0)
+        zs: FloatArray = self.z[:k].sum(axis=0)
+        return pm, zs
 
     def allowance(self) -> float:
         return float(self.allow[: self.count].sum())

@@ -9,6 +9,7 @@ sample, cannot hide: the sensor is never confirmed and the fault is reported uni
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
 from fdir import Pipeline, Scenario, SensorArray
@@ -20,11 +21,11 @@ from fdir.scenario import ErrorModel, Fault
 SIGMA = 2e-3
 
 
-def _coast(preset: str, faults: list[Fault], seed: int) -> Scenario:
+def _coast(preset: str, faults: list[Fault], seed: int, duration: float = 4.0) -> Scenario:
     return Scenario(
         SensorArray.preset(preset),
         seed=seed,
-        profile=FlightProfile([], 4.0),
+        profile=FlightProfile([], duration),
         faults=faults,
         errors=ErrorModel.ideal(SIGMA),
     )
@@ -64,3 +65,48 @@ def test_fit_window_options_are_validated() -> None:
         GLT(ctx, {"fit_samples": 0})
     with pytest.raises(ConfigurationError, match=r"fit_level: 0\.9 is above the maximum 0\.5"):
         GLT(ctx, {"fit_level": 0.9})
+
+
+@pytest.mark.parametrize("sensor", [0, 2, 4])
+def test_an_offset_at_the_admissible_error_is_named_from_the_window_mean(sensor: int) -> None:
+    # 5 sigma on seed-5: one sample rarely exceeds the threshold, and when it does it cannot
+    # tell the culprit; the mean parity of 40 samples can
+    sc = _coast("seed-5", [Fault.bias_step(sensor, 1.0, 5 * SIGMA)], 3 + sensor, 30.0)
+    pipe = Pipeline(sc.array, noise_sigma=SIGMA, method="glt")
+    res = pipe.run(sc.t, sc.raw, sc.present)
+    confirmed = [e for e in res.events if e.kind == "confirmed"]
+    assert [e.sensor for e in confirmed] == [sensor]
+    # named from the window: the size is the window's mean leave-one-out offset
+    assert confirmed[0].size == pytest.approx(5 * SIGMA, rel=0.3)
+    # and in samples whose own statistic stayed under the threshold
+    blamed = res.status[:, sensor] != 0
+    quiet = res.statistic <= res.threshold
+    assert (blamed & quiet).any()
+
+
+def test_the_window_mean_statistics_match_a_direct_computation() -> None:
+    sc = _coast("seed-6", [Fault.bias_step(1, 0.5, 6 * SIGMA)], 9)
+    pipe = Pipeline(sc.array, noise_sigma=SIGMA, method="glt")
+    glt = pipe.method
+    assert isinstance(glt, GLT)
+    geo = pipe.geometry.get(pipe.geometry.full_mask)
+    start = sc.index_at(0.5)
+    pipe.run(sc.t[:start], sc.raw[:start], sc.present[:start])
+    k = start
+    while not glt.active:
+        pipe.step(sc.t[k], sc.raw[k], sc.present[k])
+        k += 1
+    first = k - 1
+    for _ in range(39):
+        pipe.step(sc.t[k], sc.raw[k], sc.present[k])
+        k += 1
+    n = sc.array.n
+    y = (sc.raw[first:k] / pipe.scale_factors) @ geo.stack.T
+    p = y[:, 3 + n : 3 + n + geo.dof]
+    z = y[:, 3 + n + geo.dof :]
+    pm, zs = glt._fit.means()
+    np.testing.assert_allclose(pm, p.mean(axis=0), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(zs, z.sum(axis=0), rtol=1e-9, atol=1e-12)
+    # v_j . P = sum z_j, so |P|^2 / N >= (sum z_j)^2 / (N w_jj) (Cauchy-Schwarz)
+    d_win = float(pm @ pm) * 40
+    assert np.all(zs * zs * geo.inv_w / 40 <= d_win + 1e-9)
