@@ -41,20 +41,33 @@ the sums and CUSUMs with weight ``c`` = its sample count (``x1 = c u_bar z_bar /
 on), which equals the per-sample sums while u is steady over the batch. The verdict of the
 last batch stands for the samples until the next one.
 
-Isolation: when a CUSUM fires, the culprit is the sensor whose window estimate lies farthest
-outside the healthy band, ``X_j = ((|e_j| - e0)+ / se_j)^2`` (the CUSUMs, with their
-worst-case leak bounds, detect but are not fair to compare; the plain GLR ``(e_j / se_j)^2``
-is not either: after a 3 g burn it measures a healthy x sensor's 1e-4 to a few ppm and
-outweighs a lateral sensor's fault seen on a 1 m/s^2 burn), named only when its own CUSUM
-fired, it beats every other explanation -- a scale error or an offset of any other sensor,
-the offset's likewise beyond what a healthy scale error can fake,
+Detection by the window as well: the CUSUM's worst-case leak bound gives up while every
+sensor is excited at once (seven skew sensors under a burn along x: ``D_j = 0`` for all of
+them), but the window goes on measuring each scale error to a few ppm. A window estimate
+that, less the root-sum-square leak of the other sensors' healthy errors (``e0 sqrt(sum_{i !=
+j} (L_ji u_i)^2)`` per batch, averaged like the estimate), lies beyond both the minimum-error
+midpoint and ``z_window`` standard errors, ``|e_j| - leak_j > max((e0 + e1) / 2, z_window
+se_j)``, measured to ``se_j <= (e1 - e0) / 8`` (the precision the midpoint threshold assumes),
+is a detection on its own (no healthy sensor's own error reaches the midpoint: their bound is
+e0), given two parity dimensions or more (with one, as on four sensors, every leave-one-out
+residual is the same scalar and a faulty sensor's error moves every window estimate).
+
+Isolation: when a CUSUM fires (or a window estimate is decisive), the culprit is the sensor
+whose window estimate lies farthest outside the healthy band, ``X_j = ((|e_j| - e0)+ /
+se_j)^2`` (the CUSUMs, with their worst-case leak bounds, detect but are not fair to compare;
+the plain GLR ``(e_j / se_j)^2`` is not either: after a 3 g burn it measures a healthy x
+sensor's 1e-4 to a few ppm and outweighs a lateral sensor's fault seen on a 1 m/s^2 burn),
+named only when its own CUSUM fired (or its window estimate is decisive), it beats every
+other explanation -- a scale error or an offset of any other sensor, the offset's likewise
+beyond what a healthy scale error can fake,
 ``X_bias_i = ((|sum lambda^k c z_i| - e0 sum lambda^k c w_ii |u_i| / sigma_i)+)^2 /
 (sum lambda^2k c w_ii)`` on the same window -- by
 ``max(isolation_margin, relative_margin * X_j)`` (small model errors, such as the other
 sensors' healthy scale errors, grow with the GLR), its estimated error exceeds the windowed
 threshold ``max((e0 + e1) / 2, z_window * se)`` (the minimum-error midpoint, bounded below by the
 false-alarm budget), and it has won ``hold`` batches in a row; otherwise unisolated. A named
-culprit stays named while its own CUSUM stays above h and no other explanation overtakes it
+culprit stays named while its own CUSUM stays above h (or its window estimate stays decisive)
+and no other explanation overtakes it
 (the window estimates hover around their thresholds while a drift crosses them). Two
 sensors whose ``u`` sequences are proportional over the window (a burn along one axis only)
 cannot be told apart, and are not.
@@ -67,6 +80,7 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 
 from fdir.geometry import FloatArray
 from fdir.methods import register_method
@@ -134,6 +148,8 @@ class Sequential(DiagnosisMethod):
         self.e0 = th.healthy_scale_error
         self.e1 = th.admissible_scale_error
         self.midpoint = 0.5 * (self.e0 + self.e1)
+        self._se_ref = (self.e1 - self.e0) / 8.0
+        self._window_detects = True
         self.z_window = th.z_window
         self._k1 = self.e1 + self.e0
         self._k2 = 2.0 * self.e0
@@ -147,7 +163,9 @@ class Sequential(DiagnosisMethod):
         # B2b = sum lambda^2k c w (the competing explanation "sensor i has an offset"),
         # Bb = sum lambda^k c w and Ub = sum lambda^k c w |u| (the offset a healthy scale error
         # can fake: e0 |u|)
-        self.state: FloatArray = np.zeros((9, n))
+        # and Lk = sum lambda^k c |u| sqrt(sum_{i != j} (L_ji u_i)^2) / var(b), the root-sum-square
+        # leak of the other sensors' healthy scale errors into the scale estimate
+        self.state: FloatArray = np.zeros((10, n))
         self._batch_mask = -1
         self._sum: FloatArray = np.zeros(0)
         self._count = 0
@@ -217,6 +235,8 @@ class Sequential(DiagnosisMethod):
             st[6] = lam * lam * st[6] + c * geo.w
             st[7] = lam * st[7] + c * geo.w
             st[8] = lam * st[8] + (c * geo.w) * np.abs(u)
+            leak = np.sqrt(np.maximum((labs * labs) @ (u * u) - u * u, 0.0))
+            st[9] = lam * st[9] + (c * np.abs(u) * leak) * inv_var
         # CUSUM increments: c D (+-sign(u) b - mid) / var(b)
         au = np.abs(u)
         d = np.maximum(self._k1 * au - self._k2 * (labs @ au), 0.0) * (c * inv_var)
@@ -227,9 +247,38 @@ class Sequential(DiagnosisMethod):
         g = np.maximum(st[3], st[4])
         gmax = float(g.max())
         evidence = g * self._inv_h
-        if gmax <= self.h:
+        # one parity dimension (four sensors): every leave-one-out residual is the same scalar,
+        # a faulty sensor's error moves every window estimate, and none is decisive alone
+        self._window_detects = geo.dof >= 2
+        window = self._window_detects and bool(self._window_flags(st[0], st[1], st[2], st[9]).any())
+        if gmax <= self.h and not window:
             return Verdict(gmax, self.h, evidence)
         return self._isolate(g, gmax, evidence)
+
+    def _window_flags(
+        self, a: FloatArray, b: FloatArray, b2: FloatArray, lk: FloatArray
+    ) -> npt.NDArray[np.bool_]:
+        """Sensors whose window estimate alone is decisive (one window (n,) or rows (K, n)).
+
+        The CUSUM's worst-case leak bound gives up when every sensor is excited at once (a
+        burn along x seen by seven skew sensors), while the window still measures each scale
+        error to ppm. An estimate is decisive when, after the root-sum-square leak of the other
+        sensors' healthy errors (``e0 Lk / B``), it still lies beyond the minimum-error
+        midpoint (no healthy sensor's own error gets there: their bound is e0) by more than
+        the budget's ``z_window`` standard errors, and the window measures it at least as
+        precisely as the midpoint threshold assumes (``se <= (e1 - e0) / 8``,
+        `fdir.thresholds.ThresholdSet.scale_midpoint`): a sensor whose own axis reading is
+        nearly zero gets estimates of tens of percent, and the window, tested every batch,
+        would otherwise spend far more than the budget on them.
+        """
+        ok = b > 0.0
+        bs = np.where(ok, b, 1.0)
+        e = np.abs(a) / bs - self.e0 * lk / bs
+        se = np.sqrt(np.where(ok, b2, 0.0)) / bs
+        flags: npt.NDArray[np.bool_] = (
+            ok & (se <= self._se_ref) & (e > np.maximum(self.midpoint, self.z_window * se))
+        )
+        return flags
 
     def unlatch(self) -> None:
         """Forget a named culprit and the streak towards one (a caller overruled them)."""
@@ -267,12 +316,15 @@ class Sequential(DiagnosisMethod):
     def _isolate(self, g: FloatArray, gmax: float, evidence: FloatArray) -> Verdict:
         e, se, _glr = self.estimates()
         glr, glr_bias = self.excess()
+        st = self.state
+        decisive = self._window_flags(st[0], st[1], st[2], st[9]) & self._window_detects
         held = self._latched
         if held >= 0:
             rivals = np.concatenate([np.delete(glr, held), np.delete(glr_bias, held)])
-            if g[held] > self.h and glr[held] >= float(rivals.max(initial=0.0)):
-                # a culprit once named stays named while its own CUSUM stays above h and it
-                # is still the best explanation of the window
+            fired = g[held] > self.h or bool(decisive[held])
+            if fired and glr[held] >= float(rivals.max(initial=0.0)):
+                # a culprit once named stays named while its own CUSUM stays above h (or its
+                # window estimate stays decisive) and it is still the best explanation
                 return Verdict(gmax, self.h, evidence, True, (held,), (float(e[held]),), "scale")
         self._latched = -1
         # the culprit is the sensor whose scale error lies farthest outside the healthy band
@@ -289,7 +341,8 @@ class Sequential(DiagnosisMethod):
         rel = self.relative_margin
         margin = max(self.margin, rel * best)
         threshold_e = max(self.midpoint, self.z_window * float(se[j]))
-        if g[j] > self.h and best - second >= margin and e_j > threshold_e:
+        fired = g[j] > self.h or bool(decisive[j])
+        if fired and best - second >= margin and e_j > threshold_e:
             # the same culprit must win `hold` batches in a row (a wrong one can win briefly
             # while a burn ramps up and the regressors are still small and noisy)
             self._streak = self._streak + 1 if j == self._candidate else 1
@@ -349,6 +402,8 @@ class Sequential(DiagnosisMethod):
         b2b = _recursive(wb, 2.0 * ell, st[6])
         bb = _recursive(wb, ell, st[7])
         ub = _recursive(wb * np.abs(u), ell, st[8])
+        leak = np.sqrt(np.maximum((u * u) @ (labs * labs).T - u * u, 0.0))
+        lk = _recursive((dec * np.abs(u) * leak) * inv_var * informative[:, None], ell, st[9])
         au = np.abs(u)
         d = np.maximum(self._k1 * au - self._k2 * (au @ labs.T), 0.0) * (dec * inv_var)
         pos = d * (np.sign(u) * z * kb)
@@ -360,7 +415,9 @@ class Sequential(DiagnosisMethod):
         gm = sm - np.minimum(np.minimum.accumulate(sm, axis=0), 0.0)
         g = np.maximum(gp, gm)
         gmax = g.max(axis=1)
-        over = np.flatnonzero(gmax > self.h)
+        self._window_detects = geo.dof >= 2
+        flagged = self._window_flags(a, b, b2, lk).any(axis=1) & self._window_detects
+        over = np.flatnonzero((gmax > self.h) | flagged)
         kq = int(over[0]) if over.size else k  # batches that stay quiet
         # samples before the first batch end keep the previous verdict
         self._fill(block, slice(0, int(ends[0])), self._last)
@@ -374,7 +431,7 @@ class Sequential(DiagnosisMethod):
             st[0], st[1], st[2] = a[kq - 1], b[kq - 1], b2[kq - 1]
             st[3], st[4] = gp[kq - 1], gm[kq - 1]
             st[5], st[6] = ab[kq - 1], b2b[kq - 1]
-            st[7], st[8] = bb[kq - 1], ub[kq - 1]
+            st[7], st[8], st[9] = bb[kq - 1], ub[kq - 1], lk[kq - 1]
             self._last = Verdict(float(gmax[kq - 1]), self.h, ev[kq - 1].copy())
         if kq == k:
             # no alarm: the samples after the last batch end start the next batch

@@ -119,3 +119,47 @@ def test_step_and_scan_keep_the_same_band_sums(decimate: int) -> None:
     q, verdict = two.scan(block)
     assert q == count and verdict is None
     np.testing.assert_allclose(two.state, one.state, rtol=1e-9, atol=1e-12)
+
+
+def test_window_flags_follow_their_definition() -> None:
+    pipe, _m = _flight()
+    seq = Sequential(pipe.context)
+    rng = np.random.default_rng(2)
+    n = 9
+    b = rng.uniform(1e6, 1e9, n)
+    b2 = b * rng.uniform(0.5, 1.0, n)
+    a = b * rng.uniform(-3e-3, 3e-3, n)
+    lk = b * rng.uniform(0.0, 2.0, n)
+    b[0] = 0.0  # no information: never flagged
+    flags = seq._window_flags(a, b, b2, lk)
+    e1, e0 = seq.e1, seq.e0
+    for j in range(n):
+        if b[j] <= 0.0:
+            assert not flags[j]
+            continue
+        e = abs(a[j]) / b[j]
+        se = np.sqrt(b2[j]) / b[j]
+        leak = e0 * lk[j] / b[j]
+        expected = se <= (e1 - e0) / 8 and e - leak > max(0.5 * (e0 + e1), seq.z_window * se)
+        assert bool(flags[j]) == expected
+    # rows of windows give the same answer row by row
+    rows = seq._window_flags(
+        np.vstack([a, a]), np.vstack([b, b]), np.vstack([b2, b2]), np.vstack([lk, lk])
+    )
+    assert (rows == flags).all()
+
+
+def test_a_fault_seen_only_by_the_window_is_named_on_five_or_more_sensors() -> None:
+    # seed-9: 20 s at 1 g along (1, 1, 1) / sqrt 3, S3 with a scale error of 1.5e-3; every
+    # sensor is excited, so the CUSUM's worst-case leak bound adds nothing for most of them
+    array = SensorArray.preset("seed-9")
+    pipe = Pipeline(array, noise_sigma=SIGMA, rate_hz=RATE)
+    rng = np.random.default_rng(4)
+    a = np.tile(np.array([1.0, 1.0, 1.0]) * 9.81 / np.sqrt(3.0), (int(20 * RATE), 1))
+    gain = np.ones(array.n)
+    gain[8] += 1.5e-3
+    m = (a @ array.H.T) * gain + rng.normal(0.0, SIGMA, (a.shape[0], array.n))
+    seq = Sequential(pipe.context)
+    verdicts = [seq.step(s) for s in _samples(pipe, m)]
+    named = {v.isolated for v in verdicts if v.isolated}
+    assert named == {(8,)}
