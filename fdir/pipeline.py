@@ -193,6 +193,9 @@ class Recovery:
     def attach(self, pipeline: Pipeline) -> None:
         """Called once by the Pipeline it is given to."""
 
+    def reset(self) -> None:
+        """Forget everything learnt; called by `Pipeline.reset` (after `attach`)."""
+
     def wants_samples(self) -> bool:
         """True while the component needs to see samples (e.g. a sensor is FAILED)."""
         return False
@@ -430,7 +433,11 @@ class Pipeline:
     # -- state ------------------------------------------------------------------------------
 
     def reset(self) -> None:
-        """Back to the start: every sensor OK, no evidence, no time seen."""
+        """Back to the start: every sensor OK, no evidence, no time seen.
+
+        The recovery component forgets its windows and fits as well; the believed scale
+        factors stay as they are (a recalibration is not undone).
+        """
         n = self.n
         self._status = np.zeros(n, dtype=np.int8)
         self._status_names: tuple[str, ...] = ("OK",) * n
@@ -460,6 +467,9 @@ class Pipeline:
         self._events: list[Event] = []
         self._refresh()
         self.method.reset()
+        recovery = getattr(self, "recovery", None)
+        if recovery is not None and getattr(recovery, "pipeline", None) is self:
+            recovery.reset()
 
     def _refresh(self) -> None:
         """Recompute the cached views of the status (after any change of it)."""

@@ -701,6 +701,23 @@ class SelfCalibration(Recovery):
 
     # -- the Recovery interface -------------------------------------------------------------
 
+    def reset(self) -> None:
+        """Forget every window, fit and proposal (`Pipeline.reset`); keep the binding."""
+        self._obs_t = -math.inf
+        self._obs_dirty = False
+        self._auto = {}
+        self._weights = {}
+        self._window_weights = {}
+        self._windows = {}
+        self._fits = {}
+        self._seen = 0
+        self._blocks_seen = -1
+        self._observable = None
+        self._signature = None
+        self.status = CalibrationStatus(math.nan, None, None)
+        if self.pipeline is not None:
+            self.attach(self.pipeline)
+
     def attach(self, pipeline: Pipeline) -> None:
         """Bind to the Pipeline (called once by it)."""
         self.pipeline = pipeline

@@ -148,3 +148,23 @@ def test_dropouts_of_a_calibrating_sensor_are_skipped() -> None:
     assert len(ev) == 1 and ev[0].t < 45.0
     truth = scen.scale_factors[6] * (1.0 + scen.scale_error[6] + scen.drift[6] * ev[0].t + 5e-3)
     assert abs(ev[0].new / truth - 1.0) < 100e-6
+
+
+def test_pipeline_reset_makes_the_component_forget_its_windows() -> None:
+    scen = Scenario(ARRAY, seed=22, profile=_profile(), faults=[Fault.scale_step(6, 20.0, 5e-3)])
+    cal = SelfCalibration()
+    pipe = Pipeline(ARRAY, scen.scale_factors, SIGMA, RATE, recovery=cal)
+    first = pipe.run(scen.t, scen.raw, scen.present)
+    assert first.events_of("recalibrated", 6)
+    # a second flight from the start, with the believed scale factors restored by hand
+    pipe.set_scale_factor(6, float(scen.scale_factors[6]))
+    pipe.reset()
+    assert cal.pipeline is pipe
+    assert cal.status.array is None and cal.status.fits == ()
+    second = pipe.run(scen.t, scen.raw, scen.present)
+    fresh = Pipeline(ARRAY, scen.scale_factors, SIGMA, RATE, recovery=SelfCalibration()).run(
+        scen.t, scen.raw, scen.present
+    )
+    assert [(e.kind, e.sensor, e.t) for e in second.events] == [
+        (e.kind, e.sensor, e.t) for e in fresh.events
+    ]
