@@ -1171,7 +1171,6 @@ class Pipeline:
 
         Returns how many samples were processed (0: sample i needs the per-sample path).
         """
-        n = self.n
         count = tt.shape[0]
         end = min(count, i + self.block_size)
         classify = self._acc_needed()
@@ -1204,22 +1203,15 @@ class Pipeline:
         geo = self.geometry.get(self._healthy_mask)
         stack = geo.stack
         y = mh[:b] @ stack[:, hcols].T
-        r = geo.dof
         sl = slice(i, i + b)
-        block = Block(
-            t=tb[:b],
-            m=np.where(healthy, mb[:b], 0.0),
-            healthy=healthy,
-            geo=geo,
-            y=y,
-            a_hat=y[:, :3],
-            u=y[:, 3 : 3 + n],
-            p=y[:, 3 + n : 3 + n + r],
-            z=y[:, 3 + n + r :],
-            D=np.einsum("ij,ij->i", y[:, 3 + n : 3 + n + r], y[:, 3 + n : 3 + n + r]),
+        block = Block.from_stack(
+            tb[:b],
+            np.where(healthy, mb[:b], 0.0),
+            healthy,
+            geo,
+            y,
             statistic=res.statistic[sl],
             threshold=res.threshold[sl],
-            evidence=np.zeros((b, n)),
         )
         q, verdict = self.method.scan(block)
         res.evidence[i : i + q] = block.evidence[:q]

@@ -143,6 +143,21 @@ class Sample:
         self.D = 0.0
         self.y: FloatArray = np.zeros(3 + 2 * n + max(geo.dof, 0))
 
+    @classmethod
+    def from_measurements(cls, geo: SubsetGeometry, m: FloatArray, t: float = 0.0) -> Sample:
+        """A sample of measurements m (n,) with every sensor of ``geo`` usable and healthy."""
+        n = m.shape[0]
+        s = cls(n, geo)
+        y = geo.stack @ m
+        r = geo.dof
+        s.t, s.m, s.y = t, m, y
+        s.a_hat, s.u = y[:3], y[3 : 3 + n]
+        s.p, s.z = y[3 + n : 3 + n + r], y[3 + n + r :]
+        s.D = float(s.p @ s.p)
+        s.healthy = np.ones(n, dtype=bool)
+        s.usable = s.healthy
+        return s
+
 
 @dataclass(frozen=True, eq=False)
 class Block:
@@ -169,6 +184,42 @@ class Block:
     statistic: FloatArray
     threshold: FloatArray
     evidence: FloatArray
+
+    @classmethod
+    def from_stack(
+        cls,
+        t: FloatArray,
+        m: FloatArray,
+        healthy: BoolArray,
+        geo: SubsetGeometry,
+        y: FloatArray,
+        statistic: FloatArray | None = None,
+        threshold: FloatArray | None = None,
+    ) -> Block:
+        """A block from ``y = m @ geo.stack.T`` (B, 3 + n + r + n): the views cut from y.
+
+        ``statistic`` and ``threshold`` (B,) are the output arrays to fill (new NaN arrays
+        when not given); ``evidence`` starts at zero.
+        """
+        n = m.shape[1]
+        r = geo.dof
+        count = y.shape[0]
+        p = y[:, 3 + n : 3 + n + r]
+        return cls(
+            t=t,
+            m=m,
+            healthy=healthy,
+            geo=geo,
+            y=y,
+            a_hat=y[:, :3],
+            u=y[:, 3 : 3 + n],
+            p=p,
+            z=y[:, 3 + n + r :],
+            D=np.einsum("ij,ij->i", p, p),
+            statistic=np.full(count, np.nan) if statistic is None else statistic,
+            threshold=np.full(count, np.nan) if threshold is None else threshold,
+            evidence=np.zeros((count, n)),
+        )
 
     def sample(self, k: int, into: Sample) -> Sample:
         """Fill ``into`` with sample k of the block (for the looping fallback)."""

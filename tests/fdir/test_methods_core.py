@@ -28,40 +28,14 @@ def context(preset: str = "seed-9") -> MethodContext:
 
 def samples(ctx: MethodContext, m: np.ndarray, mask: int | None = None) -> list[Sample]:
     geo = ctx.geometry.get(ctx.geometry.full_mask if mask is None else mask)
-    out = []
-    n = ctx.n
-    for k, row in enumerate(m):
-        s = Sample(n, geo)
-        y = geo.stack @ row
-        s.t, s.m, s.geo, s.y = k / ctx.rate_hz, row, geo, y
-        s.a_hat, s.u = y[:3], y[3 : 3 + n]
-        s.p, s.z = y[3 + n : 3 + n + geo.dof], y[3 + n + geo.dof :]
-        s.D = float(s.p @ s.p)
-        s.healthy = s.usable = np.ones(n, dtype=bool)
-        out.append(s)
-    return out
+    return [Sample.from_measurements(geo, row, k / ctx.rate_hz) for k, row in enumerate(m)]
 
 
 def block(ctx: MethodContext, m: np.ndarray) -> Block:
     geo = ctx.geometry.get(ctx.geometry.full_mask)
-    n, r = ctx.n, geo.dof
-    y = m @ geo.stack.T
     count = m.shape[0]
-    return Block(
-        t=np.arange(count) / ctx.rate_hz,
-        m=m,
-        healthy=np.ones(n, dtype=bool),
-        geo=geo,
-        y=y,
-        a_hat=y[:, :3],
-        u=y[:, 3 : 3 + n],
-        p=y[:, 3 + n : 3 + n + r],
-        z=y[:, 3 + n + r :],
-        D=np.einsum("ij,ij->i", y[:, 3 + n : 3 + n + r], y[:, 3 + n : 3 + n + r]),
-        statistic=np.full(count, np.nan),
-        threshold=np.full(count, np.nan),
-        evidence=np.zeros((count, n)),
-    )
+    t = np.arange(count) / ctx.rate_hz
+    return Block.from_stack(t, m, np.ones(ctx.n, dtype=bool), geo, m @ geo.stack.T)
 
 
 def measurements(h: np.ndarray, a: np.ndarray, rng: np.random.Generator) -> np.ndarray:

@@ -21,18 +21,7 @@ RATE = 200.0
 
 def _samples(pipe: Pipeline, m: np.ndarray) -> list[Sample]:
     geo = pipe.geometry.get(pipe.geometry.full_mask)
-    n = m.shape[1]
-    out = []
-    for k, row in enumerate(m):
-        s = Sample(n, geo)
-        y = geo.stack @ row
-        s.t, s.m, s.geo, s.y = k / RATE, row, geo, y
-        s.a_hat, s.u = y[:3], y[3 : 3 + n]
-        s.p, s.z = y[3 + n : 3 + n + geo.dof], y[3 + n + geo.dof :]
-        s.D = float(s.p @ s.p)
-        s.healthy = s.usable = np.ones(n, dtype=bool)
-        out.append(s)
-    return out
+    return [Sample.from_measurements(geo, row, k / RATE) for k, row in enumerate(m)]
 
 
 def _flight() -> tuple[Pipeline, np.ndarray]:
@@ -98,24 +87,9 @@ def test_step_and_scan_keep_the_same_band_sums(decimate: int) -> None:
         one.step(s)
     two = Sequential(pipe.context, {"decimate": decimate})
     geo = pipe.geometry.get(pipe.geometry.full_mask)
-    y = m[:3000] @ geo.stack.T
-    n, r = m.shape[1], geo.dof
-    count = y.shape[0]
-    block = Block(
-        t=np.arange(count) / RATE,
-        m=m[:3000],
-        healthy=np.ones(n, dtype=bool),
-        geo=geo,
-        y=y,
-        a_hat=y[:, :3],
-        u=y[:, 3 : 3 + n],
-        p=y[:, 3 + n : 3 + n + r],
-        z=y[:, 3 + n + r :],
-        D=np.einsum("ij,ij->i", y[:, 3 + n : 3 + n + r], y[:, 3 + n : 3 + n + r]),
-        statistic=np.zeros(count),
-        threshold=np.zeros(count),
-        evidence=np.zeros((count, n)),
-    )
+    count = 3000
+    t = np.arange(count) / RATE
+    block = Block.from_stack(t, m[:count], np.ones(9, dtype=bool), geo, m[:count] @ geo.stack.T)
     q, verdict = two.scan(block)
     assert q == count and verdict is None
     np.testing.assert_allclose(two.state, one.state, rtol=1e-9, atol=1e-12)
