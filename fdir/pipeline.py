@@ -1030,12 +1030,15 @@ class Pipeline:
         if not want.any():
             return
         acc = self._acc
+        # zero the unwanted entries first: an absent sensor's garbage must not even be squared
+        r = np.where(want, r, 0.0)
+        uu = np.where(want, uu, 0.0)
         acc[0] += want
-        acc[1] += np.where(want, r, 0.0)
-        acc[2] += np.where(want, uu, 0.0)
-        acc[3] += np.where(want, uu * uu, 0.0)
-        acc[4] += np.where(want, r * uu, 0.0)
-        acc[5] += np.where(want, r * r, 0.0)
+        acc[1] += r
+        acc[2] += uu
+        acc[3] += uu * uu
+        acc[4] += r * uu
+        acc[5] += r * r
         acc[6] += np.where(want & ~inside, geo.u_var / (sd_out * sd_out), 0.0)
 
     def _classify(self, j: int, geo: SubsetGeometry) -> str:

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from fdir import Pipeline, SensorArray
@@ -179,7 +179,14 @@ finite_or_not = st.one_of(
 )
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=150, deadline=None, derandomize=True)
+@example(
+    # an absent sensor's huge value while another is SUSPECT: the classifier's sums must not
+    # even square it (found by this test: an overflow warning in Pipeline._accumulate)
+    values=[[0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 4.4178966916967563e151, 0.0, 0.0]],
+    presents=[[False, False, True, True, True, False, False, True, True]] + [[False] * 9] * 5,
+    times=[1.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+)
 @given(
     values=st.lists(st.lists(finite_or_not, min_size=9, max_size=9), min_size=1, max_size=6),
     presents=st.lists(st.lists(st.booleans(), min_size=9, max_size=9), min_size=6, max_size=6),
