@@ -27,8 +27,10 @@ On the whitened parity vector p (r = |G| - 3 components, unit variance when heal
 - when no sample names a culprit, the full window may: a persistent fault too small for one
   sample (an offset at the admissible error, 5 sigma) stands out of the window's mean parity,
   ``D_win = |sum p_k|^2 / N`` against the same detection threshold, with the culprit, margin
-  and fit tests of the single-sample stage on ``T_win_j = (sum z_j)^2 / (N w_jj)``. It names
-  the culprit in quiet samples as well, and keeps the episode open while it does.
+  and fit tests of the single-sample stage on ``T_win_j = (sum z_j)^2 / (N w_jj)``, and only
+  when the samples scatter around their mean like noise (an offset is constant; two large
+  spikes of other sensors in the window are not). It names the culprit in quiet samples as
+  well, and keeps the episode open while it does.
 """
 
 from __future__ import annotations
@@ -79,6 +81,7 @@ class GLT(DiagnosisMethod):
         # per-sample allowance of healthy scale errors: sum_i w_ii (e0 u_i / sigma_i)^2
         self._allow_gain: FloatArray = (th.healthy_scale_error / context.sigma) ** 2
         self._quantiles: dict[int, FloatArray] = {}
+        self._mean_limits: dict[tuple[int, int], tuple[float, float]] = {}
         self._fit = _FitWindow(self.fit_samples)
 
     @property
@@ -101,6 +104,18 @@ class GLT(DiagnosisMethod):
             table = np.asarray(chi2.isf(self.fit_level, k), dtype=np.float64)
             self._quantiles[dof] = table
         return float(table[count - 1])
+
+    def _window_limits(self, dof: int, count: int) -> tuple[float, float]:
+        """Quantiles of the window-mean fit: chi2(r - 1) and chi2((N - 1) r), cached."""
+        key = (dof, count)
+        limits = self._mean_limits.get(key)
+        if limits is None:
+            limits = (
+                float(chi2.isf(self.fit_level, max(dof - 1, 1))),
+                float(chi2.isf(self.fit_level, max(count - 1, 1) * dof)),
+            )
+            self._mean_limits[key] = limits
+        return limits
 
     def _fits(self, column: int, pair: bool, dof: int) -> bool:
         """Does hypothesis ``column`` (a sensor, or a pair's index) fit the episode window?"""
@@ -151,9 +166,12 @@ class GLT(DiagnosisMethod):
         5 sigma) stands out of the window's mean parity ``P = sum p_k`` over N samples:
         ``D_win = |P|^2 / N`` against the per-sample detection threshold, culprit
         ``j = argmax T_win_j = (v_j . P)^2 / (N w_jj)``, named when it beats every other
-        sensor by the isolation margin and the remainder ``D_win - T_win_j`` passes the fit
+        sensor by the isolation margin, the remainder ``D_win - T_win_j`` passes the fit
         test (chi-square, r - 1 degrees of freedom, at ``fit_level``, plus the healthy
-        allowance). Size ``sigma_j (v_j . P) / (N w_jj)``.
+        allowance), and the samples scatter around their mean like noise,
+        ``sum_k D_k - D_win`` within the chi-square quantile of (N - 1) r degrees of freedom
+        (an offset is constant: two spikes of other sensors in the window, or a burst, are
+        not). Size ``sigma_j (v_j . P) / (N w_jj)``.
         """
         fit = self._fit
         dof = geo.dof
@@ -169,9 +187,14 @@ class GLT(DiagnosisMethod):
         tj = float(t_win[j])
         others = np.delete(t_win, j)
         second = float(others.max()) if others.size else 0.0
-        remainder = d_win - tj
-        limit = float(chi2.isf(self.fit_level, dof - 1)) + fit.allowance()
-        if tj - second < self.margin or remainder > limit:
+        # the model is a constant offset: the samples must scatter around their mean like
+        # noise (a spike of another sensor in the window does not), and the mean must fit j
+        allowance = fit.allowance()
+        mean_limit, scatter_limit = self._window_limits(dof, count)
+        scatter = fit.energy() - d_win
+        if tj - second < self.margin or d_win - tj > mean_limit + allowance:
+            return None
+        if scatter > scatter_limit + allowance:
             return None
         fit.named.add(j)
         size = float(self.context.sigma[j] * zs[j] * geo.inv_w[j] / count)
@@ -324,3 +347,8 @@ class _FitWindow:
 
     def allowance(self) -> float:
         return float(self.allow[: self.count].sum())
+
+    def energy(self) -> float:
+        """``sum_k D_k`` over the samples held."""
+        p = self.parity[: self.count]
+        return float(np.einsum("ij,ij->", p, p))

@@ -9,11 +9,14 @@ sample, cannot hide: the sensor is never confirmed and the fault is reported uni
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
 from fdir import Pipeline, Scenario, SensorArray
 from fdir.errors import ConfigurationError
+from fdir.methods.base import Sample
 from fdir.methods.glt import GLT
 from fdir.profile import FlightProfile
 from fdir.scenario import ErrorModel, Fault
@@ -110,3 +113,40 @@ def test_the_window_mean_statistics_match_a_direct_computation() -> None:
     # v_j . P = sum z_j, so |P|^2 / N >= (sum z_j)^2 / (N w_jj) (Cauchy-Schwarz)
     d_win = float(pm @ pm) * 40
     assert np.all(zs * zs * geo.inv_w / 40 <= d_win + 1e-9)
+
+
+def _offset_samples(pipe: Pipeline, sizes: list[float]) -> list[bool]:
+    """Noise-free samples with sensor 4 off by ``sizes[k]``; True where a quiet one blames 4."""
+    glt = pipe.method
+    assert isinstance(glt, GLT)
+    geo = pipe.geometry.get(pipe.geometry.full_mask)
+    thr = pipe.thresholds.chi2_value(geo.dof)
+    out = []
+    for k, b in enumerate(sizes):
+        m = np.zeros(pipe.n)
+        m[4] = b
+        s = Sample.from_measurements(geo, m, k / 200.0)
+        v = glt.step(s)
+        quiet = bool(thr >= s.D)
+        out.append(quiet and v.isolated == (4,))
+    return out
+
+
+def test_the_window_mean_needs_a_constant_offset_not_two_spikes() -> None:
+    pipe = Pipeline(SensorArray.preset("seed-5"), noise_sigma=SIGMA, method="glt")
+    w4 = float(pipe.geometry.get(pipe.geometry.full_mask).w[4])
+
+    def per_sample(d: float) -> float:
+        return SIGMA * math.sqrt(d / w4)  # the offset whose D is d
+
+    # two spikes of D = 900 twenty samples apart: their mean over 40 samples is D_win = 90,
+    # far above the threshold (36), but the samples do not scatter like noise around it
+    spikes = [0.0] * 60
+    spikes[0] = spikes[20] = per_sample(900.0)
+    assert not any(_offset_samples(pipe, spikes))
+    # a constant offset (D = 4 per sample, under the threshold) after one alarm: named by the
+    # window mean in quiet samples once the window is full
+    pipe.reset()
+    offset = [per_sample(40.0)] + [per_sample(4.0)] * 59
+    named = _offset_samples(pipe, offset)
+    assert not any(named[:39]) and all(named[39:])
