@@ -155,6 +155,7 @@ class Sequential(DiagnosisMethod):
         self._k2 = 2.0 * self.e0
         self._k3 = 0.5 * (self.e0 + self.e1)
         self._terms: dict[int, tuple[FloatArray, FloatArray, FloatArray, FloatArray]] = {}
+        self._leaks: dict[int, FloatArray] = {}
         self._inv_sigma: FloatArray = 1.0 / context.sigma
         self._inv_sigma2: FloatArray = self._inv_sigma**2
         self._inv_h = 1.0 / self.h if self.h > 0.0 else math.inf
@@ -198,6 +199,16 @@ class Sequential(DiagnosisMethod):
             self._terms[geo.mask] = terms
         return terms
 
+    def _leak_matrix(self, geo: SubsetGeometry) -> FloatArray:
+        """``L_ji^2`` off the diagonal: ``leak_j^2 = sum_{i != j} L_ji^2 u_i^2`` (cached)."""
+        lsq = self._leaks.get(geo.mask)
+        if lsq is None:
+            labs = self._geometry_terms(geo)[0]
+            lsq = labs * labs
+            np.fill_diagonal(lsq, 0.0)
+            self._leaks[geo.mask] = lsq
+        return lsq
+
     # -- per sample -------------------------------------------------------------------------
 
     def step(self, s: Sample) -> Verdict:
@@ -235,7 +246,7 @@ class Sequential(DiagnosisMethod):
             st[6] = lam * lam * st[6] + c * geo.w
             st[7] = lam * st[7] + c * geo.w
             st[8] = lam * st[8] + (c * geo.w) * np.abs(u)
-            leak = np.sqrt(np.maximum((labs * labs) @ (u * u) - u * u, 0.0))
+            leak = np.sqrt(self._leak_matrix(geo) @ (u * u))
             st[9] = lam * st[9] + (c * np.abs(u) * leak) * inv_var
         # CUSUM increments: c D (+-sign(u) b - mid) / var(b)
         au = np.abs(u)
@@ -393,17 +404,19 @@ class Sequential(DiagnosisMethod):
         x1 = (dec * u * z) * self._inv_sigma * informative[:, None]
         x2 = (dec * u * u) * inv_var * informative[:, None]
         ell = informative * (-dec * math.log(self.lam))
-        # A_k = lam_k A_{k-1} + x1_k (and B, B2 likewise) with lam_k = exp(-ell_k)
-        a = _recursive(x1, ell, st[0])
-        b = _recursive(x2, ell, st[1])
-        b2 = _recursive(x2, 2.0 * ell, st[2])
-        ab = _recursive(dec * z * informative[:, None], ell, st[5])
+        # A_k = lam_k A_{k-1} + x1_k (and every other window sum likewise) with
+        # lam_k = exp(-ell_k), or lam_k^2 for B2 and B2b: one recursion per forgetting factor
         wb = np.broadcast_to(dec * geo.w, z.shape) * informative[:, None]
-        b2b = _recursive(wb, 2.0 * ell, st[6])
-        bb = _recursive(wb, ell, st[7])
-        ub = _recursive(wb * np.abs(u), ell, st[8])
-        leak = np.sqrt(np.maximum((u * u) @ (labs * labs).T - u * u, 0.0))
-        lk = _recursive((dec * np.abs(u) * leak) * inv_var * informative[:, None], ell, st[9])
+        leak = np.sqrt((u * u) @ self._leak_matrix(geo).T)
+        xl = (dec * np.abs(u) * leak) * inv_var * informative[:, None]
+        once = _recursive(
+            np.hstack([x1, x2, dec * z * informative[:, None], wb, wb * np.abs(u), xl]),
+            ell,
+            np.concatenate([st[0], st[1], st[5], st[7], st[8], st[9]]),
+        )
+        a, b, ab, bb, ub, lk = np.hsplit(once, 6)
+        twice = _recursive(np.hstack([x2, wb]), 2.0 * ell, np.concatenate([st[2], st[6]]))
+        b2, b2b = np.hsplit(twice, 2)
         au = np.abs(u)
         d = np.maximum(self._k1 * au - self._k2 * (au @ labs.T), 0.0) * (dec * inv_var)
         pos = d * (np.sign(u) * z * kb)
