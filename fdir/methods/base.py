@@ -221,6 +221,13 @@ class Block:
             evidence=np.zeros((count, n)),
         )
 
+    def record(self, k: int, verdict: Verdict) -> None:
+        """Write a verdict's statistic, threshold and evidence into row k of the outputs."""
+        self.statistic[k] = verdict.statistic
+        self.threshold[k] = verdict.threshold
+        if verdict.evidence is not None:
+            self.evidence[k] = verdict.evidence
+
     def sample(self, k: int, into: Sample) -> Sample:
         """Fill ``into`` with sample k of the block (for the looping fallback)."""
         into.t = float(self.t[k])
@@ -369,10 +376,13 @@ class DiagnosisMethod:
         s = Sample(self.context.n, block.geo)
         for k in range(block.t.shape[0]):
             v = self.step(block.sample(k, s))
-            block.statistic[k] = v.statistic
-            block.threshold[k] = v.threshold
-            if v.evidence is not None:
-                block.evidence[k] = v.evidence
+            block.record(k, v)
             if not v.quiet:
                 return k, v
         return block.t.shape[0], None
+
+    def step_row(self, block: Block, k: int) -> Verdict:
+        """`step` on sample k of a block, its verdict recorded in the block's outputs."""
+        v = self.step(block.sample(k, Sample(self.context.n, block.geo)))
+        block.record(k, v)
+        return v

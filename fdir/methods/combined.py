@@ -143,9 +143,4 @@ class Combined(DiagnosisMethod):
         self._count += q1
         if q1 == count:
             return count, None
-        vg = self.step(block.sample(q1, Sample(self.context.n, block.geo)))
-        block.statistic[q1] = vg.statistic
-        block.threshold[q1] = vg.threshold
-        if vg.evidence is not None:
-            block.evidence[q1] = vg.evidence
-        return q1, vg
+        return q1, self.step_row(block, q1)

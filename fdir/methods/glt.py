@@ -267,13 +267,7 @@ class GLT(DiagnosisMethod):
         block.evidence[:q] = block.z[:q] ** 2 * (block.geo.inv_w * self._inv_thr[dof])
         if q == count:
             return q, None
-        s = block.sample(q, Sample(self.context.n, block.geo))
-        v = self.step(s)
-        block.statistic[q] = v.statistic
-        block.threshold[q] = v.threshold
-        if v.evidence is not None:
-            block.evidence[q] = v.evidence
-        return q, v
+        return q, self.step_row(block, q)
 
 
 class _FitWindow:

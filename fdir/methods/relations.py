@@ -211,9 +211,4 @@ class Relations(DiagnosisMethod):
             block.evidence[:q, i] = ratio[:q, rows].max(axis=1) if rows.any() else 0.0
         if q == count:
             return q, None
-        v = self.step(block.sample(q, Sample(self.context.n, block.geo)))
-        block.statistic[q] = v.statistic
-        block.threshold[q] = v.threshold
-        if v.evidence is not None:
-            block.evidence[q] = v.evidence
-        return q, v
+        return q, self.step_row(block, q)

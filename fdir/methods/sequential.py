@@ -377,9 +377,7 @@ class Sequential(DiagnosisMethod):
             self._sum = np.zeros(block.y.shape[1])
             self._count = 0
         if not self._last.quiet:
-            v = self.step(block.sample(0, Sample(n, geo)))
-            self._fill(block, slice(0, 1), v)
-            return 0, v
+            return 0, self.step_row(block, 0)
         dec = self.decimate
         first = dec - self._count  # samples until the pending batch completes
         ends = np.arange(first - 1, count, dec)  # sample index completing each batch
@@ -462,12 +460,7 @@ class Sequential(DiagnosisMethod):
             prior = prior + cs[q - 1] - (cs[start - 1] if start > 0 else 0.0)
         self._sum = np.array(prior, dtype=np.float64)
         self._count = dec - 1
-        v = self.step(block.sample(q, Sample(n, geo)))
-        block.statistic[q] = v.statistic
-        block.threshold[q] = v.threshold
-        if v.evidence is not None:
-            block.evidence[q] = v.evidence
-        return q, v
+        return q, self.step_row(block, q)
 
     @staticmethod
     def _fill(block: Block, rows: slice, verdict: Verdict) -> None:
