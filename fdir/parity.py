@@ -44,20 +44,27 @@ def precision_index(h: npt.ArrayLike) -> float:
 def min_isolation_angle_deg(h: npt.ArrayLike) -> float:
     """Smallest angle between two sensors' fault directions in parity space, degrees.
 
-    ``acos(|w_ij| / sqrt(w_ii w_jj))`` over pairs i < j. Zero means two sensors whose faults
-    look the same; 90 is perfect separation. A sensor with ``w_jj = 0`` (not covered by any
-    relation) gives 0.
+    Sensor j's fault direction is the column ``W e_j``; the angle between the lines of two
+    columns is ``acos(|w_ij| / sqrt(w_ii w_jj))``. It is computed as
+    ``2 atan2(|u - v|, |u + v|)`` of the unit columns (``v`` turned to make ``u . v >= 0``),
+    which keeps full precision near 0 and 90 degrees, where ``acos`` of a rounded cosine is
+    off by about 1e-6 degrees. Zero means two sensors whose faults look the same; 90 is perfect
+    separation. A sensor with ``w_jj = 0`` (not covered by any relation) gives 0.
     """
     w = projector(h)
-    d = np.diag(w)
     n = w.shape[0]
+    norms = np.sqrt(np.clip(np.diag(w), 0.0, None))
+    if n < 2:
+        return 90.0
+    if float(norms.min()) < 1e-6:  # w_jj below 1e-12: a sensor no relation sees
+        return 0.0
+    unit = w / norms  # column j is the unit fault direction of sensor j
     best = 90.0
     for i, j in itertools.combinations(range(n), 2):
-        denom = float(np.sqrt(max(d[i], 0.0) * max(d[j], 0.0)))
-        if denom < 1e-12:
-            return 0.0
-        c = min(1.0, abs(float(w[i, j])) / denom)
-        best = min(best, float(np.degrees(np.arccos(c))))
+        u = unit[:, i]
+        v = unit[:, j] if float(u @ unit[:, j]) >= 0.0 else -unit[:, j]
+        angle = 2.0 * np.arctan2(np.linalg.norm(u - v), np.linalg.norm(u + v))
+        best = min(best, float(np.degrees(angle)))
     return best
 
 

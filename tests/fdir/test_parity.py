@@ -79,6 +79,19 @@ def test_min_isolation_angle_from_parity_columns(seed: int) -> None:
     assert min_isolation_angle_deg(h) == pytest.approx(min(angles), abs=1e-9)
 
 
+@pytest.mark.parametrize("seed", range(20))
+def test_min_isolation_angle_of_parallel_fault_directions_is_zero_to_the_float_floor(
+    seed: int,
+) -> None:
+    """Four sensors have a 1-D parity space, so every pair's fault directions are parallel.
+
+    acos of a cosine rounded to 1 - 2^-53 is already 1.2e-6 degrees; the atan2 form keeps
+    the angle at the rounding level of the columns (about 1e-12 degrees).
+    """
+    h = np.random.default_rng(seed).normal(size=(4, 3))
+    assert 0.0 <= min_isolation_angle_deg(h) < 1e-9
+
+
 def test_min_isolation_angle_degenerate() -> None:
     assert min_isolation_angle_deg(SensorArray.preset("seed-4").H) == pytest.approx(0.0, abs=1e-6)
     # a sensor covered by no relation (x y z + duplicate x): w_yy = 0
