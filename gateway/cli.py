@@ -14,8 +14,14 @@ from typing import NoReturn
 
 from fdir.errors import FdirError
 
-#: Subcommand modules, in the order ``accelgw --help`` lists them.
-COMMANDS: tuple[str, ...] = ("analyze", "synthesize", "demo", "bench")
+#: Subcommand -> module under gateway.commands that registers it, in the order
+#: ``accelgw --help`` lists them. Several subcommands may share one module.
+COMMANDS: dict[str, str] = {
+    "analyze": "analyze",
+    "synthesize": "synthesize",
+    "demo": "demo",
+    "bench": "bench",
+}
 
 EXIT_USAGE = 2
 
@@ -32,7 +38,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
-    """The parser; with ``only``, just that subcommand's module is imported and registered.
+    """The parser; with ``only`` (a subcommand), just its module is imported and registered.
 
     Importing one subcommand's module (and its dependencies) per run keeps start-up short and
     keeps one subcommand's problems from touching the others.
@@ -43,8 +49,14 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    for name in COMMANDS if only is None else (only,):
-        module = importlib.import_module(f"gateway.commands.{name}")
+    names = list(COMMANDS) if only is None else [only]
+    registered: set[str] = set()
+    for name in names:
+        module_name = COMMANDS[name]
+        if module_name in registered:
+            continue
+        registered.add(module_name)
+        module = importlib.import_module(f"gateway.commands.{module_name}")
         module.register(sub)
     return parser
 

@@ -45,7 +45,11 @@ def test_only_the_chosen_subcommand_is_registered(argv: list[str], chosen: str |
     parser = cli.build_parser(chosen)
     sub = next(a for a in parser._actions if a.dest == "command")
     names = set(getattr(sub, "choices", {}))
-    assert names == ({chosen} if chosen else set(cli.COMMANDS))
+    if chosen is None:
+        assert names == set(cli.COMMANDS)
+    else:  # the chosen one and the others its module registers, nothing else
+        siblings = {c for c, m in cli.COMMANDS.items() if m == cli.COMMANDS[chosen]}
+        assert chosen in names and names <= siblings
 
 
 def test_bench_lists_every_target_and_all() -> None:
