@@ -525,6 +525,11 @@ class CanopenSource(Lifecycle):
         return self._store
 
     @property
+    def bus(self) -> can.BusABC:
+        """The python-can bus the source runs on (others may send on it: it is thread-safe)."""
+        return self._bus
+
+    @property
     def network(self) -> Any:
         """The canopen network (for other SDO or NMT use; never block its callbacks)."""
         return self._network
