@@ -157,3 +157,8 @@ def test_cli_config_example_and_check(tmp_path: Path, capsys: pytest.CaptureFixt
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 2
     assert all("Traceback" not in line for line in err)
+
+
+def test_the_configuration_page_shows_the_current_example() -> None:
+    page = (Path(__file__).parents[2] / "docs" / "configuration.md").read_text(encoding="utf-8")
+    assert example_config() in page
