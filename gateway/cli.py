@@ -21,6 +21,12 @@ COMMANDS: dict[str, str] = {
     "synthesize": "synthesize",
     "demo": "demo",
     "bench": "bench",
+    "status": "operator",
+    "recalibrate": "operator",
+    "scale": "operator",
+    "exclude": "operator",
+    "include": "operator",
+    "reset-faults": "operator",
 }
 
 EXIT_USAGE = 2
