@@ -886,7 +886,9 @@ class ControlServer:
         who = ["root" if uid == 0 else f"uid {uid}" for uid in sorted(self._privileged)]
         if self._operator_group is not None:
             who.append(f"members of group {self._operator_group!r}")
-        return " and ".join(who) if who else "nobody"
+        if not who:
+            return "nobody"
+        return who[0] if len(who) == 1 else ", ".join(who[:-1]) + " or " + who[-1]
 
     # -- watch -----------------------------------------------------------------------------------
 
