@@ -535,8 +535,10 @@ class ControlServer:
             self._operator_gid = _group_id(self._operator_group, "operator_group")
         self._remove_stale()
         listener = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        bound = False
         try:
             listener.bind(os.fspath(self.path))
+            bound = True
             # Nobody can connect before listen(), so the mode and group are in place first.
             os.chmod(self.path, self._mode)
             if group_gid is not None:
@@ -552,7 +554,7 @@ class ControlServer:
             listener.setblocking(False)
         except BaseException:
             listener.close()
-            if self._identity is not None or self.path.is_socket():
+            if bound:  # our own file; a failed bind may have met someone else's
                 with contextlib.suppress(OSError):
                     self.path.unlink()
             raise

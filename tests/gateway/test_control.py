@@ -369,6 +369,21 @@ def test_stale_socket_is_replaced_and_a_live_one_is_not(
     assert ask(live, {"cmd": "status"})["ok"]
 
 
+def test_a_socket_bound_by_another_process_meanwhile_is_not_removed(
+    short_dir: Path, handler: FakeHandler, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    path = short_dir / "raced.sock"
+    rival = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+
+    def rival_binds_first(self: ControlServer) -> None:  # between the stale check and bind
+        rival.bind(os.fspath(path))
+
+    monkeypatch.setattr(ControlServer, "_remove_stale", rival_binds_first)
+    with rival, pytest.raises(OSError, match="Address already in use"):
+        ControlServer(path, handler, commands=COMMANDS).start()
+    assert path.is_socket()
+
+
 def test_a_file_that_is_not_a_socket_is_left_alone(
     make_server: ServerFactory, short_dir: Path
 ) -> None:
