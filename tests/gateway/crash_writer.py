@@ -43,7 +43,9 @@ def open_sdo_store(nvm: Path, channel: str) -> Any:
     rig = SimulatedRig.on_virtual_bus(
         channel, lambda c, k: 0.0, node_ids=range(1, N_SENSORS + 1), store_dir=nvm
     ).start()
-    bus = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    bus = can.Bus(
+        interface="virtual", channel=channel, receive_own_messages=False, ignore_config=True
+    )
     network: Any = canopen.Network(bus)
     network.connect()
     store = SdoScaleStore(network, range(1, N_SENSORS + 1), timeout_s=0.5, attempts=3)

@@ -6,6 +6,7 @@ refusals, lying read-backs); the simulated SDO rig plays real nodes refusing 0x2
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
 import os
@@ -756,52 +757,92 @@ def check_after_crash(store: Any, journal_path: Path, tally: Counter[str]) -> No
 
 
 def check_history(journal_path: Path, store: Any, tally: Counter[str]) -> None:
-    """Across all the crashes: one definite result per intent, and each device holds the
-    value of its last write that landed (nothing lost, nothing applied twice)."""
+    """Across all the crashes: one definite result per intent, every stored result holds its
+    intent's value, and each device holds the last value the journal accepted for it
+    (nothing lost, nothing applied twice)."""
     records_ = records(journal_path)
-    intents = [r for r in records_ if r["kind"] == "intent"]
-    ids = [r["id"] for r in intents]
+    intents = {r["id"]: r for r in records_ if r["kind"] == "intent"}
+    ids = [r["id"] for r in records_ if r["kind"] == "intent"]
     assert ids == sorted(set(ids))  # ids unique and increasing across restarts
     definite: dict[int, list[dict[str, Any]]] = {i: [] for i in ids}
+    expected = dict.fromkeys(range(N_CRASH_SENSORS), 1.0)
     for record in records_:
         if record["kind"] == "result" and record["outcome"] != "unknown":
             definite[record["id"]].append(record)
+            intent = intents[record["id"]]
+            tally[f"results {record['outcome']}"] += 1
+            if "resolved" in record:
+                tally[f"settled: {record['resolved']}, {record['outcome']}"] += 1
+            if record["outcome"] == "stored":
+                assert same_scale(record["device"], intent["new"])
+                expected[intent["sensor"]] = record["device"]
+        elif record["kind"] == "reconcile" and record["accepted"] is not None:
+            expected[record["sensor"]] = record["accepted"]
     assert all(len(results) == 1 for results in definite.values())
-    assert not any(r["reason"] == "reconcile" for r in intents)  # trust=device writes nothing new
-    last_landed: dict[int, float] = {}
-    for intent in intents:
-        [result] = definite[intent["id"]]
-        tally[f"results {result['outcome']}"] += 1
-        if "resolved" in result:
-            tally[f"settled: {result['resolved']}, {result['outcome']}"] += 1
-        if result["outcome"] in ("stored", "applied"):
-            assert same_scale(result["device"], intent["new"])
-            last_landed[intent["sensor"]] = intent["new"]
+    assert not any(r["reason"] == "reconcile" for r in intents.values())  # trust=device
     for sensor in range(N_CRASH_SENSORS):
-        assert same_scale(store.read(sensor).scale, last_landed.get(sensor, 1.0)), sensor
+        assert same_scale(store.read(sensor).scale, expected[sensor]), sensor
 
 
-#: Kills of the crash writer (the acceptance asks for at least 50).
-KILLS = 50
+@contextlib.contextmanager
+def file_store(directory: Path) -> Iterator[FileScaleStore]:
+    yield FileScaleStore(directory / "calibration.json", N_CRASH_SENSORS)
+
+
+@contextlib.contextmanager
+def sdo_store(directory: Path) -> Iterator[SdoScaleStore]:
+    """The nodes as a restarted gateway finds them: rebooted from their non-volatile memory."""
+    channel = f"writeback-crash-{next(_channels)}"
+    with SimulatedRig.on_virtual_bus(
+        channel, lambda c, k: 0.0, node_ids=range(1, N_CRASH_SENSORS + 1), store_dir=directory
+    ) as rig:
+        rig.start()
+        bus = can.Bus(
+            interface="virtual", channel=channel, receive_own_messages=False, ignore_config=True
+        )
+        network: Any = canopen.Network(bus)
+        network.connect()
+        store = SdoScaleStore(network, range(1, N_CRASH_SENSORS + 1), timeout_s=0.5)
+        try:
+            yield store
+        finally:
+            store.close()
+            network.disconnect()
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize(
+    ("kind", "kills"),
+    [
+        ("file", 50),  # the serial board's calibration file: fast, the acceptance's 50 kills
+        ("sdo", 15),  # simulated CANopen nodes: each restart boots a rig, so fewer kills
+    ],
+)
 def test_kill_9_at_random_moments_leaves_device_and_journal_in_agreement(
-    tmp_path: Path,
+    tmp_path: Path, kind: str, kills: int
 ) -> None:
     rng = random.Random(20261217)
     journal_path = tmp_path / "writes.jsonl"
-    calibration = tmp_path / "calibration.json"
-    store = FileScaleStore(calibration, N_CRASH_SENSORS)
-    store.create([Calibration(1.0, 0.0)] * N_CRASH_SENSORS)
+    devices = tmp_path / "devices"
+    devices.mkdir()
+    if kind == "file":
+        FileScaleStore(devices / "calibration.json", N_CRASH_SENSORS).create(
+            [Calibration(1.0, 0.0)] * N_CRASH_SENSORS
+        )
+        opened: Callable[[Path], contextlib.AbstractContextManager[Any]] = file_store
+        target = devices / "calibration.json"
+    else:
+        opened, target = sdo_store, devices
     log = tmp_path / "writer.log"
     tally: Counter[str] = Counter()
-    for kill in range(KILLS):
-        child = spawn_writer("file", journal_path, calibration, rng.randrange(2**31), log)
+    for kill in range(kills):
+        child = spawn_writer(kind, journal_path, target, rng.randrange(2**31), log)
         kill_at_random_moment(child, journal_path, rng, log)
-        check_after_crash(store, journal_path, tally)
+        with opened(devices) as store:
+            check_after_crash(store, journal_path, tally)
         tally["kills"] = kill + 1
-    check_history(journal_path, store, tally)
+    with opened(devices) as store:
+        check_history(journal_path, store, tally)
     summary = dict(sorted(tally.items()))
-    assert tally["kills"] == KILLS, summary
+    assert tally["kills"] == kills, summary
     assert tally["kills with a write in flight"] >= 1, summary  # kills did land inside writes
