@@ -100,6 +100,8 @@ _MAX_DEFERRED_REFUSALS = 256
 
 _F32 = struct.Struct("<f")
 _STOP = object()
+#: Refusal of the requests still queued when the write-back closes.
+_STOPPING = "write-back stopping: not written"
 
 
 class ScaleStore(Protocol):
@@ -941,10 +943,10 @@ class WriteBack:
             except queue.Full:
                 refusal = f"write queue full ({self._queue.maxsize} requests waiting)"
         logger.warning("write-back refused: %s", refusal)
-        outcome = WriteOutcome(request, "refused", math.nan, None, refusal, None)
         with self._state_lock:
+            last = self._builder.device.get(getattr(request, "sensor", -1), math.nan)
             self._deferred.append((request, refusal))
-            self._done.append(outcome)
+            self._done.append(WriteOutcome(request, "refused", last, None, refusal, None))
 
     def outcomes(self) -> list[WriteOutcome]:
         """Outcomes completed since the last call, oldest first (never blocks for long)."""
@@ -968,7 +970,7 @@ class WriteBack:
                 return
             assert isinstance(item, WriteRequest)
             if self._stopping.is_set():
-                outcome = self._refuse(item, "write-back stopping: not written", True)
+                outcome = self._refuse(item, _STOPPING, True)
             else:
                 try:
                     outcome = self.write_now(item)
@@ -995,10 +997,9 @@ class WriteBack:
                 break
             if isinstance(item, WriteRequest):
                 with self._state_lock:
-                    self._deferred.append((item, "write-back stopping: not written"))
-                    self._done.append(
-                        WriteOutcome(item, "refused", math.nan, None, "write-back stopping", None)
-                    )
+                    last = self._builder.device.get(item.sensor, math.nan)
+                    self._deferred.append((item, _STOPPING))
+                    self._done.append(WriteOutcome(item, "refused", last, None, _STOPPING, None))
         self._queue.put(_STOP)
         thread.join(timeout)
         if thread.is_alive():
