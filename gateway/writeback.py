@@ -36,9 +36,9 @@ Journal record kinds (besides the journal's own ``torn``), all with ``seq``, ``t
     ``sensor``, ``label``, ``channel``, ``device`` (read at start-up, null if unreachable),
     ``journal`` (last accepted value in the journal, or null), ``agree`` (true, false or null
     when nothing to compare), ``action`` ("agree", "recorded", "adopted", "rewritten",
-    "rewrite-failed", "unreachable"), ``trust``, ``resolved`` (intent ids settled), ``now``
-    (device value after the action), ``accepted`` (value accepted from now on, or null),
-    ``error``.
+    "rewrite-failed", "rewrite-refused", "unreachable"), ``trust``, ``resolved`` (intent ids
+    settled), ``now`` (device value after the action), ``accepted`` (value accepted from now
+    on, or null), ``error``.
 ``exclude`` / ``include``
     ``sensor``, ``label``, ``caller``, ``detail``: operator exclusions.
 ``policy``
@@ -238,9 +238,15 @@ class WriteRequest:
         if self.reason not in REASONS:
             raise ValueError(f"reason: value {self.reason!r} is not one of {', '.join(REASONS)}")
         if self.caller is not None and (
-            not isinstance(self.caller, Mapping) or not all(isinstance(k, str) for k in self.caller)
+            not isinstance(self.caller, Mapping)
+            or not all(
+                isinstance(k, str) and isinstance(v, str | int | float | bool | None)
+                for k, v in self.caller.items()
+            )
         ):
-            raise ValueError(f"caller: expected a mapping with string keys, got {self.caller!r}")
+            raise ValueError(
+                f"caller: expected a mapping of strings to plain values, got {self.caller!r}"
+            )
         if not isinstance(self.forced, bool):
             raise ValueError(f"forced: expected true or false, got {self.forced!r}")
         if not isinstance(self.detail, str):
@@ -823,6 +829,9 @@ class WriteBack:
         the journal. A disagreement is reported (warning and ``agree`` false) and, by
         ``trust``, either adopted ("device": the device's value is accepted) or corrected
         ("journal": the journalled value is written again, through intent and result).
+        With the policy mode "off" nothing is written: open intents are only settled by the
+        read-back and a disagreement is reported ("rewrite-refused" when trusting the
+        journal).
 
         Parameters
         ----------
@@ -867,8 +876,9 @@ class WriteBack:
             return self._append(record)
         record["device"] = device
         now = device
+        writes_allowed = self._policy.mode != "off"
         for intent in open_intents:
-            if same_scale(device, float(intent["new"])):
+            if writes_allowed and same_scale(device, float(intent["new"])):
                 # it landed; the same idempotent write again makes sure it is also stored
                 attempted = self._attempt(sensor, float(intent["new"]), None)
                 self._append_result(intent, attempted, "written again at start-up")
@@ -892,6 +902,15 @@ class WriteBack:
                 expected,
             )
             record.update(action="adopted", agree=False, accepted=now)
+        elif not writes_allowed:
+            logger.warning(
+                "reconcile %s: device holds K %r, journal says %r: write-back policy is off, "
+                "not rewritten",
+                label,
+                now,
+                expected,
+            )
+            record.update(action="rewrite-refused", agree=False, error="write-back policy is off")
         else:
             logger.warning(
                 "reconcile %s: device holds K %r, journal says %r: writing the journal's value",

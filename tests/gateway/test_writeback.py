@@ -484,6 +484,34 @@ def test_intent_without_result_is_settled_from_the_device(
     assert restarted.state().accepted == {0: 1.01, 1: 1.0, 2: 1.0}
 
 
+def test_policy_off_writes_nothing_at_start_up(store: FakeStore, journal_path: Path) -> None:
+    writeback, journal = make(store, journal_path)
+    writeback.reconcile()
+    store.script.extend(["lost-store"] * 3)
+    assert writeback.write_now(WriteRequest(0, 1.01, "operator")).outcome == "unknown"
+    journal.close()
+    store.ram[1] = 1.005  # changed behind the gateway's back
+    writes = len(store.writes)
+    off, journal = make(store, journal_path, WritePolicy(mode="off"))
+    found = off.reconcile(trust="journal")
+    journal.close()
+    assert len(store.writes) == writes  # nothing written
+    assert found[0]["resolved"] == [1] and found[0]["action"] == "rewrite-refused"
+    assert (found[1]["action"], found[1]["agree"]) == ("rewrite-refused", False)
+    assert found[1]["error"] == "write-back policy is off"
+    settled = records(journal_path, "result")[-1]
+    assert (settled["id"], settled["outcome"], settled["stored"]) == (1, "applied", None)
+
+
+def test_no_device_write_without_its_intent_on_disk(store: FakeStore, journal_path: Path) -> None:
+    writeback, journal = make(store, journal_path)
+    journal.close()  # the journal can no longer be written
+    outcome = writeback.write_now(WriteRequest(0, 1.01, "operator"))
+    assert outcome.outcome == "refused" and outcome.journal_id is None
+    assert outcome.error.startswith("journal unwritable, nothing sent: journal ")
+    assert store.writes == []
+
+
 # ------------------------------------------------------------------------ the worker
 
 
@@ -572,6 +600,7 @@ def test_policy_rejects_bad_values(kwargs: dict[str, Any], message: str) -> None
         ((0, "1.0", "operator"), {}, "value: expected a number, got '1.0'"),
         ((0, 1.0, "whim"), {}, "reason: value 'whim' is not one of recalibrated, manual, operator"),
         ((0, 1.0, "operator"), {"caller": 5}, "caller: expected a mapping"),
+        ((0, 1.0, "operator"), {"caller": {"uid": object()}}, "caller: expected a mapping of"),
         ((0, 1.0, "operator"), {"forced": 1}, "forced: expected true or false, got 1"),
         ((0, 1.0, "operator"), {"detail": None}, "detail: expected a string, got None"),
     ],
