@@ -9,6 +9,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from gateway import cli
 from gateway import journal as journal_module
@@ -272,3 +274,46 @@ def test_journal_path_from_args() -> None:
     assert journal_path_from_args(argparse.Namespace(path="a/b.jsonl")) == Path("a/b.jsonl")
     with pytest.raises(UsageError, match="PATH: no journal file given"):
         journal_path_from_args(argparse.Namespace(path=None))
+
+
+# ------------------------------------------------------------------------ cut anywhere
+
+_record_fields = st.dictionaries(
+    st.text(st.characters(codec="utf-8"), min_size=1, max_size=6).filter(
+        lambda k: k not in ("seq", "time", "kind")
+    ),
+    st.one_of(
+        st.none(),
+        st.booleans(),
+        st.integers(-(2**40), 2**40),
+        st.floats(allow_nan=False, allow_infinity=False),
+        st.text(st.characters(codec="utf-8"), max_size=12),
+    ),
+    max_size=4,
+)
+
+
+@settings(max_examples=40, derandomize=True, deadline=None)
+@given(st.lists(_record_fields, min_size=1, max_size=6), st.floats(0.0, 1.0))
+def test_a_journal_cut_at_any_byte_still_parses_and_takes_appends(
+    tmp_path_factory: pytest.TempPathFactory, fields: list[dict[str, Any]], where: float
+) -> None:
+    """A power cut may keep any prefix of the last appends: the journal must parse anyway."""
+    path = tmp_path_factory.mktemp("cut") / "journal.jsonl"
+    with Journal(path) as journal:
+        written = [journal.append({"kind": "note", **f}) for f in fields]
+    data = path.read_bytes()
+    cut = int(where * len(data))
+    path.write_bytes(data[:cut])
+    contents = read_journal(path)
+    complete = data[:cut].count(b"\n")
+    assert contents.errors == []
+    assert contents.records[:complete] == written[:complete]
+    assert len(contents.records) in (complete, complete + 1)  # a cut right before a newline
+    assert contents.torn_lines == (1 if contents.tail_torn else 0)
+    with Journal(path) as journal:
+        last = journal.append({"kind": "note"})
+    again = read_journal(path)
+    assert again.errors == [] and again.records[-1] == last
+    assert again.torn_lines == contents.torn_lines
+    assert [r["seq"] for r in again.records] == sorted({r["seq"] for r in again.records})
