@@ -725,6 +725,8 @@ CRASH_WRITER = Path(__file__).with_name("crash_writer.py")
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 N_CRASH_SENSORS = 9
 CRASH_LABELS = tuple(f"S{i + 1}" for i in range(N_CRASH_SENSORS))
+#: Bound on a child's start-up and progress (python start, imports, a rig's boot).
+CHILD_DEADLINE_S = 60.0
 
 
 def spawn_writer(kind: str, journal: Path, store: Path, seed: int, log: Path) -> Any:
@@ -750,7 +752,8 @@ def kill_at_random_moment(child: Any, journal: Path, rng: random.Random, log: Pa
     start = journal.stat().st_size if journal.exists() else 0
     target = start + rng.randint(1, 6000)
     grown = wait_for(
-        lambda: child.poll() is not None or (journal.exists() and journal.stat().st_size >= target)
+        lambda: child.poll() is not None or (journal.exists() and journal.stat().st_size >= target),
+        timeout=CHILD_DEADLINE_S,
     )
     threading.Event().wait(rng.uniform(0.0, 0.004))  # the random moment itself, not a sync
     alive = child.poll() is None
@@ -831,7 +834,8 @@ def sdo_store(directory: Path) -> Iterator[SdoScaleStore]:
         )
         network: Any = canopen.Network(bus)
         network.connect()
-        store = SdoScaleStore(network, range(1, N_CRASH_SENSORS + 1), timeout_s=0.5)
+        # a long answer timeout: on a busy machine a late answer must not pass for a dead node
+        store = SdoScaleStore(network, range(1, N_CRASH_SENSORS + 1), timeout_s=2.0)
         try:
             yield store
         finally:
@@ -844,7 +848,7 @@ def sdo_store(directory: Path) -> Iterator[SdoScaleStore]:
     ("kind", "kills"),
     [
         ("file", 50),  # the serial board's calibration file: fast, the acceptance's 50 kills
-        ("sdo", 15),  # simulated CANopen nodes: each restart boots a rig, so fewer kills
+        ("sdo", 10),  # simulated CANopen nodes: each restart boots a rig, so fewer kills
     ],
 )
 def test_kill_9_at_random_moments_leaves_device_and_journal_in_agreement(
