@@ -21,6 +21,7 @@ COMMANDS: dict[str, str] = {
     "synthesize": "synthesize",
     "demo": "demo",
     "bench": "bench",
+    "journal": "journal",
     "status": "operator",
     "recalibrate": "operator",
     "scale": "operator",
