@@ -21,6 +21,7 @@ COMMANDS: dict[str, str] = {
     "synthesize": "synthesize",
     "demo": "demo",
     "bench": "bench",
+    "simulate": "simulate",
 }
 
 EXIT_USAGE = 2
