@@ -21,6 +21,7 @@ COMMANDS: dict[str, str] = {
     "synthesize": "synthesize",
     "demo": "demo",
     "bench": "bench",
+    "install-units": "units",
     "simulate": "simulate",
 }
 

@@ -36,6 +36,9 @@ from gateway.simulate import (
 )
 
 REPO = Path(__file__).resolve().parents[2]
+#: The accelgw entry point as the installed script runs it (``-m gateway.cli`` would load the
+#: CLI module twice, as __main__ and as gateway.cli).
+_MAIN = "import sys; from gateway.cli import main; sys.exit(main())"
 
 
 # ------------------------------------------------------------------------ the fault options
@@ -151,7 +154,7 @@ class _Rig:
         self.stderr = log.open("w")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.process = subprocess.Popen(
-            [sys.executable, "-m", "gateway.cli", "simulate", *argv],
+            [sys.executable, "-c", _MAIN, "simulate", *argv],
             cwd=REPO,
             env=env,
             stdout=subprocess.PIPE,
