@@ -426,6 +426,8 @@ class RigSimulation(Lifecycle):
         self.report.syncs += 1
         position = self._index - self._round_start
         if position >= self._n_samples:
+            # the switches at the round's end (a silence that lasts the round) come first
+            self._switch_until(self._n_samples)
             if not self.config.loop:
                 if not self.finished.is_set():
                     self.report.finished = True
@@ -435,6 +437,10 @@ class RigSimulation(Lifecycle):
             self._next_switch = 0
             self.report.rounds += 1
             position = 0
+        self._switch_until(position)
+
+    def _switch_until(self, position: int) -> None:
+        """Hand every silent-node switch due at ``position`` of the round to the worker."""
         switches = self._switches
         while self._next_switch < len(switches) and switches[self._next_switch][0] <= position:
             _, channel, silent = switches[self._next_switch]

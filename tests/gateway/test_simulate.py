@@ -15,7 +15,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import numpy as np
@@ -293,3 +293,57 @@ def test_rig_on_a_virtual_bus_in_this_process_is_set_up_and_closed(tmp_path: Pat
         assert simulation.n_samples == 2000
         assert [node.nmt_state for node in simulation.rig.nodes] == ["PRE-OPERATIONAL"] * 9
     assert simulation.report.syncs == 0 and not simulation.finished.is_set()
+
+
+def _virtual_source(channel: str, rate_hz: float) -> CanopenSource:
+    config = SourceConfig(sync_rate_hz=rate_hz, sample_queue=100_000, require_all_nodes=True)
+    return CanopenSource.open("virtual", channel, config, receive_own_messages=False)
+
+
+def _wait(condition: Callable[[], bool], deadline_s: float = 60.0) -> bool:
+    deadline = time.monotonic() + deadline_s
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
+
+
+def test_without_loop_the_flight_finishes_and_holds_its_last_sample(tmp_path: Path) -> None:
+    channel = f"sim-end-{os.getpid()}"
+    config = SimulationConfig(
+        interface="virtual", channel=channel, duration_s=10.0, rate_hz=10.0, nvm_dir=str(tmp_path)
+    )
+    with RigSimulation(config) as simulation, _virtual_source(channel, 200.0) as source:
+        assert simulation.finished.wait(60.0)
+        last = simulation.scenario.raw[-1].astype(np.float32)
+        assert _wait(
+            lambda: (
+                (s := source.read(1.0)) is not None
+                and s.complete
+                and np.array_equal(np.float32(s.raw), last)
+            )
+        )
+    assert simulation.report.finished and simulation.report.rounds == 0
+    assert simulation.report.syncs >= simulation.n_samples
+
+
+def test_with_loop_the_flight_and_its_silences_repeat(tmp_path: Path) -> None:
+    channel = f"sim-loop-{os.getpid()}"
+    config = SimulationConfig(
+        interface="virtual",
+        channel=channel,
+        duration_s=10.0,
+        rate_hz=20.0,
+        faults=("silent:S1:5",),  # no end: silent for the rest of each round
+        loop=True,
+        nvm_dir=str(tmp_path),
+    )
+    with RigSimulation(config) as simulation, _virtual_source(channel, 400.0) as source:
+        assert _wait(lambda: simulation.report.rounds >= 2)
+        assert not simulation.finished.is_set()
+        counters = source.counters()
+    # S1 silent from 5 s to the round's end, then answering again: two switches a round
+    assert simulation.report.silences >= 4
+    s1 = simulation.array.index("S1")
+    assert counters.missing[s1] >= 2 * 0.5 * simulation.n_samples * 0.8
