@@ -218,3 +218,45 @@ def test_systemd_analyze_security_rates_the_unit_ok(tmp_path: Path, program: Pat
     result = _analyze("security", "--offline=yes", "--threshold=20", "--no-pager", str(unit))
     assert result.returncode == 0, result.stdout[-2000:] + result.stderr
     assert "Overall exposure level for accelgw.service: 1." in result.stdout
+
+
+#: The drop-ins docs/deployment.md documents (a serial board; the udp_multicast interface).
+DOCUMENTED_DROP_INS = {
+    "accelgw.service.d/serial.conf": "[Service]\nDeviceAllow=/dev/ttyUSB0 rw\n"
+    "SupplementaryGroups=dialout\n",
+    "accelgw.service.d/udp-multicast.conf": "[Service]\nRestrictAddressFamilies=AF_INET AF_INET6\n"
+    "IPAddressDeny=\n",
+    "accelgw@.service.d/can-device.conf": "[Unit]\nBindsTo=sys-subsystem-net-devices-%i.device\n"
+    "After=sys-subsystem-net-devices-%i.device\n",
+}
+
+
+def test_the_documented_drop_ins_are_the_ones_in_the_docs() -> None:
+    docs = (Path(__file__).resolve().parents[2] / "docs" / "deployment.md").read_text()
+    for name, text in DOCUMENTED_DROP_INS.items():
+        assert f"# /etc/systemd/system/{name}\n{text}" in docs, name
+
+
+@needs_systemd_analyze
+def test_systemd_analyze_verify_accepts_the_documented_drop_ins(
+    tmp_path: Path, program: Path
+) -> None:
+    install_units(tmp_path, program)
+    directory = tmp_path / UNIT_DIR
+    (directory / "accelgw@can0.service").symlink_to("accelgw@.service")
+    for name, text in DOCUMENTED_DROP_INS.items():
+        (directory / name).parent.mkdir(exist_ok=True)
+        (directory / name).write_text(text)
+    # drop-ins are read from the unit search path: put the staged directory first on it
+    env = dict(os.environ, SYSTEMD_UNIT_PATH=f"{directory}:")
+    for unit in ("accelgw.service", "accelgw@can0.service"):
+        assert SYSTEMD_ANALYZE is not None
+        result = subprocess.run(
+            [SYSTEMD_ANALYZE, "verify", "--man=no", unit],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            check=False,
+            env=env,
+        )
+        assert result.returncode == 0 and not result.stderr.strip(), (unit, result.stderr)
