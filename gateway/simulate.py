@@ -19,7 +19,6 @@ from __future__ import annotations
 import contextlib
 import logging
 import math
-import queue
 import tempfile
 import threading
 from collections.abc import Sequence
@@ -355,8 +354,7 @@ class RigSimulation(Lifecycle):
         self._index = -1  # sample of the SYNC being answered; -1: flight not begun
         self._round_start = 0
         self._next_switch = 0
-        self._actions: queue.Queue[tuple[int, bool] | None] = queue.Queue()
-        self._worker: threading.Thread | None = None
+        self._started = False
         self._stack = contextlib.ExitStack()
         try:
             if config.nvm_dir is None:
@@ -394,22 +392,15 @@ class RigSimulation(Lifecycle):
 
     # ---------------------------------------------------------------- life cycle
     def start(self) -> RigSimulation:
-        """Boot the nodes and start the thread that silences and resumes them."""
-        if self._worker is None:
-            self._worker = threading.Thread(target=self._work, name="simulate-faults", daemon=True)
-            self._worker.start()
-            self._stack.callback(self._stop_worker)
+        """Boot the nodes."""
+        if not self._started:
+            self._started = True
             self.rig.start()
         return self
 
     def close(self) -> None:
         """Stop the nodes and release the bus and the temporary memory. Safe to call twice."""
         self._stack.close()
-
-    def _stop_worker(self) -> None:
-        self._actions.put(None)
-        if self._worker is not None:
-            self._worker.join(5.0)
 
     @property
     def n_samples(self) -> int:
@@ -440,12 +431,26 @@ class RigSimulation(Lifecycle):
         self._switch_until(position)
 
     def _switch_until(self, position: int) -> None:
-        """Hand every silent-node switch due at ``position`` of the round to the worker."""
+        """Silence or resume every node whose switch is due at ``position`` of the round.
+
+        Done here, before the nodes see this SYNC, so a silence begins exactly at its sample.
+        It changes the network's SYNC subscriptions while the network walks them; that is safe
+        because this callback is the first subscriber and never leaves: a silenced node is
+        removed from a later place of the list (nothing is skipped) and a resumed one is
+        appended (it answers this SYNC).
+        """
         switches = self._switches
         while self._next_switch < len(switches) and switches[self._next_switch][0] <= position:
             _, channel, silent = switches[self._next_switch]
             self._next_switch += 1
-            self._actions.put((channel, silent))
+            node = self.rig.nodes[channel]
+            if silent:
+                node.silence()
+                logger.info("node %d silent at sample %d", node.node_id, position)
+            else:
+                node.resume()
+                logger.info("node %d answering again at sample %d", node.node_id, position)
+            self.report.silences += 1
 
     def _stream(self, channel: int, k: int) -> float:
         # k (the node's own count of answers) is not used: every node serves the flight's
@@ -453,20 +458,6 @@ class RigSimulation(Lifecycle):
         position = min(max(self._index - self._round_start, 0), self._n_samples - 1)
         self.report.served[channel] += 1
         return float(self._raw[position, channel])
-
-    def _work(self) -> None:
-        # silence()/resume() change the network's subscriptions, which must not happen from
-        # inside its SYNC dispatch: a thread of their own applies them
-        while (action := self._actions.get()) is not None:
-            channel, silent = action
-            node = self.rig.nodes[channel]
-            if silent:
-                node.silence()
-                logger.info("node %d silent", node.node_id)
-            else:
-                node.resume()
-                logger.info("node %d answering again", node.node_id)
-            self.report.silences += 1
 
 
 def run_simulation(

@@ -273,8 +273,8 @@ def test_a_rig_process_on_udp_multicast_serves_the_flight_and_a_silent_node(
     assert max(i for _, i in in_step) >= wanted
     complete = [i for s, i in in_step if s.complete]
     assert len(complete) >= 100
-    # the silence: absent answers of node 3 only, over the silent stretch of the flight
-    during = [s for s, i in in_step if silent_from * rate + 5 <= i < silent_to * rate]
+    # the silence: absent answers of node 3 only, from its first sample to its last
+    during = [s for s, i in in_step if silent_from * rate <= i < silent_to * rate]
     assert during and not any(s.present[channel] for s in during)
     assert all(sum(s.present) == array.n - 1 for s in during[:10])
     missing = counters.missing
@@ -347,3 +347,16 @@ def test_with_loop_the_flight_and_its_silences_repeat(tmp_path: Path) -> None:
     assert simulation.report.silences >= 4
     s1 = simulation.array.index("S1")
     assert counters.missing[s1] >= 2 * 0.5 * simulation.n_samples * 0.8
+
+
+def test_sigint_stops_a_waiting_rig_process_cleanly(
+    tmp_path: Path, rig_process: list[_Rig]
+) -> None:
+    # nobody produces SYNC on this virtual channel: the rig waits until it is interrupted
+    rig = _Rig(["--interface", "virtual", "--duration", "10"], tmp_path / "simulate.stderr")
+    rig_process.append(rig)
+    rig.wait_line("accelgw simulate: ready:", deadline_s=120.0)
+    rig.process.send_signal(signal.SIGINT)
+    assert rig.stop() == 0, rig.log.read_text()
+    assert rig.lines[-1].startswith("accelgw simulate: stopped after 0 SYNC")
+    assert "Traceback" not in rig.log.read_text()
