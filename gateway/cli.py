@@ -28,6 +28,8 @@ COMMANDS: dict[str, str] = {
     "exclude": "operator",
     "include": "operator",
     "reset-faults": "operator",
+    "install-units": "units",
+    "simulate": "simulate",
 }
 
 EXIT_USAGE = 2
