@@ -50,6 +50,7 @@ EVENT_KINDS: tuple[str, ...] = (
     "classified",  # sensor: the fault type of a FAILED sensor became clearer
     "calibrating",  # sensor: FAILED -> CALIBRATING
     "recalibrated",  # sensor: -> OK with a new scale factor (old, new, confidence)
+    "restored",  # sensor: -> FAILED "scale", the device holds another factor (old, new)
     "excluded",  # sensor: -> EXCLUDED
     "included",  # sensor: an operator returned it to service
     "offline",  # sensor: -> OFFLINE (no data)

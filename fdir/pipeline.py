@@ -215,6 +215,10 @@ class Recovery:
     def track_block(self, t: FloatArray, m: FloatArray, in_set: BoolArray) -> None:
         """A quiet block of the vectorised path: t (N,), m (N, n), one set in use."""
 
+    def scale_factor_restored(self, sensor: int, value: float) -> None:
+        """`Pipeline.restore_scale_factor` set the sensor's Kh to ``value`` (now FAILED,
+        "scale"): forget what was learnt with the previous belief."""
+
     def calibration_status(self) -> Any:
         """What `Estimate.calibration` carries (None by default)."""
         return None
@@ -247,6 +251,18 @@ class _Falses(dict[int, BoolArray]):
 
 
 _NO_REJECT = _Falses()
+
+
+def _scale_value(label: str, value: object) -> float:
+    """A scale factor given by a caller: a real number, finite and > 0."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise ConfigurationError(f"scale_factor: sensor {label!r} value {value!r} is not a number")
+    v = float(value)
+    if not math.isfinite(v) or v <= 0.0:
+        raise ConfigurationError(
+            f"scale_factor: sensor {label!r} value {value!r} must be finite and > 0"
+        )
+    return v
 
 
 def _positive_int(name: str, value: object, minimum: int = 1) -> int:
@@ -540,12 +556,7 @@ class Pipeline:
     ) -> Event:
         """Adopt a new scale factor for a sensor and return it to service ("recalibrated")."""
         j = self._index(sensor)
-        v = float(value)
-        if not math.isfinite(v) or v <= 0.0:
-            raise ConfigurationError(
-                f"scale_factor: sensor {self.array.labels[j]!r} value {value!r} "
-                "must be finite and > 0"
-            )
+        v = _scale_value(self.array.labels[j], value)
         old = float(self._kh[j])
         self._kh[j] = v
         self._inv_kh[j] = 1.0 / v
@@ -553,6 +564,52 @@ class Pipeline:
         return self._set_status(
             j, OK, "recalibrated", t, old=old, new=v, confidence=confidence, detail=detail
         )
+
+    def restore_scale_factor(
+        self, sensor: int, value: float, t: float = math.nan, detail: str = ""
+    ) -> Event:
+        """The device holds ``value``, not the factor the pipeline adopted: believe it again.
+
+        For the daemon's write-back: when writing an adopted scale factor into a device fails
+        (or the device reports another one), the pipeline's belief must follow what the device
+        really applies. The sensor's believed Kh becomes ``value`` and the sensor goes back to
+        FAILED with fault type "scale" (out of the estimate, its output reconstructed), so that
+        the recovery component may calibrate it again from fresh evidence.
+
+        Parameters
+        ----------
+        sensor : int
+            Sensor index; its status may be anything (usually OK just after a recalibration,
+            CALIBRATING or FAILED).
+        value : float
+            The scale factor the device holds, raw units per m/s^2 (finite, > 0).
+        t : float
+            Time stamped on the event, s.
+        detail : str
+            Free text carried into the event (e.g. why the write failed).
+
+        Returns
+        -------
+        Event
+            Kind "restored": ``old`` the factor the pipeline had, ``new`` = ``value``.
+
+        Raises
+        ------
+        ConfigurationError
+            For a bad sensor index or a value that is not finite and > 0.
+        """
+        j = self._index(sensor)
+        v = _scale_value(self.array.labels[j], value)
+        old = float(self._kh[j])
+        self._kh[j] = v
+        self._inv_kh[j] = 1.0 / v
+        self._kinds[j] = SCALE_KIND
+        self._intermittent[j] = False
+        # the classifier's sums were taken with the old belief: start afresh
+        self._acc[:, j] = 0.0
+        if self.recovery is not None:
+            self.recovery.scale_factor_restored(j, v)
+        return self._set_status(j, FAILED, "restored", t, old=old, new=v, detail=detail)
 
     def post_event(self, event: Event) -> None:
         """Add an event (from a recovery component) to those of the current sample."""

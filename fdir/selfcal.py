@@ -751,6 +751,18 @@ class SelfCalibration(Recovery):
         status, kinds = pipe.status, pipe.fault_types
         return any(s == "FAILED" and k in _FITTABLE for s, k in zip(status, kinds, strict=True))
 
+    def scale_factor_restored(self, sensor: int, value: float) -> None:
+        """The Pipeline believes ``value`` again for ``sensor`` (the device holds it): drop the
+        eq. 6 fit made against the other belief (a new one starts from the next sample, the
+        sensor being FAILED "scale") and give the continuous calibration the new belief."""
+        self._auto.pop(sensor, None)
+        self._fits.pop(sensor, None)
+        self._weights.pop(sensor, None)
+        self._signature = None
+        if self.array_cal is not None:
+            self.array_cal.reset_sensor(sensor, value)
+            self._obs_dirty = True
+
     def observe(self, record: StepRecord) -> Sequence[RecoveryAction]:
         """Feed the eq. 6 fits with one processed sample; return the status changes due."""
         actions: list[RecoveryAction] = []
