@@ -180,7 +180,11 @@ class GLT(DiagnosisMethod):
         count = fit.count
         pm, zs = fit.means()
         d_win = float(pm @ pm) * count
-        if d_win <= thr:
+        # the mean parity does not average healthy scale errors away (a 3 g burn makes 50 ppm
+        # a constant 0.75 sigma): a mean is a detection only beyond what they may add, the
+        # same allowance as the fit tests'
+        allowance = fit.allowance()
+        if d_win <= thr + allowance:
             return None
         t_win = zs * zs * geo.inv_w / count
         j = int(np.argmax(t_win))
@@ -189,7 +193,6 @@ class GLT(DiagnosisMethod):
         second = float(others.max()) if others.size else 0.0
         # the model is a constant offset: the samples must scatter around their mean like
         # noise (a spike of another sensor in the window does not), and the mean must fit j
-        allowance = fit.allowance()
         mean_limit, scatter_limit = self._window_limits(dof, count)
         scatter = fit.energy() - d_win
         if tj - second < self.margin or d_win - tj > mean_limit + allowance:
