@@ -59,11 +59,18 @@ EVENT_KINDS: tuple[str, ...] = (
     "proposed",  # sensor: continuous calibration proposes a scale factor (old, new, confidence)
     "observability",  # sensor: its scale factor became observable or not (detail = why)
     "rejected",  # module: a sample was rejected (detail = why)
+    "common-mode",  # module: every channel absent, rejected or repeating at once (begins/ends)
 )
 
 #: Sample flags (bits of `RunResult.flags`; names in `Estimate.flags`).
-FLAG_NAMES: tuple[str, ...] = ("time-not-increasing", "time-not-finite", "bad-value", "absent")
-FLAG_TIME_ORDER, FLAG_TIME_NAN, FLAG_BAD_VALUE, FLAG_ABSENT = (1, 2, 4, 8)
+FLAG_NAMES: tuple[str, ...] = (
+    "time-not-increasing",
+    "time-not-finite",
+    "bad-value",
+    "absent",
+    "common-mode",  # no channel delivered a fresh value: a bus or acquisition fault, held
+)
+FLAG_TIME_ORDER, FLAG_TIME_NAN, FLAG_BAD_VALUE, FLAG_ABSENT, FLAG_COMMON_MODE = (1, 2, 4, 8, 16)
 
 
 def flag_names(bits: int) -> tuple[str, ...]:

@@ -61,6 +61,7 @@ from fdir.estimate import (
     FAILED,
     FLAG_ABSENT,
     FLAG_BAD_VALUE,
+    FLAG_COMMON_MODE,
     FLAG_NAMES,
     FLAG_TIME_NAN,
     FLAG_TIME_ORDER,
@@ -479,6 +480,8 @@ class Pipeline:
         self._mode_reported = NOMINAL
         self._unisolated = False
         self._quiet_run = 0
+        # samples in a row in which no channel delivered a fresh value (common-mode event)
+        self._common_run = 0
         self._sample = Sample(n, self.geometry.get(self._healthy_mask))
         self._events: list[Event] = []
         self._refresh()
@@ -812,6 +815,14 @@ class Pipeline:
                 elif self.stuck_after and self._repeat[j] >= self.stuck_after:
                     self._reclassify(j, t, "stuck", f"{self._repeat[j]} identical outputs")
 
+    def _end_common_mode(self, t: float) -> None:
+        """Fresh data after a common-mode event: say how long it lasted; service resumes."""
+        self._events.append(
+            Event("common-mode", -1, t, detail=f"ended after {self._common_run} samples")
+        )
+        logger.info("common-mode event ended after %d samples at t=%.6f", self._common_run, t)
+        self._common_run = 0
+
     def _fail(self, j: int, t: float, kind: str, size: float = math.nan, detail: str = "") -> None:
         """Confirm sensor j as failed with fault type ``kind`` (and exclude it if need be)."""
         self._kinds[j] = kind
@@ -882,7 +893,27 @@ class Pipeline:
                 flags |= FLAG_ABSENT
             if (present & ~plausible).any():
                 flags |= FLAG_BAD_VALUE
-            self._data_checks(t, raw, present, usable, repeat)
+            if (usable & ~repeat).any():
+                if self._common_run:
+                    self._end_common_mode(t)
+                self._data_checks(t, raw, present, usable, repeat)
+            else:
+                # no channel delivered a fresh value: a fault common to every channel (the
+                # bus, the acquisition) is not n sensor faults. Hold: no counter moves, no
+                # status changes, nothing of this sample is tested or used.
+                flags |= FLAG_COMMON_MODE
+                if not self._common_run:
+                    self._events.append(
+                        Event(
+                            "common-mode",
+                            -1,
+                            t,
+                            detail="began: every channel absent, rejected or repeating",
+                        )
+                    )
+                self._common_run += 1
+                self._dirty = True
+                usable = np.zeros(n, dtype=bool)
             active = self._healthy & usable
             geo = self.geometry.get(int(active @ self._bit))
             mc = np.where(active, m, 0.0)

@@ -78,7 +78,8 @@ def test_a_custom_method_plugs_into_the_pipeline() -> None:
         h = pipe.array.H
         events = []
         for k in range(10):
-            est = pipe.step(k / 200.0, h @ np.array([1.0, 2.0, 3.0]))
+            # (a frame identical to the last on every channel would be a common-mode hold)
+            est = pipe.step(k / 200.0, h @ np.array([1.0, 2.0, 3.0 + 1e-3 * k]))
             events += [(e.kind, e.sensor, e.fault) for e in est.events]
         assert ("isolated", 0, "bias") in events and ("confirmed", 0, "bias") in events
         assert pipe.status[0] == "EXCLUDED"
