@@ -266,6 +266,66 @@ def _scale_value(label: str, value: object) -> float:
     return v
 
 
+#: dtype kinds accepted as real numbers (float, signed and unsigned integers).
+_REAL_KINDS = "fiu"
+
+
+def _short(value: object) -> str:
+    """repr of a caller's value, cut to one short line for an error message."""
+    text = repr(value).replace("\n", " ")
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _real_array(name: str, value: object) -> FloatArray:
+    """``value`` as a float64 array; anything but real numbers raises ConfigurationError."""
+    if isinstance(value, np.ndarray):
+        kind = value.dtype.kind
+        if kind == "f" and value.dtype.itemsize == 8:
+            return value  # the usual case: no conversion, no copy
+        if kind in _REAL_KINDS:
+            return value.astype(np.float64)
+    try:
+        a = np.asarray(value)
+    except (TypeError, ValueError):  # ragged nesting, objects numpy cannot line up
+        raise ConfigurationError(
+            f"{name}: {_short(value)} is not a regular array of real numbers"
+        ) from None
+    if a.dtype.kind not in _REAL_KINDS:
+        raise ConfigurationError(
+            f"{name}: {_short(value)} is not an array of real numbers (dtype {a.dtype})"
+        )
+    return a.astype(np.float64, copy=False)
+
+
+def _bool_array(name: str, value: object) -> BoolArray:
+    """``value`` as a bool array: bools, or integers 0 and 1; anything else raises."""
+    if isinstance(value, np.ndarray) and value.dtype.kind == "b":
+        return value
+    try:
+        a = np.asarray(value)
+    except (TypeError, ValueError):
+        raise ConfigurationError(
+            f"{name}: {_short(value)} is not a regular array of bools"
+        ) from None
+    if a.dtype == np.bool_:
+        return a
+    # ("False" is a non-empty string, hence True: strings, floats and objects are refused)
+    if a.dtype.kind in "iu" and bool(((a == 0) | (a == 1)).all()):
+        return a.astype(bool)
+    raise ConfigurationError(
+        f"{name}: {_short(value)} is not an array of bools or 0/1 (dtype {a.dtype})"
+    )
+
+
+def _real_time(t: object) -> float:
+    """A sample time: a real number (its finiteness and order are data checks)."""
+    if type(t) is float:
+        return t
+    if isinstance(t, (int, float, np.integer, np.floating)) and not isinstance(t, (bool, np.bool_)):
+        return float(t)
+    raise ConfigurationError(f"t: {_short(t)} is not a real number")
+
+
 def _positive_int(name: str, value: object, minimum: int = 1) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
         raise ConfigurationError(f"{name}: {value!r} must be an integer >= {minimum}")
@@ -738,24 +798,29 @@ class Pipeline:
         raw : array_like, shape (n,)
             Raw outputs (raw units).
         present : array_like of bool, shape (n,), optional
-            Which sensors delivered a value (default all).
+            Which sensors delivered a value (default all); bools or the integers 0 and 1.
 
         Returns
         -------
         Estimate
+
+        Raises
+        ------
+        ConfigurationError
+            Naming the argument: ``t`` not a real number, ``raw`` not real numbers of shape
+            (n,), ``present`` not bools of shape (n,). Bad data (NaN, out of range, a time
+            that does not advance) never raises: it is flagged in the Estimate.
         """
-        r = np.asarray(raw, dtype=np.float64)
+        tf = _real_time(t)
+        r = _real_array("raw", raw)
         if r.shape != (self.n,):
             raise ConfigurationError(f"raw: expected shape ({self.n},), got {r.shape}")
         if present is None:
             pr = np.ones(self.n, dtype=bool)
         else:
-            pr = np.asarray(present)
+            pr = _bool_array("present", present)
             if pr.shape != (self.n,):
                 raise ConfigurationError(f"present: expected shape ({self.n},), got {pr.shape}")
-            if pr.dtype != np.bool_:
-                pr = pr.astype(bool)
-        tf = float(t)
         return self._process(tf, r, pr, None)
 
     def _reject(self, t: float, raw: FloatArray, flags: int, why: str) -> Estimate:
@@ -1199,8 +1264,8 @@ class Pipeline:
             sensor SUSPECT, no alarm, no recovery component asking for samples) are processed
             in vectorised blocks.
         """
-        tt = np.asarray(t, dtype=np.float64)
-        rr = np.asarray(raw, dtype=np.float64)
+        tt = _real_array("t", t)
+        rr = _real_array("raw", raw)
         if tt.ndim != 1:
             raise ConfigurationError(f"t: expected shape (N,), got {tt.shape}")
         count = tt.shape[0]
@@ -1209,12 +1274,11 @@ class Pipeline:
         if present is None:
             pp = np.ones((count, self.n), dtype=bool)
         else:
-            pp = np.asarray(present)
+            pp = _bool_array("present", present)
             if pp.shape != (count, self.n):
                 raise ConfigurationError(
                     f"present: expected shape ({count}, {self.n}), got {pp.shape}"
                 )
-            pp = pp.astype(bool, copy=False)
         res = RunResult(count, self.n)
         i = 0
         while i < count:
