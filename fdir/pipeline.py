@@ -61,6 +61,7 @@ from fdir.estimate import (
     FAILED,
     FLAG_ABSENT,
     FLAG_BAD_VALUE,
+    FLAG_COMMON_MODE,
     FLAG_NAMES,
     FLAG_TIME_NAN,
     FLAG_TIME_ORDER,
@@ -215,6 +216,10 @@ class Recovery:
     def track_block(self, t: FloatArray, m: FloatArray, in_set: BoolArray) -> None:
         """A quiet block of the vectorised path: t (N,), m (N, n), one set in use."""
 
+    def scale_factor_restored(self, sensor: int, value: float) -> None:
+        """`Pipeline.restore_scale_factor` set the sensor's Kh to ``value`` (now FAILED,
+        "scale"): forget what was learnt with the previous belief."""
+
     def calibration_status(self) -> Any:
         """What `Estimate.calibration` carries (None by default)."""
         return None
@@ -247,6 +252,78 @@ class _Falses(dict[int, BoolArray]):
 
 
 _NO_REJECT = _Falses()
+
+
+def _scale_value(label: str, value: object) -> float:
+    """A scale factor given by a caller: a real number, finite and > 0."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise ConfigurationError(f"scale_factor: sensor {label!r} value {value!r} is not a number")
+    v = float(value)
+    if not math.isfinite(v) or v <= 0.0:
+        raise ConfigurationError(
+            f"scale_factor: sensor {label!r} value {value!r} must be finite and > 0"
+        )
+    return v
+
+
+#: dtype kinds accepted as real numbers (float, signed and unsigned integers).
+_REAL_KINDS = "fiu"
+
+
+def _short(value: object) -> str:
+    """repr of a caller's value, cut to one short line for an error message."""
+    text = repr(value).replace("\n", " ")
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _real_array(name: str, value: object) -> FloatArray:
+    """``value`` as a float64 array; anything but real numbers raises ConfigurationError."""
+    if isinstance(value, np.ndarray):
+        kind = value.dtype.kind
+        if kind == "f" and value.dtype.itemsize == 8:
+            return value  # the usual case: no conversion, no copy
+        if kind in _REAL_KINDS:
+            return value.astype(np.float64)
+    try:
+        a = np.asarray(value)
+    except (TypeError, ValueError):  # ragged nesting, objects numpy cannot line up
+        raise ConfigurationError(
+            f"{name}: {_short(value)} is not a regular array of real numbers"
+        ) from None
+    if a.dtype.kind not in _REAL_KINDS:
+        raise ConfigurationError(
+            f"{name}: {_short(value)} is not an array of real numbers (dtype {a.dtype})"
+        )
+    return a.astype(np.float64, copy=False)
+
+
+def _bool_array(name: str, value: object) -> BoolArray:
+    """``value`` as a bool array: bools, or integers 0 and 1; anything else raises."""
+    if isinstance(value, np.ndarray) and value.dtype.kind == "b":
+        return value
+    try:
+        a = np.asarray(value)
+    except (TypeError, ValueError):
+        raise ConfigurationError(
+            f"{name}: {_short(value)} is not a regular array of bools"
+        ) from None
+    if a.dtype == np.bool_:
+        return a
+    # ("False" is a non-empty string, hence True: strings, floats and objects are refused)
+    if a.dtype.kind in "iu" and bool(((a == 0) | (a == 1)).all()):
+        return a.astype(bool)
+    raise ConfigurationError(
+        f"{name}: {_short(value)} is not an array of bools or 0/1 (dtype {a.dtype})"
+    )
+
+
+def _real_time(t: object) -> float:
+    """A sample time: a real number (its finiteness and order are data checks)."""
+    if type(t) is float:
+        return t
+    if isinstance(t, (int, float, np.integer, np.floating)) and not isinstance(t, (bool, np.bool_)):
+        return float(t)
+    raise ConfigurationError(f"t: {_short(t)} is not a real number")
 
 
 def _positive_int(name: str, value: object, minimum: int = 1) -> int:
@@ -463,6 +540,8 @@ class Pipeline:
         self._mode_reported = NOMINAL
         self._unisolated = False
         self._quiet_run = 0
+        # samples in a row in which no channel delivered a fresh value (common-mode event)
+        self._common_run = 0
         self._sample = Sample(n, self.geometry.get(self._healthy_mask))
         self._events: list[Event] = []
         self._refresh()
@@ -540,12 +619,7 @@ class Pipeline:
     ) -> Event:
         """Adopt a new scale factor for a sensor and return it to service ("recalibrated")."""
         j = self._index(sensor)
-        v = float(value)
-        if not math.isfinite(v) or v <= 0.0:
-            raise ConfigurationError(
-                f"scale_factor: sensor {self.array.labels[j]!r} value {value!r} "
-                "must be finite and > 0"
-            )
+        v = _scale_value(self.array.labels[j], value)
         old = float(self._kh[j])
         self._kh[j] = v
         self._inv_kh[j] = 1.0 / v
@@ -553,6 +627,52 @@ class Pipeline:
         return self._set_status(
             j, OK, "recalibrated", t, old=old, new=v, confidence=confidence, detail=detail
         )
+
+    def restore_scale_factor(
+        self, sensor: int, value: float, t: float = math.nan, detail: str = ""
+    ) -> Event:
+        """The device holds ``value``, not the factor the pipeline adopted: believe it again.
+
+        For the daemon's write-back: when writing an adopted scale factor into a device fails
+        (or the device reports another one), the pipeline's belief must follow what the device
+        really applies. The sensor's believed Kh becomes ``value`` and the sensor goes back to
+        FAILED with fault type "scale" (out of the estimate, its output reconstructed), so that
+        the recovery component may calibrate it again from fresh evidence.
+
+        Parameters
+        ----------
+        sensor : int
+            Sensor index; its status may be anything (usually OK just after a recalibration,
+            CALIBRATING or FAILED).
+        value : float
+            The scale factor the device holds, raw units per m/s^2 (finite, > 0).
+        t : float
+            Time stamped on the event, s.
+        detail : str
+            Free text carried into the event (e.g. why the write failed).
+
+        Returns
+        -------
+        Event
+            Kind "restored": ``old`` the factor the pipeline had, ``new`` = ``value``.
+
+        Raises
+        ------
+        ConfigurationError
+            For a bad sensor index or a value that is not finite and > 0.
+        """
+        j = self._index(sensor)
+        v = _scale_value(self.array.labels[j], value)
+        old = float(self._kh[j])
+        self._kh[j] = v
+        self._inv_kh[j] = 1.0 / v
+        self._kinds[j] = SCALE_KIND
+        self._intermittent[j] = False
+        # the classifier's sums were taken with the old belief: start afresh
+        self._acc[:, j] = 0.0
+        if self.recovery is not None:
+            self.recovery.scale_factor_restored(j, v)
+        return self._set_status(j, FAILED, "restored", t, old=old, new=v, detail=detail)
 
     def post_event(self, event: Event) -> None:
         """Add an event (from a recovery component) to those of the current sample."""
@@ -678,24 +798,29 @@ class Pipeline:
         raw : array_like, shape (n,)
             Raw outputs (raw units).
         present : array_like of bool, shape (n,), optional
-            Which sensors delivered a value (default all).
+            Which sensors delivered a value (default all); bools or the integers 0 and 1.
 
         Returns
         -------
         Estimate
+
+        Raises
+        ------
+        ConfigurationError
+            Naming the argument: ``t`` not a real number, ``raw`` not real numbers of shape
+            (n,), ``present`` not bools of shape (n,). Bad data (NaN, out of range, a time
+            that does not advance) never raises: it is flagged in the Estimate.
         """
-        r = np.asarray(raw, dtype=np.float64)
+        tf = _real_time(t)
+        r = _real_array("raw", raw)
         if r.shape != (self.n,):
             raise ConfigurationError(f"raw: expected shape ({self.n},), got {r.shape}")
         if present is None:
             pr = np.ones(self.n, dtype=bool)
         else:
-            pr = np.asarray(present)
+            pr = _bool_array("present", present)
             if pr.shape != (self.n,):
                 raise ConfigurationError(f"present: expected shape ({self.n},), got {pr.shape}")
-            if pr.dtype != np.bool_:
-                pr = pr.astype(bool)
-        tf = float(t)
         return self._process(tf, r, pr, None)
 
     def _reject(self, t: float, raw: FloatArray, flags: int, why: str) -> Estimate:
@@ -754,6 +879,14 @@ class Pipeline:
                     self._reclassify(j, t, "dead", f"{self._bad[j]} rejected values")
                 elif self.stuck_after and self._repeat[j] >= self.stuck_after:
                     self._reclassify(j, t, "stuck", f"{self._repeat[j]} identical outputs")
+
+    def _end_common_mode(self, t: float) -> None:
+        """Fresh data after a common-mode event: say how long it lasted; service resumes."""
+        self._events.append(
+            Event("common-mode", -1, t, detail=f"ended after {self._common_run} samples")
+        )
+        logger.info("common-mode event ended after %d samples at t=%.6f", self._common_run, t)
+        self._common_run = 0
 
     def _fail(self, j: int, t: float, kind: str, size: float = math.nan, detail: str = "") -> None:
         """Confirm sensor j as failed with fault type ``kind`` (and exclude it if need be)."""
@@ -825,7 +958,27 @@ class Pipeline:
                 flags |= FLAG_ABSENT
             if (present & ~plausible).any():
                 flags |= FLAG_BAD_VALUE
-            self._data_checks(t, raw, present, usable, repeat)
+            if (usable & ~repeat).any():
+                if self._common_run:
+                    self._end_common_mode(t)
+                self._data_checks(t, raw, present, usable, repeat)
+            else:
+                # no channel delivered a fresh value: a fault common to every channel (the
+                # bus, the acquisition) is not n sensor faults. Hold: no counter moves, no
+                # status changes, nothing of this sample is tested or used.
+                flags |= FLAG_COMMON_MODE
+                if not self._common_run:
+                    self._events.append(
+                        Event(
+                            "common-mode",
+                            -1,
+                            t,
+                            detail="began: every channel absent, rejected or repeating",
+                        )
+                    )
+                self._common_run += 1
+                self._dirty = True
+                usable = np.zeros(n, dtype=bool)
             active = self._healthy & usable
             geo = self.geometry.get(int(active @ self._bit))
             mc = np.where(active, m, 0.0)
@@ -1111,8 +1264,8 @@ class Pipeline:
             sensor SUSPECT, no alarm, no recovery component asking for samples) are processed
             in vectorised blocks.
         """
-        tt = np.asarray(t, dtype=np.float64)
-        rr = np.asarray(raw, dtype=np.float64)
+        tt = _real_array("t", t)
+        rr = _real_array("raw", raw)
         if tt.ndim != 1:
             raise ConfigurationError(f"t: expected shape (N,), got {tt.shape}")
         count = tt.shape[0]
@@ -1121,12 +1274,11 @@ class Pipeline:
         if present is None:
             pp = np.ones((count, self.n), dtype=bool)
         else:
-            pp = np.asarray(present)
+            pp = _bool_array("present", present)
             if pp.shape != (count, self.n):
                 raise ConfigurationError(
                     f"present: expected shape ({count}, {self.n}), got {pp.shape}"
                 )
-            pp = pp.astype(bool, copy=False)
         res = RunResult(count, self.n)
         i = 0
         while i < count:
