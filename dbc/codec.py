@@ -29,15 +29,26 @@ from typing import Any
 import cantools
 from cantools.database.errors import Error as CantoolsError
 
-from dbc.errors import DatabaseError, DecodeError, EncodeError, UnknownMessageError
+from dbc.e2e import frame_crc
+from dbc.errors import (
+    DatabaseError,
+    DecodeError,
+    DecodeValueError,
+    EncodeError,
+    UnknownMessageError,
+)
 
 __all__ = [
     "CLASSIC_CAN_MAX_LENGTH",
+    "COUNTER_SIGNAL",
+    "CRC_SIGNAL",
     "DEFAULT_DBC",
     "DIAGNOSIS",
     "FORCE",
+    "FORCE_AXES",
     "HEALTH",
     "SCALE_EVENT",
+    "SCALE_OLD",
     "Codec",
     "SignalValue",
     "canopen_conflict",
@@ -49,10 +60,18 @@ logger = logging.getLogger(__name__)
 DEFAULT_DBC = "accelgw.dbc"
 
 #: Message names the gateway publishes (their IDs and layouts live in the DBC only).
+#: The specific force needs one frame per axis (24-bit force and delta-velocity each);
+#: ``FORCE`` is the prefix of their names, ``FORCE_AXES`` the names themselves.
 FORCE = "SpecificForce"
+FORCE_AXES = ("SpecificForceX", "SpecificForceY", "SpecificForceZ")
 HEALTH = "Health"
 DIAGNOSIS = "Diagnosis"
 SCALE_EVENT = "ScaleFactorEvent"
+SCALE_OLD = "ScaleFactorOld"
+
+#: The E2E signals (`dbc.e2e`): the CRC in byte 0, the alive counter in the low nibble of byte 1.
+CRC_SIGNAL = "CRC"
+COUNTER_SIGNAL = "Counter"
 
 #: Longest payload of a classic CAN frame; the bus carries classic CANopen nodes.
 CLASSIC_CAN_MAX_LENGTH = 8
@@ -136,8 +155,45 @@ class _SignalSpec:
         self.minimum: float | None = None if sig.minimum is None else float(sig.minimum)
         self.maximum: float | None = None if sig.maximum is None else float(sig.maximum)
         self.shown = (sig.minimum, sig.maximum)  # the limits as the DBC writes them
+        scale, offset = sig.conversion.scale, sig.conversion.offset
         # cantools' own tolerance on the limits
-        self.slack = abs(float(sig.conversion.scale)) * 1e-6
+        self.slack = abs(float(scale)) * 1e-6
+        # a signal counting in whole steps of 1 carries integers only: 6.5 is not a sensor
+        self.integral = not self.is_float and float(scale) == 1.0 and float(offset) % 1.0 == 0.0
+        self.codes: dict[int, str] = {int(k): str(v) for k, v in (sig.choices or {}).items()}
+        self.scale, self.offset = float(scale), float(offset)
+
+    def check_decoded(self, frame: str, raw: int | float) -> None:
+        """Refuse a decoded raw value that `checked` would refuse to encode.
+
+        Raises
+        ------
+        DecodeValueError
+            Not a value-table code and outside the limits, or not finite (bounded floats);
+            the message names the frame, the signal, the value and the limit.
+        """
+        where = f"{frame}.{self.name}"
+        low, high = self.shown
+        if self.is_float:
+            number = float(raw)
+            bounded = self.minimum is not None or self.maximum is not None
+            if bounded and not math.isfinite(number):
+                raise DecodeValueError(
+                    f"{where}: {number!r} is not finite (limits [{low}, {high}])"
+                )
+        else:
+            code = int(raw)
+            if code in self.codes:
+                return
+            number = code if self.integral else code * self.scale + self.offset
+        if (self.minimum is not None and number < self.minimum - self.slack) or (
+            self.maximum is not None and number > self.maximum + self.slack
+        ):
+            codes = f" and is not a code of its value table ({', '.join(self.table)})"
+            raise DecodeValueError(
+                f"{where}: {number!r} is outside its limits [{low}, {high}]"
+                + (codes if self.table else "")
+            )
 
     def checked(self, value: object) -> int | float | str:
         """One value, checked where cantools would fail obscurely or not at all."""
@@ -168,6 +224,10 @@ class _SignalSpec:
         elif not math.isfinite(number):
             names = f" (use one of its names: {', '.join(self.table)})" if self.table else ""
             raise EncodeError(f"{self.where}: {number!r} is not finite{names}")
+        elif self.integral and not float(number).is_integer():
+            raise EncodeError(
+                f"{self.where}: {number!r} is not an integer (the signal counts in steps of 1)"
+            )
         # cantools skips its range check when the rounded raw value is a value-table code, so
         # that -524.288 would become INVALID; a number must be within the limits, always.
         if self.minimum is not None and number < self.minimum - self.slack:
@@ -226,7 +286,11 @@ class Codec:
         self._by_name: dict[str, Any] = {m.name: m for m in database.messages}
         self._by_id: dict[int, Any] = {m.frame_id: m for m in database.messages}
         self._specs: dict[str, tuple[Any, tuple[_SignalSpec, ...]]] = {}
+        self._protected: set[str] = set()
         for message in database.messages:
+            if any(sig.name == CRC_SIGNAL for sig in message.signals):
+                self._check_e2e_layout(message)
+                self._protected.add(message.name)
             if message.length > CLASSIC_CAN_MAX_LENGTH:
                 raise DatabaseError(
                     f"dbc: message {message.name!r} in {self.source} is {message.length} bytes "
@@ -241,7 +305,32 @@ class Codec:
                     )
         logger.debug("loaded %d messages from %s", len(self._by_name), self.source)
 
+    def _check_e2e_layout(self, message: Any) -> None:
+        """A message with a CRC must have it in byte 0 and its counter in byte 1's low nibble."""
+        where = {sig.name: sig for sig in message.signals}
+        for name, start, length in ((CRC_SIGNAL, 0, 8), (COUNTER_SIGNAL, 8, 4)):
+            sig = where.get(name)
+            if (
+                sig is None
+                or (sig.start, sig.length) != (start, length)
+                or sig.is_signed
+                or sig.is_float
+                or sig.byte_order != "little_endian"
+                or float(sig.conversion.scale) != 1.0
+                or float(sig.conversion.offset) != 0.0
+            ):
+                raise DatabaseError(
+                    f"dbc: message {message.name!r} in {self.source} has a {CRC_SIGNAL} signal, "
+                    f"so it needs {name} at bits {start}|{length}, unsigned, little-endian, "
+                    "scale 1 (dbc.e2e)"
+                )
+
     # -- look-ups ---------------------------------------------------------------------------
+
+    def is_protected(self, name: str) -> bool:
+        """True when the message carries the E2E ``CRC`` and ``Counter`` (`dbc.e2e`)."""
+        self.message(name)
+        return name in self._protected
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -317,7 +406,9 @@ class Codec:
         name : str
             Message name.
         values : mapping of str to int, float or str
-            Every signal of the message: a physical value, or a name of its value table.
+            Every signal of the message: a physical value, or a name of its value table;
+            except ``CRC`` in an E2E-protected message, which the codec computes
+            (`dbc.e2e.frame_crc`) and which must not be given. ``Counter`` is the sender's.
 
         Returns
         -------
@@ -328,9 +419,17 @@ class Codec:
         ------
         EncodeError
             A signal missing or unknown, a name not in the signal's value table, a number that
-            is not finite (integer signals) or outside the signal's limits.
+            is not finite (integer signals), not an integer (signals in steps of 1) or outside
+            the signal's limits.
         """
         message, specs = self._spec(name)
+        protected = name in self._protected
+        if protected:
+            if CRC_SIGNAL in values:
+                raise EncodeError(
+                    f"{name}: {CRC_SIGNAL} is computed by the codec (E2E), do not give it"
+                )
+            specs = tuple(sp for sp in specs if sp.name != CRC_SIGNAL)
         if len(values) != len(specs) or any(sp.name not in values for sp in specs):
             expected = [sp.name for sp in specs]
             missing = [s for s in expected if s not in values]
@@ -341,16 +440,21 @@ class Codec:
                 f"{name}: no signal(s) {', '.join(map(repr, unknown))} "
                 f"(signals: {', '.join(expected)})"
             )
-        data = {sp.name: sp.checked(values[sp.name]) for sp in specs}
+        data: dict[str, int | float | str] = {sp.name: sp.checked(values[sp.name]) for sp in specs}
+        if protected:
+            data[CRC_SIGNAL] = 0
         try:
             # Every check cantools' strict mode makes has been made above (all signals given,
             # none unknown, names in their tables, numbers within limits), and more; only
             # multiplexed messages, which this codec does not check itself, keep it.
             strict = bool(message.is_multiplexed() or message.is_container)
-            return bytes(message.encode(data, scaling=True, padding=False, strict=strict))
+            payload = bytearray(message.encode(data, scaling=True, padding=False, strict=strict))
         except (CantoolsError, ValueError, KeyError, OverflowError) as error:
             text = str(error)  # cantools names the signal, the message, the value and the limit
             raise EncodeError(text if f'"{name}"' in text else f"{name}: {text}") from error
+        if protected:
+            payload[0] = frame_crc(message.frame_id, payload, message.is_extended_frame)
+        return bytes(payload)
 
     def _spec(self, name: str) -> tuple[Any, tuple[_SignalSpec, ...]]:
         """The message and the encoding checks of its signals (built once per message)."""
@@ -362,7 +466,7 @@ class Codec:
         return found
 
     def decode(
-        self, frame_id: int, data: bytes | bytearray, *, names: bool = True
+        self, frame_id: int, data: bytes | bytearray, *, names: bool = True, strict: bool = True
     ) -> dict[str, SignalValue]:
         """Decode one frame.
 
@@ -375,6 +479,11 @@ class Codec:
         names : bool
             Give value-table entries as their names (as ``cantools decode`` shows them);
             False gives the physical number instead.
+        strict : bool
+            Check every value as `encode` would: a number within the signal's limits or a
+            code of its value table, a finite float where the signal has limits. False skips
+            the checks (to look at a frame that breaks them). The CRC and the counter are not
+            checked here: that is `dbc.e2e.E2EChecker`'s job, which knows the previous frame.
 
         Returns
         -------
@@ -387,6 +496,9 @@ class Codec:
             The ID is not in the database.
         DecodeError
             The payload has the wrong length.
+        DecodeValueError
+            (a `DecodeError`; strict only) A value `encode` would refuse; the message names
+            the frame, the signal, the value and the limit.
         """
         message = self._by_id.get(frame_id) if isinstance(frame_id, int) else None
         if message is None:
@@ -400,8 +512,15 @@ class Codec:
                 f"expected {message.length}"
             )
         try:
+            if strict:
+                raw = message.decode(payload, decode_choices=False, scaling=False)
+                where = f"{message.name} (0x{frame_id:03X})"
+                for spec in self._spec(message.name)[1]:
+                    spec.check_decoded(where, raw[spec.name])
             decoded = message.decode(payload, decode_choices=names, scaling=True)
         except (CantoolsError, ValueError) as error:
+            if isinstance(error, DecodeValueError):
+                raise
             raise DecodeError(f"{message.name} (0x{frame_id:03X}): {error}") from error
         out: dict[str, SignalValue] = {}
         for key, value in decoded.items():

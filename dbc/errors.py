@@ -15,13 +15,25 @@ built-in, so that generic handlers keep working::
      |      the value and the limit
      +-- DecodeError (DbcError, ValueError)
             data that cannot be decoded (wrong length)
+             +-- DecodeValueError (DecodeError)
+                    a decoded value that encoding would refuse: outside the signal's limits
+                    and not a code of its value table, or a float that is not finite where
+                    the signal has limits; the message names the frame, the signal, the value
+                    and the limit
 
 Errors re-raised from cantools keep their cause (``raise ... from error``).
 """
 
 from __future__ import annotations
 
-__all__ = ["DatabaseError", "DbcError", "DecodeError", "EncodeError", "UnknownMessageError"]
+__all__ = [
+    "DatabaseError",
+    "DbcError",
+    "DecodeError",
+    "DecodeValueError",
+    "EncodeError",
+    "UnknownMessageError",
+]
 
 
 class DbcError(Exception):
@@ -42,3 +54,7 @@ class EncodeError(DbcError, ValueError):
 
 class DecodeError(DbcError, ValueError):
     """Data that cannot be decoded as the message of its frame ID."""
+
+
+class DecodeValueError(DecodeError):
+    """A decoded signal value outside what its DBC allows (limits, value table, finiteness)."""

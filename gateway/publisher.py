@@ -1,19 +1,30 @@
 """One `fdir.estimate.Estimate` in, the gateway's CAN frames of that sample out.
 
-Each sample gives three periodic frames, in this order: ``SpecificForce``, ``Health`` and
-``Diagnosis`` (the same ``Counter`` in all three), then one ``ScaleFactorEvent`` per
-"recalibrated" or "proposed" event of the sample. The layouts, IDs, limits and value tables
-come from the DBC through `dbc.Codec`; this module only maps the estimate's fields onto signal
-names (docs/messages.md).
+Each sample gives five periodic frames, in this order: ``SpecificForceX``, ``SpecificForceY``,
+``SpecificForceZ`` (force and delta-velocity of one axis each), ``Health`` and ``Diagnosis``,
+all with the same ``Counter``; then, per "recalibrated" or "proposed" event of the sample, one
+``ScaleFactorEvent`` followed by one ``ScaleFactorOld`` (when the old value is known), with a
+counter of their own. `Publisher.send_scale_event` sends such a pair at any time (the
+daemon's write-back outcomes). The layouts, IDs, limits and value tables come from the DBC
+through `dbc.Codec`, which also fills in each frame's E2E CRC (`dbc.e2e`); this module only
+maps the estimate's fields onto signal names (docs/messages.md).
 
 Values the signals cannot carry are sent as the DBC's reserved codes, never clipped silently:
 a force that is NaN becomes ``INVALID`` and one beyond the range ``ABOVE_MAX`` / ``BELOW_MIN``,
 with ``Valid`` cleared in both cases.
 
+The delta-velocity of a sample is its force times ``dt = 1 / rate_hz``, sent in whole steps
+of the signal with the rounding remainder carried into the next sample
+(`DeltaVelocityIntegrator`), so that the sum of the published steps stays within one step of
+the integral of the estimate, however long the run. A sample whose estimate is not valid (or
+not finite) is not integrated: its delta-velocity is sent as ``INVALID`` and the remainder
+waits for the next valid sample.
+
 ```python
 codec = Codec()
-publisher = Publisher(codec, bus)
+publisher = Publisher(codec, bus, rate_hz=200.0)
 publisher.publish(estimate)          # frames of one sample; a failed send is counted, logged
+publisher.send_scale_event(6, old=1.0, new=1.0, reason="WRITE_REFUSED")
 ```
 """
 
@@ -21,15 +32,33 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Mapping
+import numbers
+from collections.abc import Mapping, Sequence
+from typing import NamedTuple
 
 import can
 import numpy as np
 
-from dbc import DIAGNOSIS, FORCE, HEALTH, SCALE_EVENT, Codec, DbcError, SignalValue
+from dbc import (
+    DIAGNOSIS,
+    FORCE_AXES,
+    HEALTH,
+    SCALE_EVENT,
+    SCALE_OLD,
+    Codec,
+    DbcError,
+    SignalValue,
+)
 from fdir.estimate import Estimate, Event
 
-__all__ = ["FLAG_SIGNALS", "SCALE_EVENT_KINDS", "PublishError", "Publisher", "event_reason"]
+__all__ = [
+    "FLAG_SIGNALS",
+    "SCALE_EVENT_KINDS",
+    "DeltaVelocityIntegrator",
+    "PublishError",
+    "Publisher",
+    "event_reason",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -44,23 +73,40 @@ FLAG_SIGNALS: Mapping[str, str] = {
 #: Event kinds that give a ScaleFactorEvent frame.
 SCALE_EVENT_KINDS: tuple[str, ...] = ("recalibrated", "proposed")
 
+#: The periodic messages of one sample, in the order they are sent.
+PERIODIC: tuple[str, ...] = (*FORCE_AXES, HEALTH, DIAGNOSIS)
+
+_AXES = "XYZ"
+_REASONS = (
+    "RECALIBRATED",
+    "MANUAL",
+    "PROPOSED",
+    "CONTINUOUS",
+    "WRITE_REFUSED",
+    "WRITE_UNKNOWN",
+    "HELD",
+)
+
 # Reserved codes of the DBC's value tables that the publisher relies on.
 _INVALID, _ABOVE, _BELOW, _NA = "INVALID", "ABOVE_MAX", "BELOW_MIN", "NOT_AVAILABLE"
 _NOT_FITTED, _NONE = "NOT_FITTED", "NONE"
+_SATURATING = (_INVALID, _ABOVE, _BELOW)
 _REQUIRED_NAMES: tuple[tuple[str, str, tuple[str, ...]], ...] = (
-    (FORCE, "ForceX", (_INVALID, _ABOVE, _BELOW)),
-    (FORCE, "ForceY", (_INVALID, _ABOVE, _BELOW)),
-    (FORCE, "ForceZ", (_INVALID, _ABOVE, _BELOW)),
+    *((m, f"Force{a}", _SATURATING) for m, a in zip(FORCE_AXES, _AXES, strict=True)),
+    *((m, f"DeltaVelocity{a}", _SATURATING) for m, a in zip(FORCE_AXES, _AXES, strict=True)),
     (HEALTH, "Status0", (_NOT_FITTED,)),
     (DIAGNOSIS, "Threshold", (_ABOVE, _NA)),
     (DIAGNOSIS, "Suspect", (_NONE,)),
     (DIAGNOSIS, "SuspectEvidence", (_ABOVE,)),
-    (SCALE_EVENT, "Reason", ("RECALIBRATED", "MANUAL", "PROPOSED", "CONTINUOUS")),
-    (SCALE_EVENT, "Change", (_NA, _ABOVE, _BELOW)),
+    (SCALE_EVENT, "Reason", _REASONS),
     (SCALE_EVENT, "Uncertainty", (_ABOVE, _NA)),
+    (SCALE_OLD, "Reason", _REASONS),
 )
 
 _FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+#: Sample rates the publisher accepts for the delta-velocity's dt = 1 / rate_hz.
+RATE_LIMITS_HZ = (1.0, 10000.0)
 
 
 class PublishError(ValueError):
@@ -85,35 +131,133 @@ def event_reason(event: Event) -> str:
     return "RECALIBRATED"
 
 
+class DeltaVelocityIntegrator:
+    """Per-sample delta-velocity in whole signal steps, the rounding remainder carried on.
+
+    For each axis, ``exact = force * dt / step + carry`` (in steps); the sample sends
+    ``code = round(exact)`` and keeps ``carry = exact - code`` (at most half a step) for the
+    next one. The sum of the codes of any run therefore differs from the integral of the
+    force, in steps, by the last carry only: within half a step, never growing with time.
+
+    Parameters
+    ----------
+    dt : float
+        Sample period, seconds (> 0).
+    step : float
+        The signal's step (its DBC scale), m/s (> 0).
+    limit : int
+        Largest code magnitude the signal carries as a number. A code beyond it is reported
+        as None (sent saturated) and that axis's carry restarts from 0.
+
+    Attributes
+    ----------
+    carry : list of float
+        The remainder per axis, in steps.
+    """
+
+    def __init__(self, dt: float, step: float, limit: int) -> None:
+        for name, value in (("dt", dt), ("step", step)):
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
+                raise PublishError(f"{name}: {value!r} is not a positive finite number")
+        if not (isinstance(limit, int) and limit > 0):
+            raise PublishError(f"limit: {limit!r} is not a positive integer")
+        self.dt = float(dt)
+        self.step_size = float(step)
+        self.limit = limit
+        self._per_step = self.dt / self.step_size  # force -> steps of one sample
+        self.carry = [0.0, 0.0, 0.0]
+
+    def peek(self, force: Sequence[float]) -> tuple[list[int | None], list[float]]:
+        """The codes of one sample and the carry after it, without committing them."""
+        codes: list[int | None] = []
+        carry: list[float] = []
+        for value, before in zip(force, self.carry, strict=True):
+            exact = float(value) * self._per_step + before
+            code = round(exact)
+            if abs(code) > self.limit:
+                codes.append(None)
+                carry.append(0.0)
+            else:
+                codes.append(code)
+                carry.append(exact - code)
+        return codes, carry
+
+    def step(self, force: Sequence[float]) -> list[int | None]:
+        """Integrate one sample (three finite forces, m/s^2); the codes to send."""
+        codes, self.carry = self.peek(force)
+        return codes
+
+
+class _Cycle(NamedTuple):
+    """The values of one sample's frames and the state after it (committed by `frames`)."""
+
+    values: list[tuple[str, dict[str, SignalValue]]]
+    carry: list[float]  # delta-velocity remainder per axis, in steps
+    events: int  # ScaleFactorEvent frames among the values
+    integrated: bool  # the sample's force entered the delta-velocity
+
+
 class Publisher:
     """Turns estimates into the gateway's CAN frames and sends them.
 
     Parameters
     ----------
     codec : dbc.Codec
-        The database; it must hold the four messages with the signals and reserved names this
+        The database; it must hold the messages with the signals and reserved names this
         module uses (checked here).
     bus : can.BusABC, optional
-        Where `publish` sends; `frames` needs none.
+        Where `publish` and `send_scale_event` send; `frames` needs none.
     send_timeout : float
         Seconds `bus.send` may wait for room in the transmit queue (0 to 1). A frame that
         does not fit in time is dropped and counted: the cycle never waits longer.
+    rate_hz : float
+        The estimates' sample rate (1 to 10000 Hz): the delta-velocity integrates over
+        ``dt = 1 / rate_hz`` per estimate. Below ``full_range_rate_hz`` (50 Hz with the
+        packaged DBC) a force near the end of its range gives a delta-velocity beyond its
+        signal, sent saturated (a warning is logged here).
+    scale_events_from_estimate : bool
+        True: every "recalibrated" or "proposed" event of an estimate gives a ScaleFactorEvent.
+        False: "recalibrated" events give none (the daemon sends the outcome of the device
+        write itself with `send_scale_event`); "proposed" ones still do.
 
     Attributes
     ----------
     sent, send_errors, encode_errors, out_of_range : int
-        Frames sent; frames whose send failed; cycles not published because the estimate could
-        not be encoded; values sent as a reserved code because they were beyond range.
+        Frames sent; frames whose send failed; cycles (or events) not published because they
+        could not be encoded; values sent as a reserved code because they were beyond range.
+    not_integrated : int
+        Samples whose delta-velocity was sent as INVALID (estimate not valid or not finite).
+    full_range_rate_hz : float
+        The lowest rate at which the delta-velocity signal holds a full-range force.
     """
 
     def __init__(
-        self, codec: Codec, bus: can.BusABC | None = None, *, send_timeout: float = 0.001
+        self,
+        codec: Codec,
+        bus: can.BusABC | None = None,
+        *,
+        send_timeout: float = 0.001,
+        rate_hz: float = 200.0,
+        scale_events_from_estimate: bool = True,
     ) -> None:
         if not (isinstance(send_timeout, int | float) and 0.0 <= send_timeout <= 1.0):
             raise PublishError(f"send_timeout: {send_timeout!r} s outside [0, 1]")
+        low_rate, high_rate = RATE_LIMITS_HZ
+        if not (
+            isinstance(rate_hz, int | float)
+            and not isinstance(rate_hz, bool)
+            and low_rate <= rate_hz <= high_rate
+        ):
+            raise PublishError(f"rate_hz: {rate_hz!r} Hz outside [{low_rate:g}, {high_rate:g}]")
+        if not isinstance(scale_events_from_estimate, bool):
+            raise PublishError(
+                f"scale_events_from_estimate: {scale_events_from_estimate!r} is not a bool"
+            )
         self.codec = codec
         self.bus = bus
         self.send_timeout = float(send_timeout)
+        self.rate_hz = float(rate_hz)
+        self.scale_events_from_estimate = scale_events_from_estimate
         try:
             for message, signal, names in _REQUIRED_NAMES:
                 have = codec.choices(message, signal)
@@ -125,14 +269,15 @@ class Publisher:
                     )
             health = codec.signal_names(HEALTH)
             self.capacity = sum(1 for k in range(16) if f"Status{k}" in health)
-            self._modulus = int(codec.limits(FORCE, "Counter")[1]) + 1
-            for message in (HEALTH, DIAGNOSIS):
+            self._modulus = int(codec.limits(PERIODIC[0], "Counter")[1]) + 1
+            for message in PERIODIC[1:]:
                 if int(codec.limits(message, "Counter")[1]) + 1 != self._modulus:
                     raise PublishError(
                         f"codec: {message}.Counter counts to a different modulus than "
-                        f"{FORCE}.Counter ({self._modulus})"
+                        f"{PERIODIC[0]}.Counter ({self._modulus})"
                     )
-            names = (FORCE, HEALTH, DIAGNOSIS, SCALE_EVENT)
+            self._event_modulus = int(codec.limits(SCALE_EVENT, "Counter")[1]) + 1
+            names = (*PERIODIC, SCALE_EVENT, SCALE_OLD)
             self._ids = {name: codec.frame_id(name) for name in names}
             self._extended = {name: codec.is_extended(name) for name in names}
             self._limits = {
@@ -140,19 +285,44 @@ class Publisher:
                 for message in names
                 for signal in codec.signal_names(message)
             }
+            dv = codec.signal(FORCE_AXES[0], "DeltaVelocityX")
+            dv_high = self._limits[FORCE_AXES[0], "DeltaVelocityX"][1]
+            force_high = self._limits[FORCE_AXES[0], "ForceX"][1]
         except DbcError as error:
             raise PublishError(f"codec: {error}") from error
+        dv_step = float(dv.scale)
+        self._dv_step = dv_step
+        self._integrator = DeltaVelocityIntegrator(
+            1.0 / self.rate_hz, dv_step, round(dv_high / dv_step)
+        )
+        # dv = force / rate: the signal holds a full-range force from this rate up
+        self.full_range_rate_hz = force_high / dv_high
+        if self.rate_hz < self.full_range_rate_hz:
+            logger.warning(
+                "rate_hz %g Hz: DeltaVelocity holds forces up to %g m/s^2 only (full range "
+                "from %g Hz); beyond, it is sent saturated",
+                self.rate_hz,
+                dv_high * self.rate_hz,
+                self.full_range_rate_hz,
+            )
         self._counter = 0
+        self._event_counter = 0
         self.sent = 0
         self.send_errors = 0
         self.encode_errors = 0
         self.out_of_range = 0
+        self.not_integrated = 0
         self._failing = 0  # consecutive failed sends
 
     @property
     def counter(self) -> int:
         """The Counter value the next cycle will carry."""
         return self._counter
+
+    @property
+    def event_counter(self) -> int:
+        """The Counter value the next ScaleFactorEvent (and its ScaleFactorOld) will carry."""
+        return self._event_counter
 
     # -- mapping an estimate onto signals ---------------------------------------------------
 
@@ -170,7 +340,7 @@ class Publisher:
     def values(self, estimate: Estimate) -> list[tuple[str, dict[str, SignalValue]]]:
         """The signal values of one sample's frames, as (message name, values) pairs.
 
-        Does not advance the counter (`frames` does).
+        Does not advance the counters nor the delta-velocity (`frames` does).
 
         Raises
         ------
@@ -178,6 +348,10 @@ class Publisher:
             More sensors than the Health frame holds, arrays of the wrong shape, a sensor index
             outside the layout.
         """
+        return self._cycle(estimate).values
+
+    def _cycle(self, estimate: Estimate) -> _Cycle:
+        """One sample's values and what committing it changes (`frames` commits)."""
         n = len(estimate.status)
         if not 1 <= n <= self.capacity:
             raise PublishError(f"status: {n} sensors, the Health frame holds 1 to {self.capacity}")
@@ -193,22 +367,44 @@ class Publisher:
 
         # SpecificForce: a number within range or a reserved code; Valid only when all three
         # axes are numbers within range.
-        force: dict[str, SignalValue] = {}
-        for axis, v in zip("XYZ", sf, strict=True):
-            force[f"Force{axis}"] = self._bounded(FORCE, f"Force{axis}", float(v), _INVALID)
-        numbers = all(not isinstance(force[f"Force{axis}"], str) for axis in "XYZ")
-        valid = bool(estimate.valid) and numbers
-        force["Valid"] = int(valid)
-        force["Counter"] = counter
+        forces = [
+            self._bounded(axis_message, f"Force{axis}", float(v), _INVALID)
+            for axis_message, axis, v in zip(FORCE_AXES, _AXES, sf, strict=True)
+        ]
+        numbers_only = all(not isinstance(f, str) for f in forces)
+        valid = bool(estimate.valid) and numbers_only
+        # delta-velocity: only a valid, finite estimate is integrated
+        integrate = bool(estimate.valid) and bool(np.all(np.isfinite(sf)))
+        carry = self._integrator.carry
+        dv: list[SignalValue] = [_INVALID] * 3
+        if integrate:
+            codes, carry = self._integrator.peek([float(v) for v in sf])
+            for k, code in enumerate(codes):
+                if code is None:
+                    self.out_of_range += 1
+                    dv[k] = _ABOVE if sf[k] > 0 else _BELOW
+                else:
+                    dv[k] = code * self._dv_step
+        out: list[tuple[str, dict[str, SignalValue]]] = []
+        for k, (axis_message, axis) in enumerate(zip(FORCE_AXES, _AXES, strict=True)):
+            out.append(
+                (
+                    axis_message,
+                    {
+                        "Counter": counter,
+                        "Valid": int(valid),
+                        f"Force{axis}": forces[k],
+                        f"DeltaVelocity{axis}": dv[k],
+                    },
+                )
+            )
 
-        health: dict[str, SignalValue] = {}
+        health: dict[str, SignalValue] = {"Counter": counter}
         for k in range(self.capacity):
             health[f"Status{k}"] = estimate.status[k] if k < n else _NOT_FITTED
         health["Mode"] = estimate.mode
-        health["Valid"] = int(valid)
         health["FaultTolerance"] = int(estimate.fault_tolerance)
         health["Detectable"] = int(estimate.detectable)
-        health["Bases"] = int(estimate.bases)
         # InEstimate = sum over used k of 2^k
         health["InEstimate"] = int(sum(1 << k for k in np.flatnonzero(used)))
         flags = set(estimate.flags)
@@ -217,7 +413,6 @@ class Publisher:
         unknown = flags - set(FLAG_SIGNALS)
         if unknown:
             logger.debug("flags without a Health bit: %s", ", ".join(sorted(unknown)))
-        health["Counter"] = counter
 
         stat = float(estimate.statistic)
         if math.isfinite(stat) and abs(stat) > _FLOAT32_MAX:
@@ -225,61 +420,72 @@ class Publisher:
         ev = np.nan_to_num(evidence, nan=0.0)
         top = int(np.argmax(ev)) if ev.size and float(ev.max()) > 0.0 else -1
         diagnosis: dict[str, SignalValue] = {
+            "Counter": counter,
+            "Suspect": top if top >= 0 else _NONE,
             "Statistic": stat,
             "Threshold": self._bounded(DIAGNOSIS, "Threshold", float(estimate.threshold)),
-            "Suspect": top if top >= 0 else _NONE,
             "SuspectEvidence": (
                 self._bounded(DIAGNOSIS, "SuspectEvidence", float(ev[top])) if top >= 0 else 0.0
             ),
-            "Counter": counter,
         }
-        out = [(FORCE, force), (HEALTH, health), (DIAGNOSIS, diagnosis)]
-        out += [
-            (SCALE_EVENT, self._event_values(e, n))
-            for e in estimate.events
-            if e.kind in SCALE_EVENT_KINDS
-        ]
-        return out
+        out += [(HEALTH, health), (DIAGNOSIS, diagnosis)]
+        events = 0
+        for event in estimate.events:
+            if event.kind not in SCALE_EVENT_KINDS:
+                continue
+            if event.kind == "recalibrated" and not self.scale_events_from_estimate:
+                continue
+            if not 0 <= event.sensor < n:
+                raise PublishError(
+                    f"event {event.kind!r}: sensor {event.sensor} outside 0..{n - 1}"
+                )
+            conf = float(event.confidence)
+            # Uncertainty = 1 - confidence; a confidence above 1 means nothing
+            uncertainty = 1.0 - conf if math.isfinite(conf) and conf <= 1.0 else math.nan
+            out += self._event_values(
+                (self._event_counter + events) % self._event_modulus,
+                int(event.sensor),
+                float(event.old),
+                float(event.new),
+                event_reason(event),
+                uncertainty,
+            )
+            events += 1
+        return _Cycle(out, carry, events, integrate)
 
-    def _event_values(self, event: Event, n: int) -> dict[str, SignalValue]:
-        if not 0 <= event.sensor < n:
-            raise PublishError(f"event {event.kind!r}: sensor {event.sensor} outside 0..{n - 1}")
-        new, old = float(event.new), float(event.old)
-        # Change = (new / old - 1) * 1e6 ppm
-        change = (new / old - 1.0) * 1e6 if math.isfinite(old) and old > 0.0 else math.nan
-        # Uncertainty = (1 - confidence) * 1e6 ppm; a confidence above 1 means nothing
-        conf = float(event.confidence)
-        uncertainty = (1.0 - conf) * 1e6 if math.isfinite(conf) and conf <= 1.0 else math.nan
-        return {
-            "Sensor": int(event.sensor),
-            "Reason": event_reason(event),
-            "ScaleFactor": new,
-            "Change": self._bounded(SCALE_EVENT, "Change", change),
-            "Uncertainty": self._bounded(SCALE_EVENT, "Uncertainty", uncertainty),
-        }
+    def _event_values(
+        self, counter: int, sensor: int, old: float, new: float, reason: str, uncertainty: float
+    ) -> list[tuple[str, dict[str, SignalValue]]]:
+        """The ScaleFactorEvent values, then ScaleFactorOld's when ``old`` can be sent."""
+        # Uncertainty in ppm = relative standard error x 1e6
+        ppm = uncertainty * 1e6 if math.isfinite(uncertainty) and uncertainty >= 0.0 else math.nan
+        out: list[tuple[str, dict[str, SignalValue]]] = [
+            (
+                SCALE_EVENT,
+                {
+                    "Counter": counter,
+                    "Sensor": sensor,
+                    "Reason": reason,
+                    "ScaleFactor": new,
+                    "Uncertainty": self._bounded(SCALE_EVENT, "Uncertainty", ppm),
+                },
+            )
+        ]
+        low, high = self._limits[SCALE_OLD, "OldScaleFactor"]
+        if math.isfinite(old) and low <= old <= high:
+            out.append(
+                (
+                    SCALE_OLD,
+                    {"Counter": counter, "Sensor": sensor, "Reason": reason, "OldScaleFactor": old},
+                )
+            )
+        elif not math.isnan(old):
+            logger.debug("old scale factor %r of sensor %d beyond [%g, %g]", old, sensor, low, high)
+        return out
 
     # -- frames and sending -----------------------------------------------------------------
 
-    def frames(self, estimate: Estimate) -> list[can.Message]:
-        """The frames of one sample (one call = one cycle: the counter advances).
-
-        Returns
-        -------
-        list of can.Message
-            SpecificForce, Health, Diagnosis, then one ScaleFactorEvent per "recalibrated" or
-            "proposed" event, classic CAN with the DBC's IDs.
-
-        Raises
-        ------
-        PublishError
-            The estimate does not fit the frames (the message names the field, the value and
-            the limit); the counter does not advance.
-        """
-        try:
-            payloads = [(name, self.codec.encode(name, v)) for name, v in self.values(estimate)]
-        except DbcError as error:
-            raise PublishError(f"t={estimate.t!r}: {error}") from error
-        self._counter = (self._counter + 1) % self._modulus
+    def _messages(self, payloads: list[tuple[str, bytes]]) -> list[can.Message]:
         return [
             can.Message(
                 arbitration_id=self._ids[name],
@@ -290,6 +496,32 @@ class Publisher:
             )
             for name, data in payloads
         ]
+
+    def frames(self, estimate: Estimate) -> list[can.Message]:
+        """The frames of one sample (one call = one cycle: the counters advance).
+
+        Returns
+        -------
+        list of can.Message
+            SpecificForceX, Y, Z, Health, Diagnosis, then per "recalibrated" or "proposed"
+            event a ScaleFactorEvent and its ScaleFactorOld; classic CAN with the DBC's IDs.
+
+        Raises
+        ------
+        PublishError
+            The estimate does not fit the frames (the message names the field, the value and
+            the limit); the counters and the delta-velocity do not advance.
+        """
+        try:
+            cycle = self._cycle(estimate)
+            payloads = [(name, self.codec.encode(name, v)) for name, v in cycle.values]
+        except DbcError as error:
+            raise PublishError(f"t={estimate.t!r}: {error}") from error
+        self.not_integrated += int(not cycle.integrated)
+        self._integrator.carry = cycle.carry
+        self._counter = (self._counter + 1) % self._modulus
+        self._event_counter = (self._event_counter + cycle.events) % self._event_modulus
+        return self._messages(payloads)
 
     def publish(self, estimate: Estimate) -> int:
         """Send the frames of one sample; returns how many were sent.
@@ -312,6 +544,103 @@ class Publisher:
             self.encode_errors += 1
             logger.error("sample not published (%d so far): %s", self.encode_errors, error)
             return 0
+        return self._send(frames)
+
+    def scale_event_frames(
+        self, sensor: int, old: float, new: float, reason: str, uncertainty: float = math.nan
+    ) -> list[can.Message]:
+        """The frames of one scale-factor event (the event counter advances).
+
+        Parameters are those of `send_scale_event`.
+
+        Raises
+        ------
+        PublishError
+            A parameter the frames cannot carry (names it, its value and the limit); the
+            counter does not advance.
+        """
+        given: object = sensor  # callers from the control socket may pass anything
+        if isinstance(given, bool) or not isinstance(given, numbers.Integral):
+            raise PublishError(f"sensor: {sensor!r} is not an integer")
+        if not 0 <= int(given) < self.capacity:
+            raise PublishError(f"sensor: {sensor!r} outside 0..{self.capacity - 1}")
+        table = self.codec.reason_codes
+        if not isinstance(reason, str) or reason not in table:
+            raise PublishError(f"reason: {reason!r} is not one of {', '.join(table)}")
+        checked: dict[str, float] = {}
+        given_numbers: tuple[tuple[str, object], ...] = (
+            ("old", old),
+            ("new", new),
+            ("uncertainty", uncertainty),
+        )
+        for name, value in given_numbers:
+            if isinstance(value, bool) or not isinstance(value, numbers.Real):
+                raise PublishError(f"{name}: {value!r} is not a real number")
+            checked[name] = float(value)
+        low, high = self._limits[SCALE_EVENT, "ScaleFactor"]
+        if not (math.isfinite(checked["new"]) and low <= checked["new"] <= high):
+            raise PublishError(f"new: {new!r} outside [{low:g}, {high:g}]")
+        low, high = self._limits[SCALE_OLD, "OldScaleFactor"]
+        if not math.isnan(checked["old"]) and not (low <= checked["old"] <= high):
+            raise PublishError(f"old: {old!r} outside [{low:g}, {high:g}] (NaN: unknown)")
+        if not math.isnan(checked["uncertainty"]) and not (
+            0.0 <= checked["uncertainty"] < math.inf
+        ):
+            raise PublishError(f"uncertainty: {uncertainty!r} is negative or infinite")
+        values = self._event_values(
+            self._event_counter,
+            int(given),
+            checked["old"],
+            checked["new"],
+            reason,
+            checked["uncertainty"],
+        )
+        try:
+            payloads = [(name, self.codec.encode(name, v)) for name, v in values]
+        except DbcError as error:
+            raise PublishError(f"scale event: {error}") from error
+        self._event_counter = (self._event_counter + 1) % self._event_modulus
+        return self._messages(payloads)
+
+    def send_scale_event(
+        self, sensor: int, old: float, new: float, reason: str, uncertainty: float = math.nan
+    ) -> int:
+        """Encode and send one scale-factor event now; returns how many frames were sent.
+
+        Parameters
+        ----------
+        sensor : int
+            Index of the sensor in the layout (0 to 8).
+        old : float
+            The scale factor before the event (NaN: unknown; then no ScaleFactorOld frame).
+        new : float
+            The scale factor the event is about, within [0.001, 1000]: the new one, or, for
+            ``WRITE_REFUSED``, the one the device holds.
+        reason : str
+            A name of the Reason value table: ``RECALIBRATED``, ``MANUAL``, ``PROPOSED``,
+            ``CONTINUOUS``, ``WRITE_REFUSED``, ``WRITE_UNKNOWN`` or ``HELD``.
+        uncertainty : float
+            Relative standard error of ``new`` as a fraction (9.5e-6 is sent as 9.5 ppm); NaN:
+            not known.
+
+        Returns
+        -------
+        int
+            Frames sent (2, or 1 without the old value; fewer when a send fails, which is
+            counted in `send_errors` and logged as in `publish`).
+
+        Raises
+        ------
+        PublishError
+            A bad parameter (see `scale_event_frames`), or the publisher has no bus.
+        """
+        if self.bus is None:
+            raise PublishError("bus: the publisher has none (Publisher(codec, bus))")
+        return self._send(self.scale_event_frames(sensor, old, new, reason, uncertainty))
+
+    def _send(self, frames: list[can.Message]) -> int:
+        """Send frames; count and log failures, never raise them."""
+        assert self.bus is not None
         sent = 0
         for message in frames:
             try:

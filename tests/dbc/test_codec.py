@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from dbc import (
+    FORCE_AXES,
     Codec,
     DatabaseError,
     DbcError,
@@ -45,6 +46,11 @@ def raw_limits(sig: Any) -> tuple[int, int]:
     return 0, (1 << sig.length) - 1
 
 
+def integral(sig: Any) -> bool:
+    """A signal counting in whole steps of 1 (encode refuses fractions)."""
+    return not sig.is_float and sig.scale == 1 and sig.offset == 0
+
+
 def value_sets(sig: Any, rng: np.random.Generator) -> list[int | float | str]:
     """Values to try for one signal: both limits, random values inside, every name."""
     out: list[int | float | str] = []
@@ -64,19 +70,23 @@ def value_sets(sig: Any, rng: np.random.Generator) -> list[int | float | str]:
         raws = [r for r in raws if r not in (sig.choices or {})]
         out += [r * sig.scale + sig.offset for r in raws]
         # a value a fraction of a step away must come back within half a step
-        out += [
-            float(np.clip(r * sig.scale + sig.offset + 0.3 * sig.scale, sig.minimum, sig.maximum))
-            for r in raws[:3]
-        ]
+        if not integral(sig):
+            out += [
+                float(
+                    np.clip(r * sig.scale + sig.offset + 0.3 * sig.scale, sig.minimum, sig.maximum)
+                )
+                for r in raws[:3]
+            ]
     out += [str(name) for name in (sig.choices or {}).values()]
     return out
 
 
 def test_every_message_round_trips_within_resolution(codec: Codec) -> None:
     rng = np.random.default_rng(SEED)
-    assert len(codec.database.messages) >= 4
+    assert len(codec.database.messages) >= 7
     for message in codec.database.messages:
-        candidates = {s.name: value_sets(s, rng) for s in message.signals}
+        assert codec.is_protected(message.name)  # every gateway frame carries CRC and counter
+        candidates = {s.name: value_sets(s, rng) for s in message.signals if s.name != "CRC"}
         rounds = max(len(v) for v in candidates.values())
         for k in range(rounds):
             values = {
@@ -85,10 +95,13 @@ def test_every_message_round_trips_within_resolution(codec: Codec) -> None:
             }
             data = codec.encode(message.name, values)
             assert len(data) == message.length
-            assert data == message.encode(values, strict=True)  # cantools' strict path agrees
+            # cantools' strict path agrees, given the CRC the codec computed
+            assert data == message.encode({**values, "CRC": data[0]}, strict=True)
             back = codec.decode(message.frame_id, data)
-            assert set(back) == set(values)
+            assert set(back) == set(values) | {"CRC"}
             for sig in message.signals:
+                if sig.name == "CRC":
+                    continue
                 sent, got = values[sig.name], back[sig.name]
                 where = f"{message.name}.{sig.name} sent {sent!r} got {got!r}"
                 if isinstance(sent, str):
@@ -104,18 +117,17 @@ def test_every_message_round_trips_within_resolution(codec: Codec) -> None:
 
 def test_round_trip_through_plain_cantools_agrees(codec: Codec) -> None:
     plain = cantools.database.load_string(dbc_text(), database_format="dbc")
-    values = {
+    values: dict[str, int | float | str] = {
         "ForceX": 9.80665,
-        "ForceY": -0.001,
-        "ForceZ": "BELOW_MIN",
+        "DeltaVelocityX": "BELOW_MIN",
         "Valid": 1,
         "Counter": 5,
     }
-    data = codec.encode("SpecificForce", values)
-    assert data == plain.get_message_by_name("SpecificForce").encode(values)
+    data = codec.encode("SpecificForceX", values)
+    assert data == plain.get_message_by_name("SpecificForceX").encode({**values, "CRC": data[0]})
     decoded = plain.decode_message(0x690, data)
-    assert decoded["ForceX"] == pytest.approx(9.807)
-    assert str(decoded["ForceZ"]) == "BELOW_MIN"
+    assert decoded["ForceX"] == pytest.approx(9.80665, abs=2.5e-5)
+    assert str(decoded["DeltaVelocityX"]) == "BELOW_MIN"
 
 
 # -- the file itself ------------------------------------------------------------------------
@@ -144,11 +156,10 @@ def test_every_message_and_signal_has_a_comment(codec: Codec) -> None:
 
 def test_physical_signals_have_units_and_byte_order_is_little_endian(codec: Codec) -> None:
     with_units = {
-        ("SpecificForce", "ForceX"): "m/s^2",
-        ("SpecificForce", "ForceY"): "m/s^2",
-        ("SpecificForce", "ForceZ"): "m/s^2",
+        **{(f"SpecificForce{a}", f"Force{a}"): "m/s^2" for a in "XYZ"},
+        **{(f"SpecificForce{a}", f"DeltaVelocity{a}"): "m/s" for a in "XYZ"},
         ("ScaleFactorEvent", "ScaleFactor"): "raw/(m/s^2)",
-        ("ScaleFactorEvent", "Change"): "ppm",
+        ("ScaleFactorOld", "OldScaleFactor"): "raw/(m/s^2)",
         ("ScaleFactorEvent", "Uncertainty"): "ppm",
     }
     for (msg, sig), unit in with_units.items():
@@ -159,20 +170,36 @@ def test_physical_signals_have_units_and_byte_order_is_little_endian(codec: Code
 
 
 def test_periods_and_classic_frames(codec: Codec) -> None:
-    for name in ("SpecificForce", "Health", "Diagnosis"):
+    for name in (*FORCE_AXES, "Health", "Diagnosis"):
         assert codec.message(name).cycle_time == 5  # one per sample at the default 200 Hz
-    assert codec.message("ScaleFactorEvent").cycle_time is None  # sent on events
+    for name in ("ScaleFactorEvent", "ScaleFactorOld"):
+        assert codec.message(name).cycle_time is None  # sent on events
     for message in codec.database.messages:
         assert message.length == 8
         assert not message.is_fd
 
 
 def test_force_resolution_and_range_meet_the_requirement(codec: Codec) -> None:
-    # +-50 g of range; a step well below the 2e-3 m/s^2 noise of one sensor
-    for axis in "XYZ":
-        sig = codec.signal("SpecificForce", f"Force{axis}")
-        assert sig.scale <= 1e-3
-        assert sig.maximum >= 50 * 9.80665 and sig.minimum <= -50 * 9.80665
+    """Quantisation adds at most 1 % to the estimate's noise, over at least +-80 m/s^2.
+
+    A navigation-grade sensor (2e-4 m/s^2) in each of nine: the estimate's noise per axis is
+    sigma sqrt(trace((H^T H)^-1) / 3); the quantisation noise of a step q is q / sqrt(12).
+    """
+    from fdir import SensorArray
+
+    for name in ("seed-9", "opt-9"):
+        H = SensorArray.preset(name).H
+        assert H.shape == (9, 3)
+        estimate_noise = 2e-4 * math.sqrt(np.trace(np.linalg.inv(H.T @ H)) / 3)
+        for axis in "XYZ":
+            sig = codec.signal(f"SpecificForce{axis}", f"Force{axis}")
+            quantisation = sig.scale / math.sqrt(12)
+            growth = math.sqrt(1 + (quantisation / estimate_noise) ** 2) - 1
+            assert growth <= 0.01, (name, axis, growth)
+            assert sig.maximum >= 80 and sig.minimum <= -80
+    # the values docs/messages.md states
+    sig = codec.signal("SpecificForceX", "ForceX")
+    assert sig.scale == 5e-5 and sig.maximum == pytest.approx(419.4303)
 
 
 # -- value tables ---------------------------------------------------------------------------
@@ -190,11 +217,21 @@ def test_status_and_mode_tables_are_the_health_model(codec: Codec) -> None:
 
 
 def test_reason_table(codec: Codec) -> None:
-    assert codec.reason_codes == {"RECALIBRATED": 0, "MANUAL": 1, "PROPOSED": 2, "CONTINUOUS": 3}
+    assert codec.reason_codes == {
+        "RECALIBRATED": 0,
+        "MANUAL": 1,
+        "PROPOSED": 2,
+        "CONTINUOUS": 3,
+        "WRITE_REFUSED": 4,
+        "WRITE_UNKNOWN": 5,
+        "HELD": 6,
+    }
+    assert codec.choices("ScaleFactorOld", "Reason") == codec.reason_codes
 
 
 def test_decoded_names_match_the_tables(codec: Codec) -> None:
     values: dict[str, int | float | str] = {s: 0 for s in codec.signal_names("Health")}
+    del values["CRC"]
     values.update({f"Status{k}": estimate.STATUS_NAMES[k % 6] for k in range(9)})
     values["Mode"] = "UNISOLATED"
     data = codec.encode("Health", values)
@@ -210,11 +247,11 @@ def test_decoded_names_match_the_tables(codec: Codec) -> None:
 # -- strict encoding ------------------------------------------------------------------------
 
 
-def force(**over: int | float | str) -> dict[str, int | float | str]:
+def force(axis: str = "X", **over: int | float | str) -> dict[str, int | float | str]:
+    """The values of a SpecificForce<axis> frame."""
     values: dict[str, int | float | str] = {
-        "ForceX": 0.0,
-        "ForceY": 0.0,
-        "ForceZ": 0.0,
+        f"Force{axis}": 0.0,
+        f"DeltaVelocity{axis}": 0.0,
         "Valid": 1,
         "Counter": 0,
     }
@@ -222,61 +259,78 @@ def force(**over: int | float | str) -> dict[str, int | float | str]:
     return values
 
 
+def scale_event(**over: int | float | str) -> dict[str, int | float | str]:
+    values: dict[str, int | float | str] = {
+        "Counter": 0,
+        "Sensor": 0,
+        "Reason": "RECALIBRATED",
+        "ScaleFactor": 1.0,
+        "Uncertainty": 0,
+    }
+    values.update(over)
+    return values
+
+
 def test_out_of_range_names_signal_message_value_and_limit(codec: Codec) -> None:
     with pytest.raises(EncodeError) as caught:
-        codec.encode("SpecificForce", force(ForceY=600.0))
+        codec.encode("SpecificForceY", force("Y", ForceY=600.0))
     text = str(caught.value)
-    for part in ("ForceY", "SpecificForce", "600", "524.286"):
+    for part in ("ForceY", "SpecificForceY", "600", "419.4303"):
         assert part in text
     assert isinstance(caught.value, ValueError) and isinstance(caught.value, DbcError)
     with pytest.raises(EncodeError, match=r'"Counter".*greater than or equal to 0.*-1'):
-        codec.encode("SpecificForce", force(Counter=-1))
+        codec.encode("SpecificForceX", force(Counter=-1))
+    with pytest.raises(EncodeError, match=r'"Counter".*smaller than or equal to 15.*16'):
+        codec.encode("SpecificForceX", force(Counter=16))
     with pytest.raises(EncodeError, match=r'"ScaleFactor".*0\.001.*ScaleFactorEvent'):
-        codec.encode(
-            "ScaleFactorEvent",
-            {"Sensor": 0, "Reason": 0, "ScaleFactor": 0.0, "Change": 0, "Uncertainty": 0},
-        )
+        codec.encode("ScaleFactorEvent", scale_event(ScaleFactor=0.0))
 
 
 def test_just_inside_the_limit_encodes_and_just_outside_does_not(codec: Codec) -> None:
-    codec.encode("SpecificForce", force(ForceX=524.286, ForceZ=-524.286))
+    codec.encode("SpecificForceX", force(ForceX=419.4303))
+    codec.encode("SpecificForceX", force(ForceX=-419.4303))
     # numbers that would round onto the codes ABOVE_MAX, BELOW_MIN and INVALID
-    for value, name in ((524.2871, "ABOVE_MAX"), (-524.2871, "BELOW_MIN"), (-524.288, "INVALID")):
-        raw = codec.signal("SpecificForce", "ForceX").choices
+    for value, name in (
+        (419.43035, "ABOVE_MAX"),
+        (-419.43035, "BELOW_MIN"),
+        (-419.4304, "INVALID"),
+    ):
+        raw = codec.signal("SpecificForceX", "ForceX").choices
         assert name in map(str, raw.values())
-        with pytest.raises(EncodeError, match=rf'"ForceX".*524\.286.*but got {value}'):
-            codec.encode("SpecificForce", force(ForceX=value))
+        with pytest.raises(EncodeError, match=rf'"ForceX".*419\.4303.*but got {value}'):
+            codec.encode("SpecificForceX", force(ForceX=value))
 
 
 def test_names_not_numbers_and_bad_signals_are_refused(codec: Codec) -> None:
-    health: dict[str, int | float | str] = {s: 0 for s in codec.signal_names("Health")}
+    health: dict[str, int | float | str] = {
+        s: 0 for s in codec.signal_names("Health") if s != "CRC"
+    }
     with pytest.raises(EncodeError, match=r"Health\.Status3: 'BROKEN' is not in its value table"):
         codec.encode("Health", {**health, "Status3": "BROKEN"})
-    with pytest.raises(EncodeError, match=r"Health\.Bases: 'many' .*no value table"):
-        codec.encode("Health", {**health, "Bases": "many"})
-    with pytest.raises(EncodeError, match=r"SpecificForce\.ForceX: nan is not finite.*INVALID"):
-        codec.encode("SpecificForce", force(ForceX=math.nan))
+    with pytest.raises(EncodeError, match=r"Health\.InEstimate: 'many' .*no value table"):
+        codec.encode("Health", {**health, "InEstimate": "many"})
+    with pytest.raises(EncodeError, match=r"SpecificForceX\.ForceX: nan is not finite.*INVALID"):
+        codec.encode("SpecificForceX", force(ForceX=math.nan))
     with pytest.raises(EncodeError, match=r"Health\.Counter: inf is not finite"):
         codec.encode("Health", {**health, "Counter": math.inf})
-    with pytest.raises(EncodeError, match=r"SpecificForce: missing signal\(s\) Counter"):
-        codec.encode("SpecificForce", {k: v for k, v in force().items() if k != "Counter"})
+    with pytest.raises(EncodeError, match=r"SpecificForceX: missing signal\(s\) Counter"):
+        codec.encode("SpecificForceX", {k: v for k, v in force().items() if k != "Counter"})
     with pytest.raises(EncodeError, match=r"no signal\(s\) 'Speed'"):
-        codec.encode("SpecificForce", {**force(), "Speed": 1.0})
+        codec.encode("SpecificForceX", {**force(), "Speed": 1.0})
     with pytest.raises(EncodeError, match=r"Diagnosis\.Statistic: 1e\+39 exceeds the float32"):
         codec.encode(
             "Diagnosis",
             {"Statistic": 1e39, "Threshold": 1, "Suspect": 0, "SuspectEvidence": 0, "Counter": 0},
         )
     with pytest.raises(EncodeError, match=r"ScaleFactorEvent\.ScaleFactor: nan is not finite"):
-        codec.encode(
-            "ScaleFactorEvent",
-            {"Sensor": 0, "Reason": 0, "ScaleFactor": math.nan, "Change": 0, "Uncertainty": 0},
-        )
+        codec.encode("ScaleFactorEvent", scale_event(ScaleFactor=math.nan))
+    with pytest.raises(EncodeError, match=r"Health: CRC is computed by the codec"):
+        codec.encode("Health", {**health, "CRC": 0})
 
 
 def test_numpy_scalars_encode_like_python_numbers(codec: Codec) -> None:
-    a = codec.encode("SpecificForce", force(ForceX=np.float64(1.5), Counter=np.int64(3)))
-    b = codec.encode("SpecificForce", force(ForceX=1.5, Counter=3))
+    a = codec.encode("SpecificForceX", force(ForceX=np.float64(1.5), Counter=np.int64(3)))
+    b = codec.encode("SpecificForceX", force(ForceX=1.5, Counter=3))
     assert a == b
 
 
@@ -286,10 +340,10 @@ def test_numpy_scalars_encode_like_python_numbers(codec: Codec) -> None:
 def test_unknown_frame_id_and_bad_length(codec: Codec) -> None:
     with pytest.raises(UnknownMessageError, match=r"frame ID 0x123 is not in .*0x690"):
         codec.decode(0x123, bytes(8))
-    with pytest.raises(DecodeError, match=r"Health \(0x691\): 7 data bytes, expected 8"):
-        codec.decode(0x691, bytes(7))
+    with pytest.raises(DecodeError, match=r"Health \(0x693\): 7 data bytes, expected 8"):
+        codec.decode(0x693, bytes(7))
     with pytest.raises(DecodeError, match=r"9 data bytes"):
-        codec.decode(0x691, bytes(9))
+        codec.decode(0x693, bytes(9))
 
 
 def test_unknown_message_name(codec: Codec) -> None:
@@ -353,7 +407,7 @@ def write_variant(tmp_path: Path, old: str, new: str) -> Path:
 
 
 def test_a_database_with_a_canopen_id_is_refused(tmp_path: Path) -> None:
-    path = write_variant(tmp_path, " 1681 ", " 389 ")  # Health at 0x185
+    path = write_variant(tmp_path, " 1683 ", " 389 ")  # Health at 0x185
     with pytest.raises(DatabaseError, match=r"'Health'.*0x185.*TPDO1 of node 5"):
         Codec(path)
     assert Codec(path, check_ids=False).frame_id("Health") == 0x185
@@ -373,30 +427,30 @@ def test_unreadable_and_broken_files(tmp_path: Path) -> None:
 
 
 def test_a_frame_longer_than_classic_can_is_refused(tmp_path: Path) -> None:
-    path = write_variant(tmp_path, "BO_ 1682 Diagnosis: 8", "BO_ 1682 Diagnosis: 12")
+    path = write_variant(tmp_path, "BO_ 1684 Diagnosis: 8", "BO_ 1684 Diagnosis: 12")
     with pytest.raises(DatabaseError, match=r"'Diagnosis'.*12 bytes"):
         Codec(path)
 
 
 def test_force_quantisation_is_small_against_the_estimate_noise(codec: Codec) -> None:
-    # seed-9 with 2e-3 m/s^2 per sensor: WLS noise per axis sigma sqrt(diag((H^T H)^-1))
+    # seed-9 with 2e-4 m/s^2 per sensor: WLS noise per axis sigma sqrt(diag((H^T H)^-1))
     from fdir import SensorArray
 
     H = SensorArray.preset("seed-9").H
-    sigma = float(np.sqrt(np.diag(2e-3**2 * np.linalg.inv(H.T @ H))).max())
+    sigma = float(np.sqrt(np.diag(2e-4**2 * np.linalg.inv(H.T @ H))).max())
     rng = np.random.default_rng(SEED)
-    truth = 9.80665 + 3.3e-4  # between two codes
+    q = codec.signal("SpecificForceX", "ForceX").scale
+    truth = 9.80665 + 0.37 * q  # between two codes
     samples = truth + sigma * rng.standard_normal(5000)
-    fid = codec.frame_id("SpecificForce")
+    fid = codec.frame_id("SpecificForceX")
     back = np.array(
         [
-            codec.decode(fid, codec.encode("SpecificForce", force(ForceX=float(v))))["ForceX"]
+            codec.decode(fid, codec.encode("SpecificForceX", force(ForceX=float(v))))["ForceX"]
             for v in samples
         ]
     )
-    q = codec.signal("SpecificForce", "ForceX").scale
     assert np.abs(back - samples).max() <= q / 2 + 1e-12
-    # the noise grows as sqrt(sigma^2 + q^2/12): under 4 % here
-    assert back.std() / samples.std() < 1.04
-    # dithered by that noise, the quantisation leaves the mean unbiased (q/sqrt(12 N) ~ 4e-6)
-    assert abs(back.mean() - samples.mean()) < 2e-5
+    # the noise grows as sqrt(sigma^2 + q^2/12): under 1 % (0.74 % computed)
+    assert np.std(back - truth) / np.std(samples - truth) < 1.015
+    # dithered by that noise, the quantisation leaves the mean unbiased (q/sqrt(12 N) ~ 2e-7)
+    assert abs(back.mean() - samples.mean()) < 2e-6

@@ -1,0 +1,224 @@
+"""End-to-end protection of the gateway's frames: CRC-8 and a 4-bit alive counter.
+
+Every message of ``accelgw.dbc`` carries, in the style of AUTOSAR E2E profile 2 (not claimed
+conformant):
+
+- byte 0, signal ``CRC``: CRC-8H2F (polynomial 0x2F, initial value 0xFF, final XOR 0xFF, not
+  reflected; the AUTOSAR ``Crc_CalculateCRC8H2F``) over the frame ID as two bytes, low byte
+  first (the "data ID": a frame of one message can never pass for another), then payload bytes
+  1 to 7;
+- the low nibble of byte 1, signal ``Counter``: an alive counter modulo 16 that the sender
+  advances by one per frame of that message (the periodic frames advance once per sample).
+
+`dbc.Codec.encode` fills the CRC; a receiver classifies each frame with `E2EChecker`::
+
+    checker = E2EChecker(Codec())
+    result = checker.check(msg.arbitration_id, msg.data)   # None: not a gateway frame
+    if result.status is E2EStatus.OK: ...                  # or CORRUPTED, REPEATED, LOST
+
+A corrupted frame (CRC wrong or wrong length) does not move the checker's counter, so the next
+good frame is judged against the last good one. A counter step of ``d`` (modulo 16) is ``OK``
+for 1, ``REPEATED`` for 0 and ``LOST`` with ``lost = d - 1`` for 2 to 15; 16 or more frames
+lost in a row are not visible from the counter (they look like fewer, or like a repeat).
+"""
+
+from __future__ import annotations
+
+import enum
+import logging
+from collections.abc import Iterable
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from dbc.codec import Codec
+
+__all__ = [
+    "COUNTER_MODULUS",
+    "CRC8H2F_CHECK",
+    "E2ECheck",
+    "E2EChecker",
+    "E2EStatus",
+    "crc8",
+    "crc8h2f",
+    "data_id",
+    "frame_crc",
+]
+
+logger = logging.getLogger(__name__)
+
+#: The alive counter counts 0..15 (4 bits).
+COUNTER_MODULUS = 16
+
+#: CRC-8H2F of the ASCII bytes "123456789" (the catalogue's check value).
+CRC8H2F_CHECK = 0xDF
+
+_H2F_POLY, _H2F_INIT, _H2F_XOROUT = 0x2F, 0xFF, 0xFF
+
+
+def _table(poly: int) -> tuple[int, ...]:
+    """The byte-wise lookup table of a non-reflected CRC-8 with this polynomial."""
+    rows = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ poly) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        rows.append(crc)
+    return tuple(rows)
+
+
+_H2F_TABLE = _table(_H2F_POLY)
+
+
+def crc8(data: Iterable[int], poly: int, init: int, xorout: int) -> int:
+    """A non-reflected CRC-8, bit by bit (the reference `crc8h2f` is checked against).
+
+    Parameters
+    ----------
+    data : iterable of int
+        The bytes.
+    poly, init, xorout : int
+        The generator polynomial without its x^8 term, the initial register and the final XOR
+        (0x1D, 0xFF, 0xFF is CRC-8/SAE-J1850; 0x2F, 0xFF, 0xFF is CRC-8H2F).
+    """
+    crc = init
+    for byte in data:
+        crc ^= byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ poly) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+    return crc ^ xorout
+
+
+def crc8h2f(data: bytes | bytearray | memoryview) -> int:
+    """CRC-8H2F (AUTOSAR): polynomial 0x2F, initial value 0xFF, final XOR 0xFF, by table."""
+    crc = _H2F_INIT
+    for byte in bytes(data):
+        crc = _H2F_TABLE[crc ^ byte]
+    return crc ^ _H2F_XOROUT
+
+
+def data_id(frame_id: int, is_extended: bool = False) -> bytes:
+    """The data ID the CRC covers first: the frame ID, low byte first (2 bytes, 4 extended)."""
+    return int(frame_id).to_bytes(4 if is_extended else 2, "little")
+
+
+def frame_crc(frame_id: int, payload: bytes | bytearray, is_extended: bool = False) -> int:
+    """The CRC byte a protected frame carries in byte 0: over the data ID and bytes 1..7."""
+    return crc8h2f(data_id(frame_id, is_extended) + bytes(payload[1:]))
+
+
+class E2EStatus(enum.Enum):
+    """How a received frame relates to the last good one of its message."""
+
+    OK = "ok"  #: CRC right, counter one step on (or the first frame of the message)
+    CORRUPTED = "corrupted"  #: CRC wrong or wrong length: do not use the frame
+    REPEATED = "repeated"  #: CRC right, counter unchanged: the same frame again (stale)
+    LOST = "lost"  #: CRC right, counter jumped: ``lost`` frames are missing before this one
+
+
+@dataclass(frozen=True)
+class E2ECheck:
+    """The verdict on one frame.
+
+    Attributes
+    ----------
+    message : str
+        The message name from the DBC.
+    status : E2EStatus
+        The classification.
+    lost : int
+        Frames missing between the last good frame and this one (LOST only, else 0).
+    counter : int or None
+        The frame's alive counter (None for a frame too short to hold one).
+    """
+
+    message: str
+    status: E2EStatus
+    lost: int = 0
+    counter: int | None = None
+
+    @property
+    def usable(self) -> bool:
+        """True when the payload may be used: CRC right and not a repeat (OK or LOST)."""
+        return self.status in (E2EStatus.OK, E2EStatus.LOST)
+
+
+class E2EChecker:
+    """Classifies received gateway frames as ok, corrupted, repeated or lost(n), per message.
+
+    Parameters
+    ----------
+    codec : dbc.Codec
+        The database: which frame IDs are protected, their names and lengths.
+
+    Attributes
+    ----------
+    counts : dict of str to dict of E2EStatus to int
+        Frames seen per message and status.
+    lost_frames : dict of str to int
+        Frames missing per message (the sum of ``lost`` over its LOST verdicts).
+    """
+
+    def __init__(self, codec: Codec) -> None:
+        self._messages: dict[int, tuple[str, int, bool]] = {}
+        for name in codec.names:
+            if codec.is_protected(name):
+                message = codec.message(name)
+                self._messages[int(message.frame_id)] = (
+                    name,
+                    int(message.length),
+                    bool(message.is_extended_frame),
+                )
+        self._last: dict[str, int] = {}
+        self.counts: dict[str, dict[E2EStatus, int]] = {
+            name: dict.fromkeys(E2EStatus, 0) for name, _, _ in self._messages.values()
+        }
+        self.lost_frames: dict[str, int] = {name: 0 for name, _, _ in self._messages.values()}
+
+    def reset(self) -> None:
+        """Forget the last counters (after a pause: the next frame of each message is OK)."""
+        self._last.clear()
+
+    def check(self, frame_id: int, data: bytes | bytearray) -> E2ECheck | None:
+        """Classify one received frame.
+
+        Parameters
+        ----------
+        frame_id : int
+            The frame's CAN identifier.
+        data : bytes
+            Its payload.
+
+        Returns
+        -------
+        E2ECheck or None
+            The verdict; None when the frame ID is not a protected message of the database
+            (the CANopen nodes' traffic, for example).
+        """
+        known = self._messages.get(frame_id)
+        if known is None:
+            return None
+        name, length, extended = known
+        payload = bytes(data)
+        if len(payload) != length or len(payload) < 2:
+            return self._count(E2ECheck(name, E2EStatus.CORRUPTED))
+        counter = payload[1] & 0x0F
+        if payload[0] != frame_crc(frame_id, payload, extended):
+            return self._count(E2ECheck(name, E2EStatus.CORRUPTED, counter=counter))
+        last = self._last.get(name)
+        self._last[name] = counter
+        if last is None:
+            return self._count(E2ECheck(name, E2EStatus.OK, counter=counter))
+        step = (counter - last) % COUNTER_MODULUS
+        if step == 1:
+            return self._count(E2ECheck(name, E2EStatus.OK, counter=counter))
+        if step == 0:
+            return self._count(E2ECheck(name, E2EStatus.REPEATED, counter=counter))
+        return self._count(E2ECheck(name, E2EStatus.LOST, lost=step - 1, counter=counter))
+
+    def _count(self, result: E2ECheck) -> E2ECheck:
+        self.counts[result.message][result.status] += 1
+        self.lost_frames[result.message] += result.lost
+        if result.status is not E2EStatus.OK:
+            logger.debug("%s: %s (lost %d)", result.message, result.status.value, result.lost)
+        return result
