@@ -10,7 +10,6 @@ that part is not what the DBC gives (a test runs the check).
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
