@@ -197,6 +197,26 @@ class _SignalSpec:
 
     def checked(self, value: object) -> int | float | str:
         """One value, checked where cantools would fail obscurely or not at all."""
+        # the publisher's common cases first, without the error paths below
+        if type(value) is int:
+            if not self.is_float and self._inside(value):
+                return value
+        elif type(value) is float and math.isfinite(value) and self._inside(value):
+            if self.is_float:
+                if not self.float32 or abs(value) <= _FLOAT32_MAX:
+                    return value
+            elif not self.integral or value.is_integer():
+                return value
+        return self._checked_slowly(value)
+
+    def _inside(self, number: float) -> bool:
+        """Within the limits, with cantools' tolerance."""
+        return (self.minimum is None or number >= self.minimum - self.slack) and (
+            self.maximum is None or number <= self.maximum + self.slack
+        )
+
+    def _checked_slowly(self, value: object) -> int | float | str:
+        """`checked` for every other value: names, numpy scalars, and every refusal."""
         if isinstance(value, str):
             if value not in self.table:
                 allowed = ", ".join(self.table) or "none: the signal has no value table"
@@ -287,6 +307,8 @@ class Codec:
         self._by_id: dict[int, Any] = {m.frame_id: m for m in database.messages}
         self._specs: dict[str, tuple[Any, tuple[_SignalSpec, ...]]] = {}
         self._protected: set[str] = set()
+        # per message: the checks of the signals a caller gives, and their names
+        self._encoding: dict[str, tuple[tuple[_SignalSpec, ...], frozenset[str]]] = {}
         for message in database.messages:
             if any(sig.name == CRC_SIGNAL for sig in message.signals):
                 self._check_e2e_layout(message)
@@ -303,6 +325,13 @@ class Codec:
                         f"dbc: message {message.name!r} in {self.source} has frame ID "
                         f"0x{message.frame_id:03X}, which CANopen uses: {use}"
                     )
+        for message in database.messages:
+            given = tuple(
+                sp
+                for sp in self._spec(message.name)[1]
+                if not (message.name in self._protected and sp.name == CRC_SIGNAL)
+            )
+            self._encoding[message.name] = (given, frozenset(sp.name for sp in given))
         logger.debug("loaded %d messages from %s", len(self._by_name), self.source)
 
     def _check_e2e_layout(self, message: Any) -> None:
@@ -422,15 +451,14 @@ class Codec:
             is not finite (integer signals), not an integer (signals in steps of 1) or outside
             the signal's limits.
         """
-        message, specs = self._spec(name)
+        message = self.message(name)
+        specs, given = self._encoding[name]
         protected = name in self._protected
-        if protected:
-            if CRC_SIGNAL in values:
-                raise EncodeError(
-                    f"{name}: {CRC_SIGNAL} is computed by the codec (E2E), do not give it"
-                )
-            specs = tuple(sp for sp in specs if sp.name != CRC_SIGNAL)
-        if len(values) != len(specs) or any(sp.name not in values for sp in specs):
+        if protected and CRC_SIGNAL in values:
+            raise EncodeError(
+                f"{name}: {CRC_SIGNAL} is computed by the codec (E2E), do not give it"
+            )
+        if values.keys() != given:
             expected = [sp.name for sp in specs]
             missing = [s for s in expected if s not in values]
             if missing:

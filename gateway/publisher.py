@@ -367,22 +367,24 @@ class Publisher:
 
         # SpecificForce: a number within range or a reserved code; Valid only when all three
         # axes are numbers within range.
+        # plain floats from here: numpy's per-call overhead dominates on three values
+        force_list: list[float] = sf.tolist()
         forces = [
-            self._bounded(axis_message, f"Force{axis}", float(v), _INVALID)
-            for axis_message, axis, v in zip(FORCE_AXES, _AXES, sf, strict=True)
+            self._bounded(axis_message, f"Force{axis}", v, _INVALID)
+            for axis_message, axis, v in zip(FORCE_AXES, _AXES, force_list, strict=True)
         ]
         numbers_only = all(not isinstance(f, str) for f in forces)
         valid = bool(estimate.valid) and numbers_only
         # delta-velocity: only a valid, finite estimate is integrated
-        integrate = bool(estimate.valid) and bool(np.all(np.isfinite(sf)))
+        integrate = bool(estimate.valid) and all(math.isfinite(v) for v in force_list)
         carry = self._integrator.carry
         dv: list[SignalValue] = [_INVALID] * 3
         if integrate:
-            codes, carry = self._integrator.peek([float(v) for v in sf])
+            codes, carry = self._integrator.peek(force_list)
             for k, code in enumerate(codes):
                 if code is None:
                     self.out_of_range += 1
-                    dv[k] = _ABOVE if sf[k] > 0 else _BELOW
+                    dv[k] = _ABOVE if force_list[k] > 0 else _BELOW
                 else:
                     dv[k] = code * self._dv_step
         out: list[tuple[str, dict[str, SignalValue]]] = []
@@ -406,7 +408,7 @@ class Publisher:
         health["FaultTolerance"] = int(estimate.fault_tolerance)
         health["Detectable"] = int(estimate.detectable)
         # InEstimate = sum over used k of 2^k
-        health["InEstimate"] = int(sum(1 << k for k in np.flatnonzero(used)))
+        health["InEstimate"] = sum(1 << k for k, inside in enumerate(used.tolist()) if inside)
         flags = set(estimate.flags)
         for name, signal in FLAG_SIGNALS.items():
             health[signal] = int(name in flags)
@@ -417,8 +419,9 @@ class Publisher:
         stat = float(estimate.statistic)
         if math.isfinite(stat) and abs(stat) > _FLOAT32_MAX:
             stat = math.copysign(math.inf, stat)  # float32 cannot hold it: say infinite
-        ev = np.nan_to_num(evidence, nan=0.0)
-        top = int(np.argmax(ev)) if ev.size and float(ev.max()) > 0.0 else -1
+        ev = [0.0 if math.isnan(x) else x for x in evidence.tolist()]
+        largest = max(ev, default=0.0)
+        top = ev.index(largest) if largest > 0.0 else -1
         diagnosis: dict[str, SignalValue] = {
             "Counter": counter,
             "Suspect": top if top >= 0 else _NONE,
