@@ -216,6 +216,17 @@ class E2EChecker:
             return self._count(E2ECheck(name, E2EStatus.REPEATED, counter=counter))
         return self._count(E2ECheck(name, E2EStatus.LOST, lost=step - 1, counter=counter))
 
+    def summary(self) -> dict[str, dict[str, int]]:
+        """Per message: frames ``ok``, ``corrupted``, ``repeated``, ``lost`` (verdicts) and
+        ``lost_frames`` (frames missing), as plain numbers for a report or JSON."""
+        return {
+            name: {
+                **{status.value: count for status, count in counts.items()},
+                "lost_frames": self.lost_frames[name],
+            }
+            for name, counts in self.counts.items()
+        }
+
     def _count(self, result: E2ECheck) -> E2ECheck:
         self.counts[result.message][result.status] += 1
         self.lost_frames[result.message] += result.lost

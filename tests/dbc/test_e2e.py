@@ -125,3 +125,38 @@ def test_a_crc_out_of_place_is_refused(tmp_path: Path) -> None:
     path.write_text(moved, encoding="utf-8")
     with pytest.raises(DatabaseError, match=r"'SpecificForceX'.*Counter at bits 8\|4"):
         Codec(path)
+
+
+@settings(max_examples=200, derandomize=True, deadline=None)
+@given(st.lists(st.one_of(st.integers(1, 15), st.just(0), st.just(-1)), max_size=60))
+def test_checker_against_a_model_of_the_channel(steps: list[int]) -> None:
+    """Each step: n > 0 frames on (n - 1 lost), 0 the same frame again, -1 a corrupted one."""
+    checker = E2EChecker(CODEC)
+    fid = CODEC.frame_id("Health")
+    counter = 0
+    first = checker.check(fid, health(counter))
+    assert first is not None and first.status is E2EStatus.OK
+    lost = 0
+    for step in steps:
+        if step < 0:
+            bad = bytearray(health((counter + 1) % 16))
+            bad[7] ^= 0x80
+            expect, frame = (E2EStatus.CORRUPTED, 0), bytes(bad)
+        else:
+            counter = (counter + step) % 16
+            frame = health(counter)
+            if step == 0:
+                expect = (E2EStatus.REPEATED, 0)
+            elif step == 1:
+                expect = (E2EStatus.OK, 0)
+            else:
+                expect = (E2EStatus.LOST, step - 1)
+                lost += step - 1
+        result = checker.check(fid, frame)
+        assert result is not None and (result.status, result.lost) == expect
+    summary = checker.summary()["Health"]
+    assert summary["lost_frames"] == lost
+    assert summary["ok"] == 1 + steps.count(1)
+    assert summary["corrupted"] == steps.count(-1)
+    assert summary["repeated"] == steps.count(0)
+    assert sum(summary[s.value] for s in E2EStatus) == len(steps) + 1
