@@ -7,10 +7,15 @@ that map health names to codes are read from it, never written a second time in 
 from dbc import Codec
 
 codec = Codec()                                  # the packaged dbc/accelgw.dbc
-data = codec.encode("Health", {...})             # strict: every signal, within its limits
-codec.decode(codec.frame_id("Health"), data)     # {"Status0": "OK", ..., "Counter": 3}
+data = codec.encode("Health", {...})             # strict: every signal but CRC, within limits
+codec.decode(codec.frame_id("Health"), data)     # {"CRC": 215, "Counter": 3, "Status0": "OK", ...}
 codec.status_codes                               # {"OK": 0, "SUSPECT": 1, ...} from VAL_
 ```
+
+Decoding is as strict as encoding: a value outside its signal's limits that is not a code of
+its value table, or a float that is not finite where the signal has limits, raises
+`DecodeValueError` (``strict=False`` skips the checks). Messages with a ``CRC`` signal are
+E2E-protected (`dbc.e2e`): `Codec.encode` computes the CRC, the caller gives the ``Counter``.
 
 The gateway shares the bus with CANopen nodes, so a database whose standard frame IDs fall in
 the CANopen pre-defined connection set (node IDs 1..127) or in a CiA 301 restricted range is
