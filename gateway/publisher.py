@@ -53,6 +53,8 @@ from fdir.estimate import Estimate, Event
 
 __all__ = [
     "FLAG_SIGNALS",
+    "PERIODIC",
+    "RATE_LIMITS_HZ",
     "SCALE_EVENT_KINDS",
     "DeltaVelocityIntegrator",
     "PublishError",
@@ -171,7 +173,11 @@ class DeltaVelocityIntegrator:
         """The codes of one sample and the carry after it, without committing them."""
         codes: list[int | None] = []
         carry: list[float] = []
+        if len(force) != 3:
+            raise PublishError(f"force: {len(force)} values, expected 3 (x, y, z)")
         for value, before in zip(force, self.carry, strict=True):
+            if not math.isfinite(value):
+                raise PublishError(f"force: {value!r} is not finite (do not integrate the sample)")
             exact = float(value) * self._per_step + before
             code = round(exact)
             if abs(code) > self.limit:

@@ -303,6 +303,10 @@ def test_delta_velocity_sums_to_the_integral_over_one_hour() -> None:
         codes = integrator.step(row)
         total += np.array(codes, dtype=np.int64)
     integral = np.array([math.fsum(force[:, k]) / rate for k in range(3)])
+    with pytest.raises(PublishError, match=r"force: nan is not finite"):
+        integrator.step([0.0, math.nan, 0.0])
+    with pytest.raises(PublishError, match=r"force: 2 values, expected 3"):
+        integrator.step([0.0, 0.0])
     error = np.abs(total * step - integral)
     assert error.max() <= step, error  # within one step after an hour (half a step in theory)
     assert np.abs(integrator.carry).max() <= 0.5
