@@ -13,8 +13,9 @@ from hypothesis import strategies as st
 
 from dbc import Codec, DbcError, DecodeError, DecodeValueError, EncodeError
 
+# at least 400 examples; more when a longer hypothesis profile is loaded (a fuzz run)
 SETTINGS = settings(
-    max_examples=400,
+    max_examples=max(400, settings.default.max_examples),
     derandomize=True,
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],

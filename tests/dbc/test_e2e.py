@@ -35,7 +35,7 @@ def test_crc8h2f_and_sae_j1850_check_values() -> None:
         assert crc8(data, 0x1D, 0xFF, 0xFF) == j1850, text
 
 
-@settings(max_examples=200, derandomize=True, deadline=None)
+@settings(max_examples=max(200, settings.default.max_examples), derandomize=True, deadline=None)
 @given(st.binary(max_size=16))
 def test_the_table_agrees_with_the_bitwise_reference(data: bytes) -> None:
     assert crc8h2f(data) == crc8(data, 0x2F, 0xFF, 0xFF)
@@ -127,7 +127,7 @@ def test_a_crc_out_of_place_is_refused(tmp_path: Path) -> None:
         Codec(path)
 
 
-@settings(max_examples=200, derandomize=True, deadline=None)
+@settings(max_examples=max(200, settings.default.max_examples), derandomize=True, deadline=None)
 @given(st.lists(st.one_of(st.integers(1, 15), st.just(0), st.just(-1)), max_size=60))
 def test_checker_against_a_model_of_the_channel(steps: list[int]) -> None:
     """Each step: n > 0 frames on (n - 1 lost), 0 the same frame again, -1 a corrupted one."""
