@@ -27,6 +27,7 @@ from __future__ import annotations
 import logging
 import math
 import os
+import struct
 from collections.abc import Mapping
 from importlib import resources
 from typing import Any
@@ -167,6 +168,39 @@ class _SignalSpec:
         self.integral = not self.is_float and float(scale) == 1.0 and float(offset) % 1.0 == 0.0
         self.codes: dict[int, str] = {int(k): str(v) for k, v in (sig.choices or {}).items()}
         self.scale, self.offset = float(scale), float(offset)
+        # where the raw value goes in the payload (`bits`): little-endian fields only
+        self.conversion = sig.conversion
+        self.start = int(sig.start)
+        self.packable = sig.byte_order == "little_endian" and (
+            not self.is_float or sig.length in (32, 64)
+        )
+        self.float_format = ("<f" if sig.length == 32 else "<d") if self.is_float else ""
+        length = int(sig.length)
+        self.mask = (1 << length) - 1
+        self.raw_range: tuple[int, int] = (
+            (-(1 << (length - 1)), (1 << (length - 1)) - 1) if sig.is_signed else (0, self.mask)
+        )
+
+    def bits(self, value: int | float | str) -> int:
+        """A checked value (`checked`) as its raw field, shifted to its place in the payload.
+
+        The raw value is cantools' own (the signal's conversion), so the payload is the one
+        cantools packs, bit for bit (``test_encode_is_bit_exact_with_cantools``).
+        """
+        if isinstance(value, str):
+            raw: int | float = self.table[value]
+        else:
+            raw = self.conversion.numeric_scaled_to_raw(value)
+        if self.float_format:
+            return int.from_bytes(struct.pack(self.float_format, raw), "little") << self.start
+        code = int(raw)
+        low, high = self.raw_range
+        if not low <= code <= high:
+            raise EncodeError(
+                f"{self.where}: {value!r} is raw {code}, which does not fit its field "
+                f"({low} to {high})"
+            )
+        return (code & self.mask) << self.start
 
     def check_decoded(self, frame: str, raw: int | float) -> None:
         """Refuse a decoded raw value that `checked` would refuse to encode.
@@ -314,6 +348,7 @@ class Codec:
         self._protected: set[str] = set()
         # per message: the checks of the signals a caller gives, and their names
         self._encoding: dict[str, tuple[tuple[_SignalSpec, ...], frozenset[str]]] = {}
+        self._packed: set[str] = set()  # messages `encode` packs itself (`_SignalSpec.bits`)
         for message in database.messages:
             if any(sig.name == CRC_SIGNAL for sig in message.signals):
                 self._check_e2e_layout(message)
@@ -337,6 +372,10 @@ class Codec:
                 if not (message.name in self._protected and sp.name == CRC_SIGNAL)
             )
             self._encoding[message.name] = (given, frozenset(sp.name for sp in given))
+            if not (message.is_multiplexed() or message.is_container) and all(
+                sp.packable for sp in self._spec(message.name)[1]
+            ):
+                self._packed.add(message.name)
         logger.debug("loaded %d messages from %s", len(self._by_name), self.source)
 
     def _check_e2e_layout(self, message: Any) -> None:
@@ -473,6 +512,16 @@ class Codec:
                 f"{name}: no signal(s) {', '.join(map(repr, unknown))} "
                 f"(signals: {', '.join(expected)})"
             )
+        if name in self._packed:
+            # the payload assembled from each signal's place, precomputed from the DBC: the
+            # same bytes as cantools' encode, at a fraction of its cost per frame
+            word = 0
+            for sp in specs:
+                word |= sp.bits(sp.checked(values[sp.name]))
+            payload = bytearray(word.to_bytes(message.length, "little"))
+            if protected:
+                payload[0] = frame_crc(message.frame_id, payload, message.is_extended_frame)
+            return bytes(payload)
         data: dict[str, int | float | str] = {sp.name: sp.checked(values[sp.name]) for sp in specs}
         if protected:
             data[CRC_SIGNAL] = 0

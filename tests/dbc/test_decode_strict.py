@@ -165,3 +165,19 @@ def test_every_value_within_range_round_trips(data: st.DataObject) -> None:
 def test_random_values_encode_or_raise_inside_the_tree(name: str, values: dict[str, Any]) -> None:
     with contextlib.suppress(EncodeError):
         CODEC.encode(name, values)
+
+
+@SETTINGS
+@given(st.data())
+def test_encode_is_bit_exact_with_cantools(data: st.DataObject) -> None:
+    """The codec packs the gateway's messages itself; the bytes are cantools' own."""
+    message = data.draw(st.sampled_from(CODEC.database.messages))
+    assert message.name in CODEC._packed  # the precomputed path is the one under test
+    values = {
+        sig.name: data.draw(signal_values(sig), label=sig.name)
+        for sig in message.signals
+        if sig.name != "CRC"
+    }
+    ours = CODEC.encode(message.name, values)
+    theirs = message.encode({**values, "CRC": ours[0]}, strict=True)
+    assert ours == bytes(theirs)
