@@ -3,8 +3,9 @@
 Modules: `dbc.codec` (`Codec`: strict encoding with the E2E CRC filled in, decoding checked
 as strictly, frame IDs and value tables read from the DBC; `canopen_conflict`), `dbc.e2e`
 (CRC-8H2F, the alive counter and `E2EChecker`, which classifies received frames), `dbc.doc`
-(the signal reference of docs/messages.md, generated from the DBC), `dbc.errors` (the
-exception tree). The messages and signals are documented in docs/messages.md.
+(the signal reference of docs/messages.md, generated from the DBC), `dbc.bench` (the codec's
+micro-benchmark), `dbc.errors` (the exception tree). The messages and signals are
+documented in docs/messages.md.
 """
 
 from dbc.codec import (
