@@ -22,6 +22,8 @@ COMMANDS: dict[str, str] = {
     "demo": "demo",
     "bench": "bench",
     "journal": "journal",
+    "run": "run",
+    "config": "config",
     "status": "operator",
     "recalibrate": "operator",
     "scale": "operator",

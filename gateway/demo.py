@@ -1,10 +1,11 @@
-"""The main job on an embedded default: a simulated rig, the CANopen source and the FDIR pipeline.
+"""The main job on an embedded default: a simulated rig and the gateway service on one bus.
 
 Nine simulated CANopen accelerometer nodes (drivers.simulated_node) serve the raw outputs of a
-seeded flight (fdir.scenario) on a python-can virtual bus; the gateway side reads them with the
-CANopen source exactly as it would read a bench rig, runs `fdir.Pipeline` on every sample,
-prints the module's health as it goes, and writes every accepted new scale factor into the
-device's object dictionary by SDO (read back and stored).
+seeded flight (fdir.scenario) on a python-can virtual bus; the gateway is the same
+`gateway.service.GatewayService` that ``accelgw run`` runs, with its journal and control
+socket in a temporary directory. The demo prints the module's health as it goes, the device
+writes of accepted scale factors (journalled, read back, stored), and the answers to an
+operator's ``status``, ``recalibrate`` and ``scale get`` requests sent over the socket.
 
 The flight is short and busy on purpose: a 2 g burn along +x with translation pulses on y and z
 (so every axis is excited), a 0.5 % scale-factor step on one skew sensor and a stuck sensor.
@@ -13,27 +14,34 @@ The flight is short and busy on purpose: a 2 g burn along +x with translation pu
 from __future__ import annotations
 
 import contextlib
-import itertools
 import logging
 import math
+import queue
 import tempfile
+import threading
+import time
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import TextIO
+from typing import Any, TextIO
 
 import can
 import numpy as np
 
-from dbc import SCALE_EVENT, Codec
-from drivers.canopen_source import CanopenSource, SourceConfig
-from drivers.errors import DriverError
+from dbc import COUNTER_SIGNAL, CRC_SIGNAL, SCALE_EVENT, Codec
+from dbc.e2e import E2EChecker, E2EStatus
+from drivers.canopen_source import CanopenSource, SourceCounters
+from drivers.sample import Sample
 from drivers.simulated_node import SimulatedRig
-from fdir import Pipeline, Scenario, SensorArray
+from fdir import Scenario, SensorArray
 from fdir.estimate import Estimate, Event
 from fdir.profile import GRAVITY, FlightProfile, Segment
 from fdir.scenario import Fault
-from fdir.selfcal import SelfCalibration
-from gateway.publisher import Publisher
+from gateway.client import ControlClient
+from gateway.commands.journal import format_record
+from gateway.config import GatewayConfig
+from gateway.journal import read_journal
+from gateway.service import GatewayService
 
 logger = logging.getLogger(__name__)
 
@@ -126,6 +134,7 @@ class DemoReport:
     published: dict[str, int] = field(default_factory=dict)
     scale_frames: list[dict[str, object]] = field(default_factory=list)
     publish_errors: int = 0
+    e2e_problems: dict[str, dict[str, int]] = field(default_factory=dict)
 
     @property
     def force_rms(self) -> float:
@@ -134,13 +143,14 @@ class DemoReport:
 
 
 class _BusMonitor(can.Listener):
-    """A third station on the bus: counts the gateway's frames and decodes them with the DBC.
+    """A third station on the bus: checks the gateway's frames (CRC, counter) and decodes them.
 
     Memory stays bounded: counts per message, and the decoded scale-factor events only.
     """
 
     def __init__(self, codec: Codec) -> None:
         self.codec = codec
+        self.checker = E2EChecker(codec)
         self.names = {codec.frame_id(m.name): m.name for m in codec.database.messages}
         self.counts: Counter[str] = Counter()
         self.scale_frames: list[dict[str, object]] = []
@@ -150,8 +160,21 @@ class _BusMonitor(can.Listener):
         if name is None:
             return  # SYNC, TPDO, SDO, heartbeat: the nodes' traffic
         self.counts[name] += 1
-        if name == SCALE_EVENT:
-            self.scale_frames.append(dict(self.codec.decode(msg.arbitration_id, msg.data)))
+        check = self.checker.check(msg.arbitration_id, msg.data)
+        if name == SCALE_EVENT and check is not None and check.usable:
+            frame = self.codec.decode(msg.arbitration_id, msg.data)
+            self.scale_frames.append(
+                {k: v for k, v in frame.items() if k not in (CRC_SIGNAL, COUNTER_SIGNAL)}
+            )
+
+    def e2e_problems(self) -> dict[str, dict[str, int]]:
+        """Per message, the E2E verdicts other than OK (empty when every frame was sound)."""
+        ok = E2EStatus.OK.value
+        return {
+            name: {status: n for status, n in counts.items() if status != ok and n}
+            for name, counts in self.checker.summary().items()
+            if any(status != ok and n for status, n in counts.items())
+        }
 
 
 class _Printer:
@@ -173,9 +196,12 @@ class _Printer:
         force = float(np.linalg.norm(est.specific_force))
         self.line(f"{est.t:7.1f}  {est.mode:<10} {force:10.3f} {1e3 * error:10.3f}  {marks}")
 
-    def event(self, ev: Event) -> None:
+    def event(self, ev: Event, now: float) -> None:
+        """An event, shown at the time it was reported (``now``); an earlier cause is named."""
         who = self.labels[ev.sensor] if ev.sensor >= 0 else "module"
         extra = []
+        if math.isfinite(ev.t) and ev.t < now - 1e-9:
+            extra.append(f"since {ev.t:.2f}")
         if ev.fault:
             extra.append(f"fault {ev.fault}")
         if not math.isnan(ev.old) and not math.isnan(ev.new):
@@ -185,7 +211,98 @@ class _Printer:
         if ev.detail:
             extra.append(ev.detail)
         text = "; ".join(extra)
-        self.line(f"{ev.t:7.2f}  event {ev.kind:<12} {who:<6} {text}".rstrip())
+        self.line(f"{now:7.2f}  event {ev.kind:<12} {who:<6} {text}".rstrip())
+
+
+def demo_gateway_config(array: SensorArray, config: DemoConfig, workdir: str) -> GatewayConfig:
+    """The daemon's configuration for the demo: the virtual bus, files in ``workdir``."""
+    sync_hz = config.rate_hz * config.speed
+    return GatewayConfig().replace(
+        source={
+            "interface": "virtual",
+            "channel": config.channel,
+            "node_ids": list(range(1, array.n + 1)),
+            "sync_rate_hz": sync_hz,
+            # the simulated nodes are threads of this process on a possibly busy machine: a
+            # generous deadline (answers are matched to their SYNC by the counter echo anyway)
+            "deadline_s": demo_deadline_s(sync_hz),
+            "ready_nodes": array.n,
+            "ready_timeout_s": 30.0,
+        },
+        layout={"preset": array.name},
+        fdir={"noise_sigma": 2e-3},
+        # every accepted recalibration goes to the device at once (the flight is short)
+        writeback={"policy": "auto", "min_interval_s": 0.0},
+        state={"journal": f"{workdir}/journal.jsonl"},
+        control={"socket": f"{workdir}/control.sock"},
+        service={"status_interval_s": 3600.0},
+    )
+
+
+def demo_deadline_s(sync_hz: float) -> float:
+    """How late after its SYNC a simulated node's answer may come in the demo."""
+    return min(0.25, 50.0 / sync_hz)
+
+
+class _Operator:
+    """A person at a second shell: control requests over the socket, at given flight times.
+
+    Each request runs on a thread of its own (the cycle thread must stay free to serve it);
+    its answer is printed by the cycle thread at the next status line, in time order.
+    """
+
+    def __init__(self, socket_path: str) -> None:
+        self.client = ControlClient(socket_path, timeout=30.0)
+        self.answers: queue.Queue[str] = queue.Queue()
+        self.threads: list[threading.Thread] = []
+
+    def ask(
+        self, title: str, cmd: str, show: Callable[[dict[str, Any]], str], **fields: Any
+    ) -> None:
+        def work() -> None:
+            try:
+                reply = self.client.request(cmd, **fields)
+                self.answers.put(f"{title}: {show(reply)}")
+            except Exception as error:  # shown, never fatal to the demo
+                self.answers.put(f"{title}: {type(error).__name__}: {error}")
+
+        thread = threading.Thread(target=work, name=f"demo-operator-{cmd}", daemon=True)
+        thread.start()
+        self.threads.append(thread)
+
+    def lines(self) -> list[str]:
+        out = []
+        while True:
+            try:
+                out.append(self.answers.get_nowait())
+            except queue.Empty:
+                return out
+
+    def finish(self, timeout: float) -> None:
+        for thread in self.threads:
+            thread.join(timeout)
+
+
+def _show_status(reply: dict[str, Any]) -> str:
+    odd = [f"{s['label']}={s['status']}" for s in reply["sensors"] if s["status"] != "OK"]
+    return f"mode {reply['mode']}, {reply['samples']} samples; " + (
+        " ".join(odd) if odd else "all sensors OK"
+    )
+
+
+def _show_fit(reply: dict[str, Any]) -> str:
+    k, se = reply.get("k"), reply.get("std_error")
+    if k is None:
+        return f"no fit yet ({reply.get('reason')})"
+    verdict = "would be accepted" if reply["accepted"] else f"refused: {reply['reason']}"
+    return f"{reply['label']} K {k:.6f} +- {se:.2g} over {reply['samples']} samples, {verdict}"
+
+
+def _show_scales(reply: dict[str, Any]) -> str:
+    return ", ".join(
+        f"{s['label']} {s['device']:.6f}" + ("" if s["agree"] else " (pipeline differs)")
+        for s in reply["sensors"]
+    )
 
 
 def run_demo(config: DemoConfig, out: TextIO) -> DemoReport:
@@ -219,97 +336,137 @@ def run_demo(config: DemoConfig, out: TextIO) -> DemoReport:
     screen.line()
 
     report = DemoReport()
-    source_config = SourceConfig(
-        node_ids=tuple(range(1, array.n + 1)),
-        sync_rate_hz=sync_hz,
-        # the simulated nodes are threads of this process on a possibly busy machine: a
-        # generous deadline (answers are matched to their SYNC by the counter echo anyway)
-        deadline_s=min(0.25, 50.0 / sync_hz),
-        # bounded, but deep enough for the stalls of a busy machine (10 s at 200 Hz)
-        sample_queue=2048,
-    )
-    # the nodes' non-volatile memory ("store" 0x1010) lives in a directory of the run's own
-    nvm = tempfile.TemporaryDirectory(prefix="accelgw-demo-")
-    rig = SimulatedRig.on_virtual_bus(
-        config.channel, stream, node_ids=range(1, array.n + 1), store_dir=nvm.name
-    )
-
-    def connect() -> can.BusABC:
-        bus: can.BusABC = can.Bus(
-            interface="virtual",
-            channel=config.channel,
-            receive_own_messages=False,
-            ignore_config=True,
-        )
-        return bus
-
     codec = Codec()
     monitor = _BusMonitor(codec)
-    source = CanopenSource(connect(), source_config, own_bus=True)
+    d = config.duration_s
+    # what the operator asks, at flight times: (t, title, command, printer, fields)
+    healthy = array.labels[0]
+    # an eq. 6 fit needs 2000 samples: 10 s of flight, shown in wall-clock seconds
+    window_s = round(11.0 / config.speed, 1)
+    plan: list[tuple[float, str, str, Callable[[dict[str, Any]], str], dict[str, Any]]] = [
+        (0.25 * d, "accelgw status", "status", _show_status, {}),
+        (
+            0.40 * d,
+            f"accelgw recalibrate {healthy} --window {window_s:g}",
+            "recalibrate",
+            _show_fit,
+            {"sensor": healthy, "window_s": window_s, "apply": False},
+        ),
+        (0.95 * d, "accelgw scale get", "scale-get", _show_scales, {"sensor": None}),
+    ]
+    state = {"next_print": 0.0, "last_seq": -1}
+
     with contextlib.ExitStack() as stack:
-        stack.enter_context(nvm)
+        workdir = stack.enter_context(tempfile.TemporaryDirectory(prefix="accelgw-demo-"))
+        gw_config = demo_gateway_config(array, config, workdir)
+        rig = SimulatedRig.on_virtual_bus(
+            config.channel, stream, node_ids=range(1, array.n + 1), store_dir=workdir
+        )
         stack.enter_context(rig)
-        stack.enter_context(source)
-        publish_bus = stack.enter_context(connect())
-        monitor_bus = stack.enter_context(connect())
+        monitor_bus = stack.enter_context(
+            can.Bus(
+                interface="virtual",
+                channel=config.channel,
+                receive_own_messages=False,
+                ignore_config=True,
+            )
+        )
         notifier = can.Notifier(monitor_bus, [monitor], timeout=0.05)
         stack.callback(notifier.stop)
-        publisher = Publisher(codec, publish_bus)
-        calibration = source.store.read_all()
-        kh = np.array([c.scale for c in calibration])
-        pipeline = Pipeline(
-            array,
-            kh,
-            noise_sigma=2e-3,
-            rate_hz=config.rate_hz,
-            recovery=SelfCalibration(),
-        )
-        screen.line(f"  device scale factors read by SDO: {', '.join(f'{k:g}' for k in kh)}")
-        screen.line()
-        screen.header()
-        next_print = 0.0
-        for _ in itertools.count():
-            sample = source.read(timeout=1.0)
-            if sample is None:
-                break
+        operator: _Operator | None = None
+
+        def on_estimate(sample: Sample, est: Estimate) -> None:
             k = sample.seq
-            if k >= n_samples:
-                break
+            state["last_seq"] = k
             report.samples += 1
             report.complete += int(sample.complete)
-            t = k / config.rate_hz
-            est = pipeline.step(t, np.asarray(sample.raw), np.asarray(sample.present))
-            publisher.publish(est)
-            truth = scenario.specific_force[k]
+            truth = scenario.specific_force[min(k, n_samples - 1)]
+            error = float(np.linalg.norm(est.specific_force - truth)) if est.valid else math.nan
             if est.valid:
                 report.valid += 1
-                report.force_errors.append(float(np.linalg.norm(est.specific_force - truth)))
+                report.force_errors.append(error)
             for ev in est.events:
                 report.events.append(ev)
-                screen.event(ev)
-                if ev.kind == "recalibrated" and ev.sensor >= 0:
-                    node = source.node_ids[ev.sensor]
-                    try:
-                        stored = source.store.write(ev.sensor, scale=float(ev.new))
-                    except DriverError as failure:  # reported, and the run goes on
-                        screen.line(f"{'':7}  SDO: node {node}: write failed: {failure}")
-                        continue
-                    report.device_writes.append((ev.sensor, float(ev.new), stored.scale))
-                    screen.line(
-                        f"{'':7}  SDO: node {node} scale factor {stored.scale:.6f} "
-                        "written, read back and stored"
-                    )
-            if t >= next_print:
-                shown = float(np.linalg.norm(est.specific_force - truth)) if est.valid else math.nan
-                screen.status(est, shown)
-                next_print += config.print_every_s
-        report.final_status = tuple(pipeline.status)
-        report.final_mode = pipeline.mode
-        counters = source.counters()
-        report.publish_errors = publisher.send_errors + publisher.encode_errors
+                screen.event(ev, est.t)
+            while plan and est.t >= plan[0][0] and operator is not None:
+                _, title, cmd, show, fields = plan.pop(0)
+                operator.ask(title, cmd, show, **fields)
+            if est.t >= state["next_print"]:
+                for text in operator.lines() if operator is not None else ():
+                    screen.line(f"{'':7}  {text}")
+                screen.status(est, error)
+                state["next_print"] += config.print_every_s
+
+        def on_line(text: str) -> None:
+            screen.line(f"{'':7}  {text}")
+
+        service = GatewayService(
+            gw_config, on_estimate=on_estimate, on_line=on_line, sample_rate_hz=config.rate_hz
+        )
+        stack.enter_context(service)
+        operator = _Operator(gw_config.control.socket)
+        kh = service.device_scale
+        screen.line(f"  device scale factors read by SDO: {', '.join(f'{k:g}' for k in kh)}")
+        screen.line(f"  control socket: {gw_config.control.socket} (journal beside it)")
+        screen.line()
+        screen.header()
+        idle = 0
+        while state["last_seq"] < n_samples - 1:
+            if service.cycle(timeout=0.5) is None:
+                idle += 1
+                if idle > 20:  # 10 s without a sample: the rig is gone
+                    screen.line("no samples for 10 s: stopping")
+                    break
+            else:
+                idle = 0
+        # let the operator's last request be answered (the cycle serves it)
+        deadline = time.monotonic() + 30.0
+        while any(t.is_alive() for t in operator.threads) and time.monotonic() < deadline:
+            service.cycle(timeout=0.05)
+        for text in operator.lines():
+            screen.line(f"{'':7}  {text}")
+        assert service.pipeline is not None and service.publisher is not None
+        report.final_status = tuple(service.pipeline.status)
+        report.final_mode = service.pipeline.mode
+        assert isinstance(service.source, CanopenSource)
+        counters = service.source.counters()
+        report.publish_errors = service.publisher.send_errors + service.publisher.encode_errors
+        report.device_writes = _stored_writes(gw_config.state.journal)
+        journal_lines = [
+            format_record(r)
+            for r in read_journal(gw_config.state.journal).records
+            if r.get("kind") != "reconcile" or r.get("action") != "recorded"
+        ]
+        service.close()
     report.published = dict(monitor.counts)
     report.scale_frames = list(monitor.scale_frames)
+    report.e2e_problems = monitor.e2e_problems()
+    _summary(screen, report, counters, scenario, array, config, scale_sensor, journal_lines)
+    return report
 
+
+def _stored_writes(journal: str) -> list[tuple[int, float, float]]:
+    """(sensor, requested K, K read back) of every stored write in the journal."""
+    contents = read_journal(journal)
+    intents = {r["id"]: r for r in contents.records if r.get("kind") == "intent"}
+    out = []
+    for r in contents.records:
+        if r.get("kind") == "result" and r.get("outcome") == "stored" and r["id"] in intents:
+            intent = intents[r["id"]]
+            out.append((int(intent["sensor"]), float(intent["new"]), float(r["device"])))
+    return out
+
+
+def _summary(
+    screen: _Printer,
+    report: DemoReport,
+    counters: SourceCounters,
+    scenario: Scenario,
+    array: SensorArray,
+    config: DemoConfig,
+    scale_sensor: str,
+    journal_lines: list[str],
+) -> None:
     screen.line()
     screen.line(
         f"samples {report.samples} (complete {report.complete}), valid estimates {report.valid}; "
@@ -326,6 +483,11 @@ def run_demo(config: DemoConfig, out: TextIO) -> DemoReport:
         f"published (decoded by a bus monitor with dbc/accelgw.dbc): {published}; "
         f"errors {report.publish_errors}"
     )
+    problems = report.e2e_problems
+    screen.line(
+        "E2E check of every frame (CRC-8, 4-bit counter): "
+        + ("all sound" if not problems else f"PROBLEMS {problems}")
+    )
     for frame in report.scale_frames:
         screen.line("  ScaleFactorEvent " + " ".join(f"{k}={v}" for k, v in frame.items()))
     true_k = scenario.scale_factors * (1.0 + scenario.scale_error)
@@ -337,6 +499,9 @@ def run_demo(config: DemoConfig, out: TextIO) -> DemoReport:
             f"device write {label}: K {written:.6f} (true {truth_k:.6f}, "
             f"error {1e6 * (new / truth_k - 1.0):+.0f} ppm)"
         )
+    screen.line(f"journal (accelgw journal), {len(journal_lines)} records:")
+    for text in journal_lines:
+        screen.line(text)
     screen.line(
         f"final mode {report.final_mode}: "
         + " ".join(
@@ -344,4 +509,3 @@ def run_demo(config: DemoConfig, out: TextIO) -> DemoReport:
             for label, status in zip(array.labels, report.final_status, strict=True)
         )
     )
-    return report

@@ -70,6 +70,7 @@ FLAG_SIGNALS: Mapping[str, str] = {
     "time-not-finite": "FlagTimeNotFinite",
     "bad-value": "FlagBadValue",
     "absent": "FlagAbsent",
+    "common-mode": "FlagCommonMode",
 }
 
 #: Event kinds that give a ScaleFactorEvent frame.

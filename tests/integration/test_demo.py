@@ -7,6 +7,7 @@ import struct
 
 import pytest
 
+from dbc import FORCE_AXES
 from gateway.cli import main
 from gateway.demo import DemoConfig, run_demo
 
@@ -37,7 +38,8 @@ def test_scale_fault_is_recalibrated_and_written_to_the_device() -> None:
     assert "written, read back and stored" in text and "event recalibrated" in text
     # what the gateway published, as a third station decoded it with the DBC
     assert report.publish_errors == 0
-    for name in ("SpecificForce", "Health", "Diagnosis"):
+    assert report.e2e_problems == {}
+    for name in (*FORCE_AXES, "Health", "Diagnosis"):
         assert report.published[name] >= 0.99 * report.samples
     assert [f["Sensor"] for f in report.scale_frames] == [s1]
     assert report.scale_frames[0]["Reason"] == "RECALIBRATED"
