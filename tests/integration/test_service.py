@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import math
+import struct
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -20,15 +21,14 @@ import can
 import numpy as np
 import pytest
 
-from dbc import FORCE, HEALTH, Codec
+from dbc import FORCE_AXES, HEALTH, Codec
 from drivers.sample import Sample
-from drivers.simulated_node import SimulatedRig
 from fdir import SensorArray
 from fdir.estimate import Estimate
 from gateway.client import ControlClient
 from gateway.config import GatewayConfig
-from gateway.demo import DemoConfig, demo_flight
 from gateway.service import GatewayService
+from gateway.simulate import RigSimulation, SimulationConfig
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -44,9 +44,9 @@ class _Monitor(can.Listener):
     def __init__(self, codec: Codec) -> None:
         self.codec = codec
         self.health_id = codec.frame_id(HEALTH)
-        self.force_id = codec.frame_id(FORCE)
+        self.axis_ids = {codec.frame_id(name): name[-1] for name in FORCE_AXES}
         self.statuses: list[list[str]] = [[] for _ in range(9)]
-        self.forces: list[tuple[float, float, float] | None] = []
+        self.forces: dict[str, list[float | None]] = {a: [] for a in "XYZ"}
         self.lock = threading.Lock()
 
     def on_message_received(self, msg: can.Message) -> None:
@@ -57,17 +57,21 @@ class _Monitor(can.Listener):
                     s = str(values[f"Status{j}"])
                     if not self.statuses[j] or self.statuses[j][-1] != s:
                         self.statuses[j].append(s)
-        elif msg.arbitration_id == self.force_id:
+        elif msg.arbitration_id in self.axis_ids:
+            axis = self.axis_ids[msg.arbitration_id]
             values = self.codec.decode(msg.arbitration_id, msg.data)
-            force = tuple(values[f"Force{a}"] for a in "XYZ")
+            force = values[f"Force{axis}"]
+            usable = isinstance(force, int | float) and str(values["Valid"]) == "VALID"
             with self.lock:
-                if all(isinstance(v, int | float) for v in force) and values.get("Valid") in (
-                    1,
-                    True,
-                ):
-                    self.forces.append((float(force[0]), float(force[1]), float(force[2])))
-                else:
-                    self.forces.append(None)
+                self.forces[axis].append(float(force) if usable else None)
+
+    def force_vectors(self) -> list[tuple[float, float, float] | None]:
+        with self.lock:
+            axes = [list(self.forces[a]) for a in "XYZ"]
+        out: list[tuple[float, float, float] | None] = []
+        for x, y, z in zip(*axes, strict=False):
+            out.append(None if x is None or y is None or z is None else (x, y, z))
+        return out
 
 
 def _config(tmp: Path, channel: str) -> GatewayConfig:
@@ -95,43 +99,33 @@ def _wait(condition: Callable[[], bool], service: GatewayService, timeout: float
 
 
 @pytest.fixture
-def rig_and_flight(tmp_path: Path) -> Iterator[tuple[SimulatedRig, np.ndarray, np.ndarray]]:
-    array = SensorArray.preset("seed-9")
-    flight = demo_flight(
-        array,
-        DemoConfig(duration_s=30.0, scale_fault_at_s=4.0, stuck_at_s=20.0, speed=SPEED),
+def rig(tmp_path: Path) -> Iterator[RigSimulation]:
+    """The seed-9 rig: S1 +0.5 % at 4 s, z' stuck at 20 s, node y silent from 12 s to 15 s."""
+    (tmp_path / "nvm").mkdir()
+    config = SimulationConfig(
+        interface="virtual",
+        channel="test-service",
+        duration_s=30.0,
+        faults=(
+            "scale:S1:4:0.005",
+            "stuck:z':20",
+            f"silent:y:{SILENT_FROM_S:g}:{SILENT_UNTIL_S:g}",
+        ),
+        nvm_dir=str(tmp_path / "nvm"),
     )
-    raw = flight.raw
-    n = len(flight)
-
-    def stream(channel: int, k: int) -> float:
-        return float(raw[min(k, n - 1), channel])
-
-    with SimulatedRig.on_virtual_bus(
-        "test-service", stream, node_ids=range(1, 10), store_dir=tmp_path / "nvm"
-    ) as rig:
-        yield rig, raw, flight.specific_force
+    with RigSimulation(config) as simulation:
+        yield simulation
 
 
-def test_the_whole_mission_through_the_service(
-    tmp_path: Path, rig_and_flight: tuple[SimulatedRig, np.ndarray, np.ndarray]
-) -> None:
-    rig, raw, truth = rig_and_flight
-    n = raw.shape[0]
+def test_the_whole_mission_through_the_service(tmp_path: Path, rig: RigSimulation) -> None:
+    truth = rig.scenario.specific_force
+    n = len(rig.scenario)
     codec = Codec()
     monitor = _Monitor(codec)
     estimates: list[tuple[int, Estimate]] = []
 
     def on_estimate(sample: Sample, est: Estimate) -> None:
         estimates.append((sample.seq, est))
-        t = sample.seq / RATE_HZ
-        node = rig[Y]
-        if SILENT_FROM_S <= t < SILENT_UNTIL_S and not getattr(node, "_test_silent", False):
-            node.silence()
-            node._test_silent = True  # type: ignore[attr-defined]
-        elif t >= SILENT_UNTIL_S and getattr(node, "_test_silent", False):
-            node.resume()
-            node._test_silent = False  # type: ignore[attr-defined]
 
     config = _config(tmp_path, "test-service")
     with can.Bus(interface="virtual", channel="test-service", ignore_config=True) as bus:
@@ -168,30 +162,31 @@ def test_the_whole_mission_through_the_service(
     assert z2[-1] == "EXCLUDED"
     assert "OFFLINE" in y and y[-1] == "OK" and y.index("OFFLINE") < len(y) - 1
     # the new K: in the node (read back), stored, journalled
-    node = rig[S1]
+    node = rig.rig[S1]
     k_device = float(node.value(0x2100))
     assert k_device == pytest.approx(k_believed, rel=1e-7)
     assert abs(k_device / 1.005 - 1.0) < 5e-4
-    assert float(node.stored_values()["0x2100"]) == pytest.approx(k_device, rel=1e-7) or any(
-        math.isclose(float(v), k_device, rel_tol=1e-7)
-        for v in node.stored_values().values()
-        if isinstance(v, int | float)
-    )
+    stored = struct.unpack("<f", bytes.fromhex(node.stored_values()["2100:00"]))[0]
+    assert stored == pytest.approx(k_device, rel=1e-7)
     records = [json.loads(line) for line in Path(config.state.journal).read_text().splitlines()]
     kinds = [r["kind"] for r in records]
     assert "intent" in kinds and "result" in kinds and "exclude" in kinds
-    # force frames: within 3 sigma of the truth while valid
-    sigma = 2e-3 * math.sqrt(3.0 / 9.0) * 1.5  # per axis, nine sensors, some margin
-    with monitor.lock:
-        forces = list(monitor.forces)
+    # force frames, as decoded: within 3 sigma of the truth while valid (per axis, the
+    # estimate's sigma from the layout: noise * sqrt(trace((H^T H)^-1) / 3))
+    h = SensorArray.preset("seed-9").H
+    sigma = 2e-3 * math.sqrt(np.trace(np.linalg.inv(h.T @ h)) / 3.0)
+    forces = monitor.force_vectors()
     assert len(forces) >= 0.95 * len(estimates)
-    errors = [
-        np.abs(np.array(f) - truth[min(seq, n - 1)]).max()
-        for (seq, _), f in zip(estimates, forces, strict=False)
-        if f is not None
-    ]
-    assert len(errors) > 0.8 * len(estimates)
-    assert np.quantile(errors, 0.99) < 3 * sigma * 2
+    errors = np.array(
+        [
+            np.abs(np.array(f) - truth[min(seq, n - 1)])
+            for (seq, _), f in zip(estimates, forces, strict=False)
+            if f is not None
+        ]
+    )
+    assert len(errors) > 0.9 * len(estimates)
+    beyond = float(np.mean(errors > 3.0 * sigma))
+    assert beyond < 0.01, f"{100 * beyond:.2f} % of axis values beyond 3 sigma ({sigma:.2e})"
 
     # a restart reads K back from the node and keeps the operator's exclusion
     with can.Bus(interface="virtual", channel="test-service", ignore_config=True):
