@@ -26,7 +26,7 @@ import numpy as np
 
 from dbc import SCALE_EVENT, Codec
 from drivers.canopen_source import CanopenSource, SourceConfig
-from drivers.errors import DriverError
+from drivers.errors import DriverConfigError, DriverError
 from drivers.simulated_node import SimulatedRig
 from fdir import Pipeline, Scenario, SensorArray
 from fdir.estimate import Estimate, Event
@@ -46,6 +46,51 @@ STATUS_MARK = {
     "EXCLUDED": "X",
     "OFFLINE": "o",
 }
+
+
+#: The answer deadline the demo would like: the simulated nodes are threads of this process on
+#: a possibly busy machine, so it is generous (answers are matched to their SYNC by the counter
+#: echo anyway): this many seconds, or this many SYNC periods when that is shorter.
+ANSWER_DEADLINE_S = 0.25
+ANSWER_DEADLINE_PERIODS = 50
+
+
+def answer_deadline_s(sync_hz: float) -> float:
+    """The answer deadline the demo gives the CANopen source at a SYNC rate of ``sync_hz``.
+
+    A deadline longer than the SYNC period keeps several cycles collecting answers at once,
+    and `SourceConfig` refuses more open cycles than half the SYNC counter range. The wish
+    (``ANSWER_DEADLINE_S`` or ``ANSWER_DEADLINE_PERIODS`` periods, the shorter) is shortened
+    one period at a time until `SourceConfig` accepts it: the source's own check is the only
+    rule, so every rate the demo accepts gives a source that starts.
+
+    Parameters
+    ----------
+    sync_hz : float
+        SYNC rate, Hz (the flight's sample rate times the speed).
+
+    Returns
+    -------
+    float
+        Deadline after the SYNC, seconds: at least one SYNC period.
+
+    Raises
+    ------
+    ValueError
+        When the source refuses even a one-period deadline at this rate (the message names
+        the SYNC rate and the source's limit).
+    """
+    period = 1.0 / sync_hz
+    deadline = min(ANSWER_DEADLINE_S, ANSWER_DEADLINE_PERIODS * period)
+    while True:
+        try:
+            SourceConfig(sync_rate_hz=sync_hz, deadline_s=deadline)
+        except DriverConfigError as error:
+            if deadline <= period:
+                raise ValueError(f"speed: SYNC rate {sync_hz:g} Hz: {error}") from None
+            deadline = max(period, deadline - period)
+            continue
+        return deadline
 
 
 @dataclass(frozen=True)
@@ -75,6 +120,8 @@ class DemoConfig:
             raise ValueError(
                 f"speed: SYNC rate {self.rate_hz * self.speed:g} Hz outside [10, 2000] Hz"
             )
+        # the source checks the deadline the run will give it: refused here, not mid-start
+        answer_deadline_s(self.rate_hz * self.speed)
 
 
 def fault_sensors(array: SensorArray, config: DemoConfig) -> tuple[str, str]:
@@ -222,9 +269,7 @@ def run_demo(config: DemoConfig, out: TextIO) -> DemoReport:
     source_config = SourceConfig(
         node_ids=tuple(range(1, array.n + 1)),
         sync_rate_hz=sync_hz,
-        # the simulated nodes are threads of this process on a possibly busy machine: a
-        # generous deadline (answers are matched to their SYNC by the counter echo anyway)
-        deadline_s=min(0.25, 50.0 / sync_hz),
+        deadline_s=answer_deadline_s(sync_hz),
         # bounded, but deep enough for the stalls of a busy machine (10 s at 200 Hz)
         sample_queue=2048,
     )
