@@ -1,18 +1,26 @@
 """The ``accelgw`` command line: one module per subcommand under gateway.commands.
 
 Bad input never produces a traceback: the problem goes to stderr as one line and the exit
-code is 2 (argparse's convention for usage errors).
+code is 2 (argparse's convention for usage errors). SIGTERM ends a command the way Ctrl-C
+does (its resources are released on the way out), with exit code 128 + the signal number.
+Every command logs through one setup (gateway.logsetup), chosen with ``--log-level``.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from importlib import metadata
+from types import FrameType
 from typing import NoReturn
 
 from fdir.errors import FdirError
+from gateway.logsetup import DEFAULT_LEVEL, LEVEL_NAMES, LoggingSetup
+from gateway.terminal import printable
 
 #: Subcommand -> module under gateway.commands that registers it, in the order
 #: ``accelgw --help`` lists them. Several subcommands may share one module.
@@ -23,11 +31,72 @@ COMMANDS: dict[str, str] = {
     "bench": "bench",
 }
 
+#: Subcommand -> its one-line help, so that ``accelgw --help`` lists the subcommands without
+#: importing their modules (each module's register() gives the same text; a test compares
+#: them). A subcommand missing here is imported for the listing instead.
+COMMAND_HELP: dict[str, str] = {
+    "analyze": "structural analysis of sensor layouts (presets or JSON layout files)",
+    "synthesize": "structure synthesis: catalogue enumeration and the optimised layout for N",
+    "demo": "simulated rig on a virtual bus through the FDIR pipeline (the main job)",
+    "bench": "run a benchmark (pipeline, drivers, fdir, ... or all)",
+}
+
+#: Options of the top-level parser that take a value (they come before the subcommand).
+GLOBAL_VALUE_OPTIONS: tuple[str, ...] = ("--log-level",)
+
 EXIT_USAGE = 2
+#: Signals that end a command like Ctrl-C does (SIGINT keeps Python's own handler).
+STOP_SIGNALS: tuple[signal.Signals, ...] = (signal.SIGTERM,)
 
 
 class UsageError(Exception):
     """A command-line argument outside its admissible range."""
+
+
+class Terminated(KeyboardInterrupt):
+    """A stop signal (SIGTERM) arrived: unwinds like Ctrl-C, so every ``with`` and ``finally``
+    releases what it holds (buses, threads, temporary directories)."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(f"terminated by {signal.Signals(signum).name}")
+        self.signum = signum
+
+
+@contextmanager
+def stop_signals_interrupt() -> Iterator[None]:
+    """While inside, SIGTERM raises `Terminated` in the main thread; handlers restored after.
+
+    Only the first signal raises: a second one during the clean-up it started is ignored, so
+    the clean-up completes. Outside the main thread (signals cannot be handled there) this
+    does nothing.
+    """
+    raised = False
+
+    def handler(signum: int, _frame: FrameType | None) -> None:
+        nonlocal raised
+        if raised:
+            return
+        raised = True
+        raise Terminated(signum)
+
+    try:
+        previous = {sig: signal.signal(sig, handler) for sig in STOP_SIGNALS}
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+def package_version() -> str:
+    """The installed accelgw distribution's version (package metadata)."""
+    try:
+        return metadata.version("accelgw")
+    except metadata.PackageNotFoundError:  # run from a source tree that was never installed
+        return "unknown (not installed)"
 
 
 class _Parser(argparse.ArgumentParser):
@@ -46,14 +115,31 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     parser = _Parser(
         prog="accelgw",
         description="Fault-tolerant, self-calibrating accelerometer module on a CAN bus.",
+        # global options in full: an abbreviation would hide the subcommand from
+        # _chosen_command (and would change meaning when an option is added)
+        allow_abbrev=False,
+    )
+    parser.add_argument("--version", action="version", version=f"accelgw {package_version()}")
+    parser.add_argument(
+        "--log-level",
+        type=str.lower,
+        choices=LEVEL_NAMES,
+        default=DEFAULT_LEVEL,
+        metavar="LEVEL",
+        help=f"log records from this level on, to stderr ({', '.join(LEVEL_NAMES)}; "
+        f"default {DEFAULT_LEVEL})",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
-    names = list(COMMANDS) if only is None else [only]
     registered: set[str] = set()
-    for name in names:
+    for name in list(COMMANDS) if only is None else [only]:
         module_name = COMMANDS[name]
         if module_name in registered:
+            continue
+        if only is None and name in COMMAND_HELP:
+            # the listing only: when chosen after all, main() parses again with its module
+            entry = sub.add_parser(name, help=COMMAND_HELP[name], add_help=False)
+            entry.add_argument("arguments", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)
             continue
         registered.add(module_name)
         module = importlib.import_module(f"gateway.commands.{module_name}")
@@ -63,25 +149,42 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
 
 def _chosen_command(argv: Sequence[str]) -> str | None:
     """The subcommand named on the command line, when it is one of ours."""
+    values_to_skip = 0
     for arg in argv:
+        if values_to_skip:  # the value of a global option, not a subcommand
+            values_to_skip -= 1
+            continue
+        if arg in GLOBAL_VALUE_OPTIONS:
+            values_to_skip = 1
+            continue
         if not arg.startswith("-"):
             return arg if arg in COMMANDS else None
     return None
+
+
+def error_line(command: str, error: BaseException) -> str:
+    """The one line printed for a refused command (control characters of names removed)."""
+    return printable(f"accelgw {command}: error: {error}")
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     arguments = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser(_chosen_command(arguments))
     args = parser.parse_args(arguments)
-    try:
-        result: int = args.func(args)
-    except (UsageError, FdirError) as error:
-        print(f"accelgw {args.command}: error: {error}", file=sys.stderr)
-        return EXIT_USAGE
-    except BrokenPipeError:  # output piped into head: not an error of ours
-        return 0
-    except KeyboardInterrupt:
-        return 130
+    if getattr(args, "func", None) is None:  # parsed by a listing entry: parse with its module
+        args = build_parser(args.command).parse_args(arguments)
+    with LoggingSetup(args.log_level), stop_signals_interrupt():
+        try:
+            result: int = args.func(args)
+        except (UsageError, FdirError) as error:
+            print(error_line(args.command, error), file=sys.stderr)
+            return EXIT_USAGE
+        except BrokenPipeError:  # output piped into head: not an error of ours
+            return 0
+        except Terminated as stop:
+            return 128 + stop.signum
+        except KeyboardInterrupt:
+            return 130
     return result
 
 

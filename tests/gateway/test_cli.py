@@ -61,3 +61,35 @@ def test_bench_lists_every_target_and_all() -> None:
     targets = next(a for a in bench._actions if a.dest == "target")
     assert set(getattr(targets, "choices", {})) == {*TARGETS, "all"}
     assert {"pipeline", "drivers", "selfcal", "fdir"} <= set(TARGETS)
+
+
+def test_help_lists_without_importing_the_subcommands() -> None:
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    probe = (
+        "import sys, contextlib, io\n"
+        "from gateway import cli\n"
+        "with contextlib.suppress(SystemExit), contextlib.redirect_stdout(io.StringIO()):\n"
+        "    cli.main(['--help'])\n"
+        "print(sorted(m for m in sys.modules if m.startswith('gateway.commands.')))\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", probe],
+        cwd=Path(__file__).resolve().parents[2],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
+    imported = [c for c, m in cli.COMMANDS.items() if f"gateway.commands.{m}" in proc.stdout]
+    assert imported == [c for c in cli.COMMANDS if c not in cli.COMMAND_HELP]
+
+
+@pytest.mark.parametrize("name", sorted(cli.COMMAND_HELP))
+def test_help_table_matches_each_modules_own_help(name: str) -> None:
+    parser = cli.build_parser(name)
+    sub = next(a for a in parser._actions if a.dest == "command")
+    helps = {action.dest: action.help for action in sub._choices_actions}
+    assert helps[name] == cli.COMMAND_HELP[name]
