@@ -33,7 +33,6 @@ import time
 from collections.abc import Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, replace
-from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
@@ -57,6 +56,7 @@ from fdir.evaluation import (
 )
 from fdir.geometry import SensorArray
 from fdir.presets import PRESET_NAMES
+from gateway.bench.output import check_output_directory, check_output_file
 from gateway.cli import UsageError
 
 logger = logging.getLogger(__name__)
@@ -703,10 +703,9 @@ def run(args: argparse.Namespace, stdout: TextIO | None = None) -> int:
     jobs = args.jobs if args.jobs else (os.cpu_count() or 1)
     if not 1 <= jobs <= 256:
         raise UsageError(f"jobs: {jobs!r} outside 1..256")
-    json_path = Path(args.json) if args.json else None
-    report_dir = Path(args.report) if args.report else None
-    if report_dir is not None and report_dir.exists() and not report_dir.is_dir():
-        raise UsageError(f"report: {str(report_dir)!r} exists and is not a directory")
+    # checked before the campaign runs: its results must not be lost to a bad path
+    json_path = check_output_file("--json", args.json) if args.json else None
+    report_dir = check_output_directory("--report", args.report) if args.report else None
     progress = None if args.no_progress else sys.stderr
     t0 = time.monotonic()
     limits, fa, trials = execute(plan, jobs, progress)
@@ -727,10 +726,9 @@ def run(args: argparse.Namespace, stdout: TextIO | None = None) -> int:
     text = report.markdown(doc, command=command_line(args))
     out.write(report.summary(doc))
     if json_path is not None:
-        json_path.parent.mkdir(parents=True, exist_ok=True)
         json_path.write_text(dumps(doc), encoding="utf-8")
     if report_dir is not None:
-        report_dir.mkdir(parents=True, exist_ok=True)
+        report_dir.mkdir(exist_ok=True)
         (report_dir / "report.md").write_text(text, encoding="utf-8")
         for name in report.plots(doc, report_dir):
             logger.info("wrote %s", name)

@@ -29,6 +29,11 @@ from fdir.selfcal import SelfCalibration
 #: The per-step target of the issue (the whole step, calibration included), microseconds.
 TARGET_US = 50.0
 
+#: Bounds of ``--steps``: percentiles need one timed step; more than a million is hours.
+STEPS_LIMITS = (1, 1_000_000)
+#: Bounds of ``--duration``, s: a calibration block is one second of flight; a day at most.
+DURATION_LIMITS = (1.0, 86400.0)
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``accelgw bench selfcal``."""
@@ -49,10 +54,24 @@ def _percentiles(ns: np.ndarray) -> str:
     return f"median {p50:6.1f} us  p90 {p90:6.1f}  p99 {p99:7.1f}  max {us.max():8.1f}"
 
 
-def run(args: argparse.Namespace) -> int:
-    """Run the benchmark and print its figures."""
+def _check(args: argparse.Namespace) -> tuple[float, int]:
+    """(duration, steps) of the run; UsageError names the option, its value and the limit."""
+    from gateway.cli import UsageError
+
     duration = args.duration if args.duration is not None else (600.0 if args.quick else 3600.0)
     steps: int = args.steps if args.steps is not None else (4000 if args.quick else 20000)
+    low, high = DURATION_LIMITS
+    if not low <= duration <= high:  # NaN fails too
+        raise UsageError(f"--duration: value {duration:g} outside {low:g}..{high:g} s")
+    first, last = STEPS_LIMITS
+    if not first <= steps <= last:
+        raise UsageError(f"--steps: value {steps} outside {first}..{last}")
+    return duration, steps
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the benchmark and print its figures."""
+    duration, steps = _check(args)
     array = SensorArray.preset(args.layout)
     scen = Scenario(array, seed=args.seed, duration=duration)
     kh, sigma, rate = scen.scale_factors, scen.errors.noise_sigma, scen.rate_hz

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import sys
 import textwrap
@@ -37,11 +38,20 @@ from fdir.errors import GeometryError, UnknownPresetError
 from fdir.geometry import SensorArray
 from fdir.presets import PRESET_NAMES, preset_array
 from gateway.cli import UsageError
+from gateway.terminal import printable
 
 logger = logging.getLogger(__name__)
 
 #: Keys a layout file may hold.
 LAYOUT_FILE_KEYS: tuple[str, ...] = ("name", "labels", "vectors", "angles", "scale_factors")
+
+#: Largest layout file read, bytes: a layout of 20 sensors takes about 2 kB, and the cap keeps
+#: a device file (``/dev/zero``) or a mistaken big file from filling the memory.
+MAX_LAYOUT_FILE_BYTES = 1_000_000
+
+#: Most digits of an integer in a layout file: more cannot be a float without overflow or
+#: rounding, and Python refuses to convert more than 4300 at all.
+MAX_INTEGER_DIGITS = 18
 
 
 def register(sub: Any) -> None:
@@ -72,6 +82,11 @@ def register(sub: Any) -> None:
 # -- loading layouts ---------------------------------------------------------------------------
 
 
+def _is_number(value: Any) -> bool:
+    """A finite JSON number (bool is an int to Python, not a number to a layout)."""
+    return isinstance(value, int | float) and not isinstance(value, bool) and math.isfinite(value)
+
+
 def layout_from_mapping(data: Any, source: str) -> SensorArray:
     """A SensorArray from a layout file's JSON object (see the module docstring)."""
     if not isinstance(data, dict):
@@ -97,20 +112,14 @@ def layout_from_mapping(data: Any, source: str) -> SensorArray:
             f"got {count}"
         )
     for label, row in zip(labels, rows, strict=True):
-        if (
-            not isinstance(row, list)
-            or len(row) != width
-            or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in row)
-        ):
+        if not isinstance(row, list) or len(row) != width or not all(_is_number(v) for v in row):
             raise UsageError(
-                f"layout {source}: sensor {label!r}: {key} row {row!r} must be {width} numbers"
+                f"layout {source}: sensor {label!r}: {key} row {row!r} must be {width} "
+                "numbers, each finite"
             )
     scale = data.get("scale_factors")
-    if scale is not None and (
-        not isinstance(scale, list)
-        or not all(isinstance(v, int | float) and not isinstance(v, bool) for v in scale)
-    ):
-        raise UsageError(f"layout {source}: 'scale_factors' must be a list of numbers")
+    if scale is not None and (not isinstance(scale, list) or not all(_is_number(v) for v in scale)):
+        raise UsageError(f"layout {source}: 'scale_factors' must be a list of numbers, each finite")
     name = data.get("name", os.path.splitext(os.path.basename(source))[0])
     if not isinstance(name, str) or not name:
         raise UsageError(f"layout {source}: 'name' must be a non-empty string")
@@ -122,6 +131,59 @@ def layout_from_mapping(data: Any, source: str) -> SensorArray:
         raise UsageError(f"layout {source}: {error}") from error
 
 
+class _JsonNumberError(ValueError):
+    """A number in a layout file that no layout can hold (raised by the parser's hooks)."""
+
+
+def _parse_int(digits: str) -> int:
+    count = len(digits.lstrip("-"))
+    if count > MAX_INTEGER_DIGITS:
+        raise _JsonNumberError(f"an integer of {count} digits; at most {MAX_INTEGER_DIGITS} digits")
+    return int(digits)
+
+
+def _refuse_constant(name: str) -> float:
+    # Python's json reads NaN and Infinity, which JSON itself does not have
+    raise _JsonNumberError(f"{name} is not a JSON number")
+
+
+def parse_layout_text(text: str, source: str) -> Any:
+    """The JSON value of a layout file's text; any problem is a one-line UsageError."""
+    try:
+        return json.loads(text, parse_int=_parse_int, parse_constant=_refuse_constant)
+    except json.JSONDecodeError as error:
+        raise UsageError(
+            f"layout {source}: not valid JSON: {error.msg} "
+            f"at line {error.lineno} column {error.colno}"
+        ) from error
+    except _JsonNumberError as error:
+        raise UsageError(f"layout {source}: {error}") from error
+    except RecursionError:
+        # a layout nests three levels deep; the parser's stack ends near a thousand
+        raise UsageError(f"layout {source}: arrays or objects nested too deeply") from None
+
+
+def read_layout_file(path: str) -> str:
+    """The text of a layout file, at most MAX_LAYOUT_FILE_BYTES of UTF-8."""
+    try:
+        with open(path, "rb") as handle:
+            # one byte more than allowed tells a file at the cap from a larger one
+            content = handle.read(MAX_LAYOUT_FILE_BYTES + 1)
+    except OSError as error:
+        reason = error.strerror or str(error)
+        raise UsageError(f"layout {path}: cannot read the file: {reason}") from error
+    if len(content) > MAX_LAYOUT_FILE_BYTES:
+        raise UsageError(
+            f"layout {path}: larger than {MAX_LAYOUT_FILE_BYTES} bytes, the limit of a layout file"
+        )
+    try:
+        return content.decode("utf-8")
+    except UnicodeDecodeError as error:
+        raise UsageError(
+            f"layout {path}: cannot read the file: not UTF-8 text (byte {error.start})"
+        ) from error
+
+
 def load_layout(spec: str) -> SensorArray:
     """A preset by name, or a layout from a JSON file."""
     if spec in PRESET_NAMES:
@@ -130,20 +192,7 @@ def load_layout(spec: str) -> SensorArray:
         raise UsageError(
             f"layout {spec!r}: neither a preset ({', '.join(PRESET_NAMES)}) nor a layout file"
         )
-    try:
-        with open(spec, encoding="utf-8") as handle:
-            text = handle.read()
-    except (OSError, UnicodeDecodeError) as error:
-        reason = error.strerror if isinstance(error, OSError) and error.strerror else str(error)
-        raise UsageError(f"layout {spec}: cannot read the file: {reason}") from error
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as error:
-        raise UsageError(
-            f"layout {spec}: not valid JSON: {error.msg} "
-            f"at line {error.lineno} column {error.colno}"
-        ) from error
-    return layout_from_mapping(data, spec)
+    return layout_from_mapping(parse_layout_text(read_layout_file(spec), spec), spec)
 
 
 def _default_layouts(command: str) -> list[SensorArray]:
@@ -176,7 +225,7 @@ def table_row(a: LayoutAnalysis) -> str:
     sf_det = f"{a.scale_factor_detectable_faults}{'*' if a.common_mode_only else ' '}"
     sf_iso = f"{a.scale_factor_isolable_faults}{'*' if a.common_mode_only else ' '}"
     return (
-        f"{a.name:<14}{a.n:>3}  {a.redundancy:<11}{a.spare:>5}{a.directions:>5}  |"
+        f"{printable(a.name):<14}{a.n:>3}  {a.redundancy:<11}{a.spare:>5}{a.directions:>5}  |"
         f"{a.bases:>6}{a.detectable_faults:>5}{a.isolable_faults:>5}{a.table_isolable_faults:>6}"
         f"{sf_det:>7}{sf_iso:>7}"
         f"{a.fault_tolerance['additive']:>7.2f}{a.fault_tolerance['scale_factor']:>6.2f}"
@@ -254,21 +303,22 @@ def render(analyses: Sequence[LayoutAnalysis], show_relations: bool = False) -> 
         if a.common_mode_only:
             text = f"whole array only: the drift common to all {a.n} sensors (unobservable)"
         else:
-            text = " ".join(a.array.labels[i] for i in a.scale_factor_ambiguity)
-        lines.append(f"  {a.name:<14}{text}")
+            text = " ".join(printable(a.array.labels[i]) for i in a.scale_factor_ambiguity)
+        lines.append(f"  {printable(a.name):<14}{text}")
     if show_relations:
         lines += ["", "Relations chosen for the diagnosis table (r = c . m, noise gain |c|):"]
         for a in analyses:
-            lines.append(f"  {a.name}")
+            lines.append(f"  {printable(a.name)}")
             if a.relations is None:
                 lines.append("    (no parity space)")
                 continue
+            labels = [printable(label) for label in a.array.labels]
             for rel in a.relations.relations:
-                text = rel.describe(a.array.labels)
+                text = rel.describe(labels)
                 lines.append(f"    {rel.kind:<10}{text:<46}|c| = {rel.noise_gain:.3f}")
     lines += ["", "The document's claims beside the computed values (verdict per fault model):"]
     for a in analyses:
-        lines += ["", *render_claims(f"{a.name} (n = {a.n})", a.claims)]
+        lines += ["", *render_claims(f"{printable(a.name)} (n = {a.n})", a.claims)]
     ranges = k_range_claims(analyses)
     if ranges:
         lines += ["", *render_claims("k ranges over the document's layouts", ranges)]
