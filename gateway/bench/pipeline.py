@@ -13,6 +13,11 @@
    CPU. The target is at least 200 000 samples/s on one core.
 
 The scenario is generated before the clock starts; only the pipeline is timed.
+
+A benchmark reports: a target that is not met (a busy machine, a slow one) is printed as "NOT
+met" and the exit code stays 0. Only a wrong result exits 1: a fault declared in the fault-free
+flight, or a healthy sensor blamed in the faulted one (whether the step is caught in a short
+flight is reported, not required).
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ import time
 
 import numpy as np
 
+from fdir.estimate import RunResult
 from fdir.geometry import SensorArray
 from fdir.pipeline import Pipeline
 from fdir.scenario import Fault, Scenario
@@ -83,12 +89,21 @@ def time_steps(pipe: Pipeline, sc: Scenario, steps: int, warmup: int = 1000) -> 
     }
 
 
-def time_run(pipe: Pipeline, sc: Scenario) -> dict[str, float]:
-    """Time one ``run`` over the whole scenario."""
+#: Events that blame a sensor: any of them on a healthy sensor is a wrong result.
+BLAMING_EVENTS: tuple[str, ...] = ("isolated", "confirmed")
+
+
+def blamed_sensors(result: RunResult) -> set[int]:
+    """Sensors that the run isolated or confirmed as faulty."""
+    return {e.sensor for e in result.events if e.kind in BLAMING_EVENTS and e.sensor >= 0}
+
+
+def time_run(pipe: Pipeline, sc: Scenario) -> tuple[dict[str, float], RunResult]:
+    """Time one ``run`` over the whole scenario; the figures and the run's result."""
     w0, c0 = time.perf_counter(), time.process_time()
     result = pipe.run(sc.t, sc.raw, sc.present)
     wall, cpu = time.perf_counter() - w0, time.process_time() - c0
-    return {
+    figures = {
         "samples": float(len(sc)),
         "wall_s": wall,
         "cpu_s": cpu,
@@ -96,6 +111,7 @@ def time_run(pipe: Pipeline, sc: Scenario) -> dict[str, float]:
         "sps_cpu": len(sc) / cpu if cpu > 0 else float("inf"),
         "events": float(len(result.events)),
     }
+    return figures, result
 
 
 def run(args: argparse.Namespace) -> int:
@@ -117,9 +133,9 @@ def run(args: argparse.Namespace) -> int:
         f"{st['mean_us']:.1f} us, p99 {st['p99_us']:.1f} us, CPU {st['cpu_us']:.1f} us per step"
     )
     print(f"target median <= {TARGET_STEP_US:g} us: {'met' if ok_step else 'NOT met'}")
-    status = 0 if ok_step else 1
-    flights = [
-        ("fault free", Scenario(array, seed=args.seed, duration=seconds)),
+    status = 0
+    flights: list[tuple[str, Scenario, set[int]]] = [
+        ("fault free", Scenario(array, seed=args.seed, duration=seconds), set()),
         (
             "0.5 % scale step on sensor 0 at 10 % of the flight",
             Scenario(
@@ -128,11 +144,12 @@ def run(args: argparse.Namespace) -> int:
                 duration=seconds,
                 faults=[Fault.scale_step(0, 0.1 * seconds, 5e-3)],
             ),
+            {0},
         ),
     ]
-    for label, flight in flights:
+    for label, flight, faulty in flights:
         pipe = Pipeline(array, flight.scale_factors, 2e-3, flight.rate_hz, method=args.method)
-        rt = time_run(pipe, flight)
+        rt, result = time_run(pipe, flight)
         ok_run = rt["sps_cpu"] >= TARGET_RUN_SPS
         print(
             f"run ({label}): {int(rt['samples'])} samples in {rt['wall_s']:.2f} s wall, "
@@ -143,6 +160,15 @@ def run(args: argparse.Namespace) -> int:
             f"target >= {TARGET_RUN_SPS:,.0f} samples/s on one core: "
             f"{'met' if ok_run else 'NOT met'}"
         )
-        if not ok_run:
+        blamed = blamed_sensors(result)
+        wrong = sorted(blamed - faulty)
+        if wrong:
             status = 1
+            names = ", ".join(array.labels[i] for i in wrong)
+            print(f"result: WRONG, healthy sensor(s) blamed: {names}")
+        elif faulty:
+            caught = "caught" if faulty <= blamed else "not caught in this flight"
+            print(f"result: correct, no healthy sensor blamed; the fault {caught}")
+        else:
+            print("result: correct, no fault declared")
     return status
