@@ -1,4 +1,4 @@
-"""Structural analysis of a sensor layout: every quantity of FDIR.md "Structural analysis".
+"""Structural analysis of a sensor layout: every quantity of docs/analysis.md.
 
 Two fault models are kept apart because the answers differ:
 
@@ -41,7 +41,7 @@ from fdir.relations import (
 
 logger = logging.getLogger(__name__)
 
-#: Keys of ``to_json``: the identity of the layout, then FDIR.md's quantities in its order.
+#: Keys of ``to_json``: the identity of the layout, then the quantities of docs/analysis.md.
 JSON_KEYS: tuple[str, ...] = (
     "name",
     "n",
@@ -81,7 +81,7 @@ PLANE_TOLERANCE = 1e-9
 
 @dataclass(frozen=True, eq=False)
 class LayoutAnalysis:
-    """The structural analysis of one layout (see FDIR.md for each quantity).
+    """The structural analysis of one layout (docs/analysis.md defines each quantity).
 
     Attributes
     ----------
@@ -312,7 +312,7 @@ def minimum_detectable_biases(h: npt.ArrayLike) -> dict[str, float | None]:
 
 
 def analyze(array: SensorArray) -> LayoutAnalysis:
-    """Every quantity of FDIR.md "Structural analysis" for one layout, with the claims.
+    """Every quantity of docs/analysis.md for one layout, with the claims.
 
     Parameters
     ----------

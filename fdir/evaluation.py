@@ -547,7 +547,8 @@ class CampaignConfig:
     Attributes
     ----------
     rate_hz, noise_sigma : float
-        Sample rate and white noise per sample (m/s^2), FDIR.md's defaults.
+        Sample rate and white noise per sample (m/s^2), the error model's defaults
+        (docs/fdir-runtime.md ("Scenario generator")).
     budget : float
         False alarms per hour every method's thresholds are set for in the fault trials.
     admissible_scale_error : float
@@ -645,9 +646,10 @@ def exercise_profile(rng: np.random.Generator, duration: float) -> FlightProfile
     (58-78 s, lever-arm accelerations); then a coast to the end.
 
     A scale-factor fault shows only through its axis's own signal, so every axis gets one
-    strong excitation here; the lateral burns are stronger than FDIR.md's small-thruster
-    pulses (0.05-0.5 m/s^2, the standard profile of the false-alarm flights), under which a
-    lateral sensor's scale fault of a few 1e-3 stays far below the noise.
+    strong excitation here; the lateral burns are stronger than the standard profile's
+    translation pulses (0.05-0.5 m/s^2, docs/fdir-runtime.md "Scenario generator"; the
+    false-alarm flights), under which a lateral sensor's scale fault of a few 1e-3 stays far
+    below the noise.
     """
     from fdir.profile import GRAVITY, FlightProfile, Segment
 
@@ -949,7 +951,7 @@ class TrialRunner:
     def fa_trial(
         self, layout: str, trial: int, seed: int, methods: Sequence[str], ideal: bool = False
     ) -> list[TrialResult]:
-        """A fault-free standard flight (FDIR.md's profile, error model) at ``fa_budget``.
+        """A fault-free standard flight (docs/fdir-runtime.md's profile) at ``fa_budget``.
 
         With ``ideal`` the sensors have white noise only (no scale-factor error, drift or
         offset): the model the thresholds are derived for.

@@ -106,7 +106,7 @@ class SensorArray:
 
     @classmethod
     def preset(cls, name: str) -> SensorArray:
-        """One of the named layouts of FDIR.md (``seed-4`` ... ``opt-9``)."""
+        """One of the named layouts (``seed-4`` ... ``opt-9``; docs/analysis.md, "Layouts")."""
         from fdir.presets import preset_array
 
         return preset_array(name)

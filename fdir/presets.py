@@ -1,6 +1,7 @@
-"""The direction catalogue and the named layouts of FDIR.md.
+"""The direction catalogue and the named layouts (docs/analysis.md, "Layouts").
 
-The document's Figure 1 (the catalogue of spare axes) is lost; FDIR.md fixes it. ``S4``/``S5``
+The document's Figure 1 (the catalogue of spare axes) is lost; docs/synthesis.md ("The catalogue")
+states the one used. ``S4``/``S5``
 (two skew axes added to x, y, z) and the axes of the ``opt-N`` layouts (all n axes free, see
 ``OPTIMISED_MODES``) come from the synthesis optimiser (``accelgw synthesize N``, see
 fdir.synthesis); their numbers are recorded here so that the presets do not depend on an

@@ -309,7 +309,7 @@ class GeometryTable:
         """(detectable, isolable) additive faults for the sensors of ``mask``.
 
         Detectable f: every subset of |G| - f sensors spans; isolable f: every subset of
-        |G| - 2f spans (FDIR.md). Both are 0 when G does not span.
+        |G| - 2f spans (docs/analysis.md, "Why these criteria"). Both are 0 when G does not span.
         """
         if not self.spans(mask):
             return 0, 0

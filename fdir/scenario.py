@@ -1,7 +1,8 @@
 """Scenario generator: a seeded flight through a sensor array, with errors and faults.
 
 Everything is deterministic from the seed and comes out as plain arrays (for tests, the demo,
-the simulator and the benchmarks). The raw output of sensor i (FDIR.md notation) is
+the simulator and the benchmarks). The raw output of sensor i (as in docs/fdir-runtime.md,
+"Scenario generator") is
 
     f_i(t) = Kh_i [ (1 + e_i + d_i t) h_i . a(t) + b_i + n_i(t) ]
 
@@ -49,7 +50,7 @@ SCALE_FAULTS = frozenset({"scale_step", "scale_ramp"})
 
 @dataclass(frozen=True)
 class ErrorModel:
-    """The document's sensor error model (defaults from FDIR.md).
+    """The document's sensor error model (stated with these defaults in docs/fdir-runtime.md).
 
     Attributes
     ----------
@@ -226,7 +227,7 @@ class Scenario:
     profile : FlightProfile, optional
         Default `FlightProfile.standard` from the seed.
     errors : ErrorModel, optional
-        Default `ErrorModel()` (FDIR.md's numbers).
+        Default `ErrorModel()` (the numbers of docs/fdir-runtime.md).
     faults : sequence of Fault
         Injected faults (sensor given by index or label).
     scale_factors : array_like, shape (n,), optional

@@ -13,7 +13,8 @@ Per sample this is the document's ``1/K_j = h_j . a_hat / f_j``; the window make
 biases the plain fit towards zero by ``sigma_u^2 / rms(u)^2``; the sums are corrected for it
 (errors in variables with a known variance).
 
-A new scale factor is accepted only when every test of FDIR.md passes:
+A new scale factor is accepted only when every test passes (docs/self-calibration.md,
+"Acceptance"):
 
 1. enough samples and enough excitation (the RMS and the integral of ``u`` along the axis);
 2. the corrected residuals ``f/K_j - u`` pass the relations: their RMS is within a factor of
@@ -84,7 +85,7 @@ class SelfCalConfig:
     rate_hz : float
         Sample rate (converts the window and the excitation integral to samples).
     admissible_error : float
-        ``eps_adm``, the admissible relative scale-factor error (FDIR.md default 1e-3).
+        ``eps_adm``, the admissible relative scale-factor error (default 1e-3).
     std_fraction : float
         The standard error of ``K_j / Kh_j`` must not exceed ``std_fraction * admissible_error``.
     plausibility : float
@@ -108,7 +109,8 @@ class SelfCalConfig:
         of the two that passes.
     assumed_bias : float
         Offset, m/s^2, the plain fit allows for: its standard error includes the leak
-        ``assumed_bias * |sum u| / sum u^2`` (2e-4: twice FDIR.md's offset spread of 1e-4).
+        ``assumed_bias * |sum u| / sum u^2`` (2e-4: twice the error model's offset spread
+        of 1e-4, docs/fdir-runtime.md "Scenario generator").
     correct_eiv : bool
         Remove the noise of ``u`` from ``sum u^2`` (errors in variables).
     """

@@ -1,6 +1,6 @@
 """Structure synthesis: the document's morphological analysis and our continuous optimisation.
 
-Two parts (FDIR.md "Synthesis"):
+Two parts (docs/synthesis.md):
 
 1. :func:`enumerate_variants` makes the document's morphological analysis executable: every
    allocation of N sensors over the catalogue directions, the document's requirements applied
@@ -119,7 +119,8 @@ def isolation_target(n: int) -> int:
 
 
 #: Additive faults the optimised layouts isolate by default: the document's "any two
-#: failures" (FDIR.md: opt-7..9 isolate two, opt-5..6 one), capped by what n allows.
+#: failures" (opt-7..9 isolate two, opt-5..6 one; docs/synthesis.md, "The problem"), capped
+#: by what n allows.
 DEFAULT_ISOLATION = 2
 
 
@@ -993,7 +994,7 @@ def _check_enumeration_n(n: int) -> None:
 
 @dataclass(frozen=True)
 class VariantFigures:
-    """The comparison criteria of one layout (FDIR.md "Structural analysis" quantities).
+    """The comparison criteria of one layout (quantities of docs/analysis.md).
 
     Attributes
     ----------

@@ -15,7 +15,7 @@ The per-sample false-alarm probability comes from a budget of false alarms per h
 ``rate_hz`` samples per second an hour holds ``3600 rate_hz`` independent samples, so the
 expected count per hour is ``P_FA * 3600 * rate_hz``.
 
-For a scale-factor error ``e`` on sensor j the windowed GLR of FDIR.md,
+For a scale-factor error ``e`` on sensor j the windowed GLR (docs/fdir-runtime.md, sequential),
 ``GLR_j = (sum_t u_j v_j.p)^2 / (sigma^2 w_jj sum_t u_j^2)``, is chi-square with one degree of
 freedom when healthy and non-central with ``lambda = e^2 w_jj sum_t u_j^2 / sigma^2`` under the
 fault (``u_j = h_j . a``, the true input of sensor j).

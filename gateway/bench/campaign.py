@@ -8,8 +8,8 @@ Three experiments, every one seeded (fdir.evaluation has the pure core):
 - ``limit``: the per-sample chi-square test of ``glt`` against its theoretical detection
   curve (fdir.theory): single-sample biases of known size during a coast, counted where the
   pipeline's statistic exceeds its threshold;
-- ``fa``: fault-free flights of FDIR.md's standard profile at the false-alarm experiment's
-  budget, every method: false alarms per hour;
+- ``fa``: fault-free flights of the standard profile and error model (docs/fdir-runtime.md)
+  at the false-alarm experiment's budget, every method: false alarms per hour;
 - ``faults``: layouts x fault types x sizes x methods, N seeded flights each (the same flights
   for every method), scored against the ground truth.
 

@@ -3,8 +3,9 @@
 ``accelgw bench pipeline [--quick] [--preset seed-9] [--method combined] [--steps N]
 [--seconds S] [--seed K]`` measures, in this process:
 
-1. **step**: a seeded standard flight (FDIR.md's profile and error model) goes sample by sample
-   through ``Pipeline.step`` after a warm-up; each call is timed with ``perf_counter``.
+1. **step**: a seeded standard flight (profile and error model of docs/fdir-runtime.md) goes
+   sample by sample through ``Pipeline.step`` after a warm-up; each call is timed with
+   ``perf_counter``.
    Reported: median, mean and 99th percentile in microseconds, and process CPU per step. The
    issue's target is a median of at most 50 us on ``seed-9``.
 2. **run**: the same flight, ``--seconds`` long, through ``Pipeline.run`` in one call, fault

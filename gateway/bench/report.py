@@ -167,7 +167,8 @@ def markdown(doc: dict[str, Any], command: str) -> str:
         out += [
             "## False alarms on fault-free flights",
             "",
-            f"FDIR.md's standard profile and error model, {camp['fa_flight_s']:g} s flights, "
+            "The standard profile and error model (docs/fdir-runtime.md, scenario generator), "
+            f"{camp['fa_flight_s']:g} s flights, "
             f"every method's thresholds set for {camp['fa_budget']:g} false alarms per hour. "
             "A false alarm: a healthy sensor confirmed failed (or excluded), or the module "
             "declaring an unisolated fault. 'upper' is an approximate 95 % Poisson bound.",

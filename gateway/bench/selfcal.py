@@ -1,9 +1,9 @@
 """Self-calibration: the cost of continuous calibration per step, and the precision it reaches.
 
-``accelgw bench selfcal`` flies the seeded ``seed-9`` scenario (FDIR.md's error model: 50 ppm
-scale-factor errors, drifts up to 100 ppm/h, 2e-3 m/s^2 noise at 200 Hz) through two Pipelines,
-one without a recovery component and one with `fdir.selfcal.SelfCalibration` (continuous
-calibration on), and reports:
+``accelgw bench selfcal`` flies the seeded ``seed-9`` scenario (the error model of
+docs/fdir-runtime.md: 50 ppm scale-factor errors, drifts up to 100 ppm/h, 2e-3 m/s^2 noise at
+200 Hz) through two Pipelines, one without a recovery component and one with
+`fdir.selfcal.SelfCalibration` (continuous calibration on), and reports:
 
 - the cost of `Pipeline.step`, both Pipelines stepped in turn on the same samples (median, 90th
   and 99th percentiles, maximum) and the extra median cost of the calibration;

@@ -289,7 +289,8 @@ def render_claims(title: str, claims: Sequence[Claim]) -> list[str]:
 def render(analyses: Sequence[LayoutAnalysis], show_relations: bool = False) -> str:
     """The readable report: the table, ambiguity sets, optional relations, the claims."""
     lines = [
-        "Structural analysis (FDIR.md); left of | the document's Table 3 columns, right ours",
+        "Structural analysis (docs/analysis.md); left of | the document's Table 3 columns, "
+        "right ours",
         "",
         TABLE_HEADER,
         "-" * len(TABLE_HEADER),

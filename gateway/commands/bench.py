@@ -17,13 +17,19 @@ def register(sub: Any) -> None:
     targets.required = True
     for name, module_name in TARGETS.items():
         module = importlib.import_module(module_name)
-        target = targets.add_parser(name, help=(module.__doc__ or "").strip().splitlines()[0])
+        target = targets.add_parser(name, help=plain_first_line(module.__doc__ or ""))
         module.add_arguments(target)
         target.set_defaults(func=module.run)
     everything = targets.add_parser(
         "all", help="every benchmark in its quick form, one after another"
     )
     everything.set_defaults(func=run_all)
+
+
+def plain_first_line(docstring: str) -> str:
+    """A docstring's first line as help text: without the reST literal and role markup."""
+    lines = docstring.strip().splitlines()
+    return (lines[0] if lines else "").replace("``", "").replace("`", "")
 
 
 def run_all(args: argparse.Namespace) -> int:

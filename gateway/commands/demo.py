@@ -12,12 +12,19 @@ from typing import Any
 
 from gateway.cli import UsageError
 
+DESCRIPTION = (
+    "The main job on an embedded default: a simulated rig of CANopen accelerometer nodes on a "
+    "python-can virtual bus, read by the CANopen source and diagnosed by the FDIR pipeline, in "
+    "one process. Ctrl-C or SIGTERM stops it and releases the bus and its temporary files."
+)
+
 
 def register(sub: Any) -> None:
     parser: argparse.ArgumentParser = sub.add_parser(
         "demo",
         help="simulated rig on a virtual bus through the FDIR pipeline (the main job)",
-        description=__doc__,
+        # plain text: the module docstring's markup would show as it is
+        description=DESCRIPTION,
     )
     parser.add_argument("--layout", default="seed-9", help="preset layout (default seed-9)")
     parser.add_argument("--duration", type=float, default=60.0, help="flight seconds (60)")

@@ -241,8 +241,8 @@ def test_manual_window_applies_only_on_request() -> None:
 
 
 def test_continuous_calibration_over_a_60_minute_flight() -> None:
-    # FDIR.md's error model (50 ppm, drifts up to 100 ppm/h) on seed-9 over 60 minutes of the
-    # standard profile (burns along x, translation pulses on +-y and +-z).
+    # The error model of docs/fdir-runtime.md (50 ppm, drifts up to 100 ppm/h) on seed-9 over
+    # 60 minutes of the standard profile (burns along x, translation pulses on +-y and +-z).
     array = SensorArray.preset("seed-9")
     scen = Scenario(array, seed=9, duration=3600.0)
     cal = SelfCalibration()

@@ -103,7 +103,8 @@ def test_noncentrality_is_the_squared_parity_shift() -> None:
 
 
 def test_minimum_detectable_bias_reference_values() -> None:
-    # FDIR.md's independently computed references (P_MD = 1e-3, P_FA = 1e-3, 1e-5, 1e-7).
+    # The independently computed references of docs/analysis.md (P_MD = 1e-3; P_FA = 1e-3,
+    # 1e-5, 1e-7).
     cone = _cone(4, 54.7356103172)
     dodeca = _dodecahedron()
     for array, expected in [(cone, (12.8, 15.0, 16.8)), (dodeca, (9.8, 11.4, 12.6))]:

@@ -91,8 +91,9 @@ def test_noncentrality_for_one_dof_is_the_two_sided_normal_shift() -> None:
     s = math.sqrt(lam)
     missed = stats.norm.cdf(math.sqrt(t) - s) - stats.norm.cdf(-math.sqrt(t) - s)
     assert missed == pytest.approx(1e-3, rel=1e-6)
-    # FDIR.md's references (P_MD = 1e-3): a 4-sensor cone (one parity dimension, w_jj = 1/4)
-    # and a 6-sensor dodecahedron (three, w_jj = 1/2); FDIR.md rounds 11.35 to 11.4
+    # The references of docs/analysis.md (P_MD = 1e-3): a 4-sensor cone (one parity dimension,
+    # w_jj = 1/4) and a 6-sensor dodecahedron (three, w_jj = 1/2); the reference rounds 11.35
+    # to 11.4
     for dof, w, expected in [(1, 0.25, (12.8, 15.0, 16.8)), (3, 0.5, (9.8, 11.4, 12.6))]:
         got = [math.sqrt(noncentrality(dof, p, 1e-3) / w) for p in (1e-3, 1e-5, 1e-7)]
         np.testing.assert_allclose(got, expected, atol=0.06)

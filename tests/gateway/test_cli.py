@@ -93,3 +93,12 @@ def test_help_table_matches_each_modules_own_help(name: str) -> None:
     sub = next(a for a in parser._actions if a.dest == "command")
     helps = {action.dest: action.help for action in sub._choices_actions}
     assert helps[name] == cli.COMMAND_HELP[name]
+
+
+@pytest.mark.parametrize("argv", [["demo", "--help"], ["bench", "--help"], ["--help"]])
+def test_help_shows_no_markup(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(argv)
+    assert exit_info.value.code == 0
+    out = capsys.readouterr().out
+    assert "``" not in out and "`" not in out and ":func:" not in out
