@@ -131,12 +131,15 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
+    # a module one of whose subcommands has no help text here is imported for the listing,
+    # and then registers all of its subcommands itself
+    imported_for_listing = {COMMANDS[c] for c in COMMANDS if c not in COMMAND_HELP}
     registered: set[str] = set()
     for name in list(COMMANDS) if only is None else [only]:
         module_name = COMMANDS[name]
         if module_name in registered:
             continue
-        if only is None and name in COMMAND_HELP:
+        if only is None and module_name not in imported_for_listing:
             # the listing only: when chosen after all, main() parses again with its module
             entry = sub.add_parser(name, help=COMMAND_HELP[name], add_help=False)
             entry.add_argument("arguments", nargs=argparse.REMAINDER, help=argparse.SUPPRESS)

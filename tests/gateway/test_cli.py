@@ -83,8 +83,24 @@ def test_help_lists_without_importing_the_subcommands() -> None:
         timeout=120,
         check=True,
     )
-    imported = [c for c, m in cli.COMMANDS.items() if f"gateway.commands.{m}" in proc.stdout]
-    assert imported == [c for c in cli.COMMANDS if c not in cli.COMMAND_HELP]
+    imported = {m for m in cli.COMMANDS.values() if f"gateway.commands.{m}" in proc.stdout}
+    assert imported == {m for c, m in cli.COMMANDS.items() if c not in cli.COMMAND_HELP}
+
+
+def test_a_subcommand_without_help_text_is_imported_for_the_listing(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # a subcommand merged in without a COMMAND_HELP entry still lists and parses
+    monkeypatch.setattr(
+        cli, "COMMAND_HELP", {k: v for k, v in cli.COMMAND_HELP.items() if k != "demo"}
+    )
+    parser = cli.build_parser(None)
+    sub = next(a for a in parser._actions if a.dest == "command")
+    choices = getattr(sub, "choices", {})
+    assert set(choices) == set(cli.COMMANDS)
+    assert any(a.dest == "speed" for a in choices["demo"]._actions)  # registered by its module
+    args = parser.parse_args(["demo", "--speed", "3"])
+    assert args.speed == 3.0 and args.func is not None
 
 
 @pytest.mark.parametrize("name", sorted(cli.COMMAND_HELP))
