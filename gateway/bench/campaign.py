@@ -530,7 +530,7 @@ def measure_cost(
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--quick", action="store_true", help="a small campaign (at most a minute on 2 cores)"
+        "--quick", action="store_true", help="a small campaign: two layouts, three flights per cell"
     )
     parser.add_argument("--layouts", nargs="+", metavar="LAYOUT", help="presets (default: all)")
     parser.add_argument(
