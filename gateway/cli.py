@@ -192,4 +192,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    # ``python -m gateway.cli`` runs this file as __main__, a second copy of the module whose
+    # UsageError is not the one the subcommands raise: run the imported module's main
+    from gateway.cli import main as imported_main
+
+    sys.exit(imported_main())

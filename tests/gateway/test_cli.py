@@ -118,3 +118,21 @@ def test_help_shows_no_markup(argv: list[str], capsys: pytest.CaptureFixture[str
     assert exit_info.value.code == 0
     out = capsys.readouterr().out
     assert "``" not in out and "`" not in out and ":func:" not in out
+
+
+def test_python_dash_m_gives_one_line_errors() -> None:
+    # ``python -m gateway.cli`` loads the module twice (as __main__ and as gateway.cli)
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    proc = subprocess.run(
+        [sys.executable, "-m", "gateway.cli", "analyze", "no-such-layout"],
+        cwd=Path(__file__).resolve().parents[2],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert proc.returncode == cli.EXIT_USAGE, proc.stderr
+    assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
