@@ -23,6 +23,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from drivers.canopen_source import SourceConfig as CanopenSourceConfig
+from drivers.errors import DriverConfigError
+
 __all__ = [
     "MAX_CONFIG_BYTES",
     "ConfigError",
@@ -387,11 +390,17 @@ def _cross_checks(tables: Mapping[str, Any], where: str) -> list[str]:
             f"{where}source.ready_nodes: value {source.ready_nodes} above the "
             f"{len(source.node_ids)} nodes of source.node_ids"
         )
-    if source.deadline_s and source.deadline_s * source.sync_rate_hz > 100:
-        out.append(
-            f"{where}source.deadline_s: value {source.deadline_s:g} keeps more than 100 SYNC "
-            f"cycles open at {source.sync_rate_hz:g} Hz"
-        )
+    if source.kind == "canopen":
+        # the CANopen source's own rules (open SYNC cycles, node ids): one rule, not a copy
+        try:
+            CanopenSourceConfig(
+                node_ids=tuple(source.node_ids),
+                sync_rate_hz=source.sync_rate_hz,
+                deadline_s=source.deadline_s or None,
+                heartbeat_ms=source.heartbeat_ms or None,
+            )
+        except DriverConfigError as error:
+            out.append(f"{where}source.{error}")
     return out
 
 

@@ -834,7 +834,8 @@ class ControlServer:
             return encode_line({"ok": True, **{k: v for k, v in reply.items() if k != "ok"}})
         except ControlRefused as refusal:
             self._count("refused")
-            logger.warning(
+            # a refusal is the protocol working (the caller is told); the log keeps a record
+            logger.info(
                 "control: %s refused to uid %d pid %d: %s",
                 command,
                 caller.uid,

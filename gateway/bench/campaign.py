@@ -8,8 +8,8 @@ Three experiments, every one seeded (fdir.evaluation has the pure core):
 - ``limit``: the per-sample chi-square test of ``glt`` against its theoretical detection
   curve (fdir.theory): single-sample biases of known size during a coast, counted where the
   pipeline's statistic exceeds its threshold;
-- ``fa``: fault-free flights of FDIR.md's standard profile at the false-alarm experiment's
-  budget, every method: false alarms per hour;
+- ``fa``: fault-free flights of the standard profile and error model (docs/fdir-runtime.md)
+  at the false-alarm experiment's budget, every method: false alarms per hour;
 - ``faults``: layouts x fault types x sizes x methods, N seeded flights each (the same flights
   for every method), scored against the ground truth.
 
@@ -33,7 +33,6 @@ import time
 from collections.abc import Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, replace
-from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
@@ -57,6 +56,7 @@ from fdir.evaluation import (
 )
 from fdir.geometry import SensorArray
 from fdir.presets import PRESET_NAMES
+from gateway.bench.output import check_output_directory, check_output_file
 from gateway.cli import UsageError
 
 logger = logging.getLogger(__name__)
@@ -530,7 +530,7 @@ def measure_cost(
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--quick", action="store_true", help="a small campaign (at most a minute on 2 cores)"
+        "--quick", action="store_true", help="a small campaign: two layouts, three flights per cell"
     )
     parser.add_argument("--layouts", nargs="+", metavar="LAYOUT", help="presets (default: all)")
     parser.add_argument(
@@ -703,10 +703,9 @@ def run(args: argparse.Namespace, stdout: TextIO | None = None) -> int:
     jobs = args.jobs if args.jobs else (os.cpu_count() or 1)
     if not 1 <= jobs <= 256:
         raise UsageError(f"jobs: {jobs!r} outside 1..256")
-    json_path = Path(args.json) if args.json else None
-    report_dir = Path(args.report) if args.report else None
-    if report_dir is not None and report_dir.exists() and not report_dir.is_dir():
-        raise UsageError(f"report: {str(report_dir)!r} exists and is not a directory")
+    # checked before the campaign runs: its results must not be lost to a bad path
+    json_path = check_output_file("--json", args.json) if args.json else None
+    report_dir = check_output_directory("--report", args.report) if args.report else None
     progress = None if args.no_progress else sys.stderr
     t0 = time.monotonic()
     limits, fa, trials = execute(plan, jobs, progress)
@@ -727,10 +726,9 @@ def run(args: argparse.Namespace, stdout: TextIO | None = None) -> int:
     text = report.markdown(doc, command=command_line(args))
     out.write(report.summary(doc))
     if json_path is not None:
-        json_path.parent.mkdir(parents=True, exist_ok=True)
         json_path.write_text(dumps(doc), encoding="utf-8")
     if report_dir is not None:
-        report_dir.mkdir(parents=True, exist_ok=True)
+        report_dir.mkdir(exist_ok=True)
         (report_dir / "report.md").write_text(text, encoding="utf-8")
         for name in report.plots(doc, report_dir):
             logger.info("wrote %s", name)

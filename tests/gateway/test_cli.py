@@ -61,3 +61,78 @@ def test_bench_lists_every_target_and_all() -> None:
     targets = next(a for a in bench._actions if a.dest == "target")
     assert set(getattr(targets, "choices", {})) == {*TARGETS, "all"}
     assert {"pipeline", "drivers", "selfcal", "fdir"} <= set(TARGETS)
+
+
+def test_help_lists_without_importing_the_subcommands() -> None:
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    probe = (
+        "import sys, contextlib, io\n"
+        "from gateway import cli\n"
+        "with contextlib.suppress(SystemExit), contextlib.redirect_stdout(io.StringIO()):\n"
+        "    cli.main(['--help'])\n"
+        "print(sorted(m for m in sys.modules if m.startswith('gateway.commands.')))\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", probe],
+        cwd=Path(__file__).resolve().parents[2],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
+    imported = {m for m in cli.COMMANDS.values() if f"gateway.commands.{m}" in proc.stdout}
+    assert imported == {m for c, m in cli.COMMANDS.items() if c not in cli.COMMAND_HELP}
+
+
+def test_a_subcommand_without_help_text_is_imported_for_the_listing(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # a subcommand merged in without a COMMAND_HELP entry still lists and parses
+    monkeypatch.setattr(
+        cli, "COMMAND_HELP", {k: v for k, v in cli.COMMAND_HELP.items() if k != "demo"}
+    )
+    parser = cli.build_parser(None)
+    sub = next(a for a in parser._actions if a.dest == "command")
+    choices = getattr(sub, "choices", {})
+    assert set(choices) == set(cli.COMMANDS)
+    assert any(a.dest == "speed" for a in choices["demo"]._actions)  # registered by its module
+    args = parser.parse_args(["demo", "--speed", "3"])
+    assert args.speed == 3.0 and args.func is not None
+
+
+@pytest.mark.parametrize("name", sorted(cli.COMMAND_HELP))
+def test_help_table_matches_each_modules_own_help(name: str) -> None:
+    parser = cli.build_parser(name)
+    sub = next(a for a in parser._actions if a.dest == "command")
+    helps = {action.dest: action.help for action in sub._choices_actions}
+    assert helps[name] == cli.COMMAND_HELP[name]
+
+
+@pytest.mark.parametrize("argv", [["demo", "--help"], ["bench", "--help"], ["--help"]])
+def test_help_shows_no_markup(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(argv)
+    assert exit_info.value.code == 0
+    out = capsys.readouterr().out
+    assert "``" not in out and "`" not in out and ":func:" not in out
+
+
+def test_python_dash_m_gives_one_line_errors() -> None:
+    # ``python -m gateway.cli`` loads the module twice (as __main__ and as gateway.cli)
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    proc = subprocess.run(
+        [sys.executable, "-m", "gateway.cli", "analyze", "no-such-layout"],
+        cwd=Path(__file__).resolve().parents[2],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
+    assert proc.returncode == cli.EXIT_USAGE, proc.stderr
+    assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import grp
 import json
+import logging
 import os
 import shutil
 import socket
@@ -165,13 +166,15 @@ Run = Callable[..., tuple[int, str, str]]
 
 
 @pytest.fixture
-def run(capsys: pytest.CaptureFixture[str]) -> Run:
+def run(capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> Run:
     """``accelgw ARGS --socket PATH`` in process: (exit code, stdout, stderr)."""
 
     def run_cli(
         *argv: str, socket_at: str | os.PathLike[str] | None = None
     ) -> tuple[int, str, str]:
         capsys.readouterr()
+        # the daemon side runs in this process: its log is not the CLI's output
+        monkeypatch.setattr(logging.getLogger("gateway.control"), "disabled", True)
         args = [*argv] if socket_at is None else [*argv, "--socket", os.fspath(socket_at)]
         code = cli.main(args)
         out, err = capsys.readouterr()
