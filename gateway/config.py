@@ -162,6 +162,16 @@ class SourceConfig:
     ready_timeout_s: float = _key(
         30.0, "how long to wait for them at start, s", _number(0.0, 3600.0)
     )
+    multicast_port: int = _key(
+        43113,
+        "udp_multicast only: UDP port (processes on one port meet; another port keeps apart)",
+        _number(1024, 65535, integer=True),
+    )
+    multicast_hop_limit: int = _key(
+        0,
+        "udp_multicast only: IP hop limit; 0 keeps the traffic inside this host",
+        _number(0, 255, integer=True),
+    )
     serial_url: str = _key("/dev/ttyUSB0", "serial board: any pyserial URL", _text(empty=False))
     baudrate: int = _key(115200, "serial board: baud rate", _number(1200, 4_000_000, integer=True))
 
@@ -332,6 +342,19 @@ class GatewayConfig:
         for name, keys in tables.items():
             document.setdefault(name, {}).update(keys)
         return parse_config(document, self.path)
+
+    def to_toml(self) -> str:
+        """The configuration as a file that `load_config` reads back equal."""
+        lines: list[str] = []
+        for name in SECTIONS:
+            table = getattr(self, name)
+            lines.append(f"[{name}]")
+            lines += [
+                f"{f.name} = {_toml_value(getattr(table, f.name))}"
+                for f in dataclasses.fields(table)
+            ]
+            lines.append("")
+        return "\n".join(lines)
 
     def changed_outside_reloadable(self, other: GatewayConfig) -> list[str]:
         """Keys that differ from ``other`` in tables a reload cannot change."""

@@ -52,6 +52,7 @@ from gateway.config import GatewayConfig
 from gateway.control import ControlRefused, ControlServer, ControlUsage
 from gateway.journal import Journal
 from gateway.publisher import Publisher
+from gateway.simulate import bus_options
 from gateway.systemd import SystemdNotifier, watchdog_interval_s
 from gateway.writeback import WriteBack, WriteOutcome, WritePolicy, WriteRequest
 
@@ -147,7 +148,7 @@ class GatewayService:
     config : GatewayConfig
         The validated configuration.
     notifier : SystemdNotifier, optional
-        systemd's notify socket (a no-op one from the environment by default).
+        systemd's notify socket (one from the environment by default); the service closes it.
     on_estimate : callable, optional
         Called in the cycle thread with every sample and its estimate (the demo's screen).
     on_line : callable, optional
@@ -289,6 +290,11 @@ class GatewayService:
             extra: dict[str, Any] = {"bitrate": cfg.bitrate} if cfg.bitrate else {}
             if cfg.interface == "virtual":
                 extra["receive_own_messages"] = False
+            extra.update(
+                bus_options(
+                    cfg.interface, port=cfg.multicast_port, hop_limit=cfg.multicast_hop_limit
+                )
+            )
             source = CanopenSource.open(cfg.interface, cfg.channel, source_config, **extra)
             self.source = source
             source.start()
@@ -378,6 +384,7 @@ class GatewayService:
                 part.close()
             except Exception as error:  # close everything else even when one part fails
                 logger.warning("closing %s: %s", type(part).__name__, error)
+        self.notifier.close()
 
     # -- the cycle ----------------------------------------------------------------------------
 

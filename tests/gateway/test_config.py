@@ -162,3 +162,13 @@ def test_cli_config_example_and_check(tmp_path: Path, capsys: pytest.CaptureFixt
 def test_the_configuration_page_shows_the_current_example() -> None:
     page = (Path(__file__).parents[2] / "docs" / "configuration.md").read_text(encoding="utf-8")
     assert example_config() in page
+
+
+def test_to_toml_reads_back_equal(tmp_path: Path) -> None:
+    config = GatewayConfig().replace(
+        source={"channel": 'can "1"', "node_ids": [9, 8, 7, 6, 5, 4, 3, 2, 1]},
+        fdir={"noise_sigma": 1.25e-4},
+    )
+    path = tmp_path / "c.toml"
+    path.write_text(config.to_toml())
+    assert dataclasses.replace(load_config(path), path="") == dataclasses.replace(config, path="")

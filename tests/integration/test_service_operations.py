@@ -6,6 +6,7 @@ is served between two samples), exactly as a second shell would talk to the daem
 
 from __future__ import annotations
 
+import socket
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -19,6 +20,7 @@ from gateway import cli
 from gateway.config import GatewayConfig
 from gateway.service import GatewayService
 from gateway.simulate import RigSimulation, SimulationConfig
+from gateway.systemd import SystemdNotifier
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
@@ -173,3 +175,68 @@ def test_a_refused_device_write_is_not_believed(tmp_path: Path) -> None:
                 assert "RECALIBRATED" not in events.reasons
         finally:
             notifier.stop()
+
+
+def test_systemd_hears_ready_status_watchdog_reloading_stopping_in_order(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A fake NOTIFY_SOCKET records the service's life; a reload misses no cycle."""
+    channel = "test-notify"
+    sink = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sink.bind(str(tmp_path / "notify"))
+    sink.settimeout(0.2)
+    messages: list[str] = []
+    listening = threading.Event()
+    listening.set()
+
+    def listen() -> None:  # as systemd does: read as they come (the notifier never waits)
+        while listening.is_set():
+            try:
+                messages.append(sink.recv(4096).decode())
+            except TimeoutError:
+                continue
+
+    listener = threading.Thread(target=listen, daemon=True)
+    listener.start()
+    monkeypatch.setenv("WATCHDOG_USEC", "300000")
+    monkeypatch.delenv("WATCHDOG_PID", raising=False)
+    config = _config(tmp_path, channel)
+    seqs: list[int] = []
+    with _rig(tmp_path, channel, ()):
+        service = GatewayService(
+            config,
+            notifier=SystemdNotifier(str(tmp_path / "notify")),
+            on_estimate=lambda sample, est: seqs.append(sample.seq),
+            sample_rate_hz=RATE_HZ,
+        )
+        with service:
+            assert _cycle_until(service, lambda: len(seqs) > 400, 60.0)
+            # a changed threshold and policy: reloaded between two samples
+            changed = config.replace(fdir={"confirm_samples": 7}, writeback={"policy": "manual"})
+            path = tmp_path / "accelgw.toml"
+            path.write_text(changed.to_toml())
+            service.request_reload(str(path))
+            assert _cycle_until(service, lambda: service.counters.reloads == 1, 30.0)
+            assert service.pipeline is not None and service.pipeline.confirm_samples == 7
+            assert service.writeback is not None and service.writeback.policy.mode == "manual"
+            # a bad file is refused and the running configuration stays
+            path.write_text("[fdir]\nconfirm_samples = -1\n")
+            service.request_reload(str(path))
+            assert _cycle_until(service, lambda: service.counters.reloads_refused == 1, 30.0)
+            assert service.pipeline.confirm_samples == 7
+            n_before = len(seqs)
+            assert _cycle_until(service, lambda: len(seqs) > n_before + 200, 60.0)
+    deadline = time.monotonic() + 10.0
+    while not (messages and messages[-1].startswith("STOPPING")) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    listening.clear()
+    listener.join(5.0)
+    sink.close()
+    firsts = [m.splitlines()[0].split("=")[0] for m in messages]
+    order = [firsts.index(k) for k in ("READY", "WATCHDOG", "RELOADING")]
+    assert order == sorted(order)
+    assert firsts[-1] == "STOPPING", messages
+    assert "STATUS" in firsts
+    assert firsts.count("RELOADING") == 2 and firsts.count("READY") == 3
+    # no missed cycle across the reloads: every SYNC cycle gave its sample, in order
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
