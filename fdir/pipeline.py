@@ -1371,6 +1371,15 @@ class Pipeline:
         q, verdict = self.method.scan(block)
         res.evidence[i : i + q] = block.evidence[:q]
         if q > 0:
+            # changes made after the last sample's report (a recovery action, an operator
+            # call): step() reports their events and the new mode with the next sample, the
+            # first of this block
+            if self._events:
+                res.events.extend(self._events)
+                self._events = []
+            if self._mode != self._mode_reported:
+                self._mode_reported = self._mode
+                res.events.append(Event("mode", -1, float(tb[0]), detail=MODE_NAMES[self._mode]))
             qs = slice(i, i + q)
             res.t[qs] = tb[:q]
             res.specific_force[qs] = block.a_hat[:q]

@@ -83,11 +83,12 @@ def test_step_and_run_give_the_same_calibration() -> None:
     two = SelfCalibration()
     p2 = Pipeline(ARRAY, scen.scale_factors, SIGMA, RATE, recovery=two)
     res = p2.run(scen.t, scen.raw, scen.present)
-    # (the module's "mode" events are left out: after a recovery action the vectorised path
-    # reports the mode change at its next per-sample step, not at the next sample)
-    assert [(e.kind, e.sensor, e.t) for e in events if e.kind != "mode"] == [
-        (e.kind, e.sensor, e.t) for e in res.events if e.kind != "mode"
+    # the module's "mode" events included: after a recalibration the vectorised path reports
+    # the mode change with the next sample, as step() does
+    assert [(e.kind, e.sensor, e.t, e.detail) for e in events] == [
+        (e.kind, e.sensor, e.t, e.detail) for e in res.events
     ]
+    assert ("mode", "NOMINAL") in [(e.kind, e.detail) for e in res.events]
     assert res.events_of("recalibrated", 6)
     np.testing.assert_array_equal(p1.scale_factors, p2.scale_factors)
     a1, a2 = one.status.array, two.status.array
