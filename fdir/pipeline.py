@@ -1155,6 +1155,11 @@ class Pipeline:
                 # under a steady input fits the bias model as well)
                 fit = "" if self._repeat[j] else self._classify(j, s.geo)
                 kind = self._kinds[j] or fit or "unknown"
+                if kind == SCALE_KIND and fit != SCALE_KIND and s.geo.isolable < 1:
+                    # a set that cannot isolate an additive fault (four sensors) cannot tell
+                    # the method's scale culprit from an offset of any sensor: the type (and
+                    # any recalibration) waits for the classifier to reject the offset
+                    kind = "unknown"
                 # from here on the residual is m - h . a_hat without the sensor: start afresh
                 self._acc[:, j] = 0.0
                 self._fail(j, t, kind, sizes.get(j, math.nan))

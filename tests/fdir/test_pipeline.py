@@ -164,7 +164,11 @@ def test_seed4_scale_fault_isolated_by_sequential_test_when_excited(sensor: int)
     )
     res = run(array, sc)
     assert blamed(res) == {sensor}
+    # four sensors cannot tell the sequential test's scale culprit from an offset of any
+    # sensor: the type stays "unknown" until the classifier has rejected the offset
     ev = res.first("confirmed", sensor)
+    assert ev is not None and ev.fault == "unknown"
+    ev = res.first("classified", sensor)
     assert ev is not None and ev.fault == "scale"
 
 
