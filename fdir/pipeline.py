@@ -642,8 +642,9 @@ class Pipeline:
         Parameters
         ----------
         sensor : int
-            Sensor index; its status may be anything (usually OK just after a recalibration,
-            CALIBRATING or FAILED).
+            Sensor index: OK (usually just after a recalibration), SUSPECT, CALIBRATING or
+            FAILED go to FAILED "scale"; an EXCLUDED or OFFLINE sensor keeps its status (only
+            the belief changes).
         value : float
             The scale factor the device holds, raw units per m/s^2 (finite, > 0).
         t : float
@@ -666,6 +667,14 @@ class Pipeline:
         old = float(self._kh[j])
         self._kh[j] = v
         self._inv_kh[j] = 1.0 / v
+        if int(self._status[j]) in (EXCLUDED, OFFLINE):
+            # out of service for another reason (excluded since, or no data): it stays so,
+            # with the device's factor believed from now on
+            event = Event(
+                "restored", j, float(t), fault=self._kinds[j], old=old, new=v, detail=detail
+            )
+            self._events.append(event)
+            return event
         self._kinds[j] = SCALE_KIND
         self._intermittent[j] = False
         # the classifier's sums were taken with the old belief: start afresh

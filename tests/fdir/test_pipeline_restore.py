@@ -101,3 +101,21 @@ def test_restore_without_a_recovery_component_and_bad_index() -> None:
     assert pipe.mode == "DEGRADED"
     with pytest.raises(ConfigurationError, match="sensor: 9 outside"):
         pipe.restore_scale_factor(9, 1.0)
+
+
+@pytest.mark.parametrize("status", ["EXCLUDED", "OFFLINE"])
+def test_restore_of_a_sensor_out_of_service_for_another_reason_keeps_its_status(
+    status: str,
+) -> None:
+    pipe = Pipeline(ARRAY, SCENARIO.scale_factors, SIGMA, RATE)
+    if status == "EXCLUDED":
+        pipe.exclude(SENSOR, t=1.0)
+    else:
+        for k in range(pipe.offline_after):
+            present = np.ones(ARRAY.n, dtype=bool)
+            present[SENSOR] = False
+            pipe.step(float(SCENARIO.t[k]), SCENARIO.raw[k], present)
+    assert pipe.status[SENSOR] == status
+    ev = pipe.restore_scale_factor(SENSOR, 1.002, t=2.0)
+    assert ev.kind == "restored" and ev.new == 1.002
+    assert pipe.status[SENSOR] == status and pipe.scale_factors[SENSOR] == 1.002
