@@ -642,8 +642,9 @@ class Pipeline:
         Parameters
         ----------
         sensor : int
-            Sensor index; its status may be anything (usually OK just after a recalibration,
-            CALIBRATING or FAILED).
+            Sensor index: OK (usually just after a recalibration), SUSPECT, CALIBRATING or
+            FAILED go to FAILED "scale"; an EXCLUDED or OFFLINE sensor keeps its status (only
+            the belief changes).
         value : float
             The scale factor the device holds, raw units per m/s^2 (finite, > 0).
         t : float
@@ -666,6 +667,14 @@ class Pipeline:
         old = float(self._kh[j])
         self._kh[j] = v
         self._inv_kh[j] = 1.0 / v
+        if int(self._status[j]) in (EXCLUDED, OFFLINE):
+            # out of service for another reason (excluded since, or no data): it stays so,
+            # with the device's factor believed from now on
+            event = Event(
+                "restored", j, float(t), fault=self._kinds[j], old=old, new=v, detail=detail
+            )
+            self._events.append(event)
+            return event
         self._kinds[j] = SCALE_KIND
         self._intermittent[j] = False
         # the classifier's sums were taken with the old belief: start afresh
@@ -1155,6 +1164,11 @@ class Pipeline:
                 # under a steady input fits the bias model as well)
                 fit = "" if self._repeat[j] else self._classify(j, s.geo)
                 kind = self._kinds[j] or fit or "unknown"
+                if kind == SCALE_KIND and fit != SCALE_KIND and s.geo.isolable < 1:
+                    # a set that cannot isolate an additive fault (four sensors) cannot tell
+                    # the method's scale culprit from an offset of any sensor: the type (and
+                    # any recalibration) waits for the classifier to reject the offset
+                    kind = "unknown"
                 # from here on the residual is m - h . a_hat without the sensor: start afresh
                 self._acc[:, j] = 0.0
                 self._fail(j, t, kind, sizes.get(j, math.nan))
@@ -1371,6 +1385,15 @@ class Pipeline:
         q, verdict = self.method.scan(block)
         res.evidence[i : i + q] = block.evidence[:q]
         if q > 0:
+            # changes made after the last sample's report (a recovery action, an operator
+            # call): step() reports their events and the new mode with the next sample, the
+            # first of this block
+            if self._events:
+                res.events.extend(self._events)
+                self._events = []
+            if self._mode != self._mode_reported:
+                self._mode_reported = self._mode
+                res.events.append(Event("mode", -1, float(tb[0]), detail=MODE_NAMES[self._mode]))
             qs = slice(i, i + q)
             res.t[qs] = tb[:q]
             res.specific_force[qs] = block.a_hat[:q]
