@@ -146,7 +146,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         "--log-level",
         type=str.lower,
         choices=LEVEL_NAMES,
-        default=DEFAULT_LEVEL,
+        default=None,  # None: the command's own default (the daemon's comes from its file)
         metavar="LEVEL",
         help=f"log records from this level on, to stderr ({', '.join(LEVEL_NAMES)}; "
         f"default {DEFAULT_LEVEL})",
@@ -198,7 +198,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(arguments)
     if getattr(args, "func", None) is None:  # parsed by a listing entry: parse with its module
         args = build_parser(args.command).parse_args(arguments)
-    with LoggingSetup(args.log_level), stop_signals_interrupt():
+    with LoggingSetup(args.log_level or DEFAULT_LEVEL), stop_signals_interrupt():
         try:
             result: int = args.func(args)
         except (UsageError, FdirError) as error:

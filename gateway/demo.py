@@ -382,8 +382,9 @@ def run_demo(config: DemoConfig, out: TextIO) -> DemoReport:
     d = config.duration_s
     # what the operator asks, at flight times: (t, title, command, printer, fields)
     healthy = array.labels[0]
-    # an eq. 6 fit needs 2000 samples: 10 s of flight, shown in wall-clock seconds
-    window_s = round(11.0 / config.speed, 1)
+    # an eq. 6 fit needs 2000 samples (10 s of flight); the window is in wall-clock seconds
+    # and a busy machine may serve fewer samples than the SYNC rate: 16 s of flight
+    window_s = round(16.0 / config.speed, 1)
     plan: list[tuple[float, str, str, Callable[[dict[str, Any]], str], dict[str, Any]]] = [
         (0.25 * d, "accelgw status", "status", _show_status, {}),
         (

@@ -130,3 +130,16 @@ class LoggingSetup:
 
     def __exit__(self, *exc: object) -> None:
         self.restore()
+
+
+def set_level(level: str) -> None:
+    """Change the running command's threshold (and the root level) to ``level``.
+
+    The daemon uses it for the level of its configuration file, at start and on a reload.
+    """
+    number = level_number(level)
+    root = logging.getLogger()
+    for handler in root.handlers:
+        if isinstance(handler, CommandHandler):
+            handler.threshold = number
+    root.setLevel(number)

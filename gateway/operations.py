@@ -24,10 +24,11 @@ from gateway.writeback import WriteOutcome
 if TYPE_CHECKING:
     from gateway.service import GatewayService
 
-__all__ = ["MAX_WINDOW_S", "Operations"]
+__all__ = ["DEFAULT_WINDOW_S", "MAX_WINDOW_S", "Operations"]
 
-#: The longest calibration window an operator may open, s.
+#: The longest calibration window an operator may open, and the one opened by default, s.
 MAX_WINDOW_S = 600.0
+DEFAULT_WINDOW_S = 30.0
 
 
 class Operations:
@@ -113,7 +114,9 @@ class Operations:
         apply = _flag(request, "apply")
         if apply and not caller.may_write:
             raise ControlRefused(f"recalibrate --apply: uid {caller.uid} may not write")
-        window = request.get("window_s", 30.0)
+        window = request.get("window_s")
+        if window is None:
+            window = DEFAULT_WINDOW_S
         if (
             isinstance(window, bool)
             or not isinstance(window, int | float)

@@ -51,6 +51,7 @@ from fdir.selfcal import SelfCalibration
 from gateway.config import GatewayConfig
 from gateway.control import ControlRefused, ControlServer, ControlUsage
 from gateway.journal import Journal
+from gateway.logsetup import set_level
 from gateway.publisher import Publisher
 from gateway.simulate import bus_options
 from gateway.systemd import SystemdNotifier, watchdog_interval_s
@@ -601,7 +602,7 @@ class GatewayService:
         if new.fdir != self.config.fdir:
             self._rebuild_pipeline(new)
         self.writeback.policy = _policy(new)
-        logging.getLogger().setLevel(new.service.log_level.upper())
+        set_level(new.service.log_level)
         self.config = dataclasses.replace(
             self.config, fdir=new.fdir, writeback=new.writeback, service=new.service
         )

@@ -24,6 +24,7 @@ from types import FrameType
 from typing import Any
 
 from gateway.config import ConfigError, load_config
+from gateway.logsetup import set_level
 
 DEFAULT_CONFIG = "/etc/accelgw/accelgw.toml"
 
@@ -83,14 +84,8 @@ def run(args: argparse.Namespace) -> int:
         for problem in error.problems:
             print(f"accelgw run: error: {problem}", file=sys.stderr)
         return 2
-    root = logging.getLogger()
-    if not root.handlers:
-        logging.basicConfig(
-            level=config.service.log_level.upper(),
-            format="%(asctime)s %(levelname)s %(name)s: %(message)s",
-        )
-    else:
-        root.setLevel(config.service.log_level.upper())
+    if getattr(args, "log_level", None) is None:  # --log-level, when given, wins
+        set_level(config.service.log_level)
     stop = threading.Event()
     try:
         service = GatewayService(config)
