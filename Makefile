@@ -39,6 +39,10 @@ test-vcan: install vcan-tools
 vcan-tools:
 	@if [ -d /sys/module/can ] || modprobe -q vcan 2>/dev/null; then exit 0; fi; \
 	if ! command -v qemu-system-x86_64 >/dev/null || ! ls /boot/vmlinuz-* >/dev/null 2>&1; then \
+		if [ "$$(id -u)" != 0 ]; then \
+			echo "vcan-tools: not root, so no qemu or kernel image installed; the vcan tier will be skipped (run 'sudo make vcan-tools' to enable it)"; \
+			exit 0; \
+		fi; \
 		echo "installing qemu and a kernel image for the vcan VM"; \
 		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
 			qemu-system-x86 linux-image-amd64 busybox-static iproute2 >/dev/null; \

@@ -6,6 +6,10 @@
 # booted with virtme-ng on the distribution kernel, software emulation only (KVM is not used:
 # it hangs on the machines this project is developed on). The VM sees this tree read-only.
 #
+# Without SocketCAN and without the VM tooling (a laptop without root), the tier is skipped
+# with one line saying why and how to enable it; with ACCELGW_REQUIRE_VCAN=1 (CI) that is a
+# failure instead.
+#
 # Usage: tests/vcan/run-tier.sh [PYTEST ARGS...]
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -25,8 +29,13 @@ vng_bin=$(command -v vng || true)
 [ -n "$vng_bin" ] || vng_bin="$root/.venv-vcan/bin/vng"
 kernel=$(ls -1 /boot/vmlinuz-* 2>/dev/null | sort -V | tail -n 1 || true)
 if [ ! -x "$vng_bin" ] || [ -z "$kernel" ] || ! command -v qemu-system-x86_64 >/dev/null; then
-    echo "vcan tier: no SocketCAN here and no VM tooling (run 'make vcan-tools' as root)" >&2
-    exit 3
+    why="no SocketCAN on this kernel and no VM tooling (qemu, a kernel image, virtme-ng)"
+    if [ "${ACCELGW_REQUIRE_VCAN:-0}" = 1 ]; then  # CI: the tier is required, never skipped
+        echo "vcan tier: FAILED: $why; run 'sudo make vcan-tools'" >&2
+        exit 3
+    fi
+    echo "vcan tier: SKIPPED: $why; enable it with 'sudo make vcan-tools'"
+    exit 0
 fi
 echo "vcan tier: booting $(basename "$kernel") under virtme-ng (software emulation)"
 export PATH="$(dirname "$vng_bin"):$PATH"
