@@ -4,12 +4,16 @@ from __future__ import annotations
 
 import contextlib
 import os
+import stat
 import tempfile
+import threading
 from pathlib import Path
 
 from drivers.errors import StoreFileError
 
 __all__ = ["atomic_write_text"]
+
+_umask_lock = threading.Lock()
 
 
 def atomic_write_text(path: Path, text: str) -> None:
@@ -19,19 +23,52 @@ def atomic_write_text(path: Path, text: str) -> None:
     is atomic), which is flushed and fsync'ed before ``os.replace``; the directory is then
     fsync'ed so the rename itself is durable. On failure the old file is untouched and the
     temporary file is removed.
+
+    The replacement keeps the permission bits, owner and group of the file it replaces; a new
+    file gets the mode ``open()`` would give it (0666 less the umask). When ``path`` is a
+    symbolic link, the link is kept and its target is replaced (the temporary file then lives
+    in the target's directory).
+
+    Raises
+    ------
+    StoreFileError
+        The file cannot be written, or its owner or group cannot be kept (a file owned by
+        someone else is never silently taken over).
     """
+    path = Path(path)
+    if path.is_symlink():
+        path = Path(os.path.realpath(path))  # write through the link to what it points at
+    try:
+        existing: os.stat_result | None = path.stat()
+    except FileNotFoundError:
+        existing = None
+    except OSError as error:
+        raise StoreFileError(f"{path}: cannot stat: {error}") from error
     directory = path.parent
     try:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=directory)
     except OSError as error:
         raise StoreFileError(f"{path}: cannot create a temporary file: {error}") from error
+    handle = None
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
+        # mkstemp creates 0600: give the replacement the old file's metadata before it is
+        # visible, so no reader ever sees the file with the wrong mode or owner.
+        if existing is None:
+            os.fchmod(fd, 0o666 & ~_umask())
+        else:
+            os.fchmod(fd, stat.S_IMODE(existing.st_mode))
+            if (existing.st_uid, existing.st_gid) != (os.geteuid(), os.getegid()):
+                os.fchown(fd, existing.st_uid, existing.st_gid)
+        handle = os.fdopen(fd, "w", encoding="utf-8")  # owns fd from here on
+        with handle:
             handle.write(text)
             handle.flush()
             os.fsync(handle.fileno())
         os.replace(tmp, path)
     except OSError as error:
+        if handle is None:
+            with contextlib.suppress(OSError):
+                os.close(fd)
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise StoreFileError(f"{path}: cannot write: {error}") from error
@@ -45,3 +82,11 @@ def atomic_write_text(path: Path, text: str) -> None:
         raise StoreFileError(f"{directory}: cannot sync directory: {error}") from error
     finally:
         os.close(dir_fd)
+
+
+def _umask() -> int:
+    """The process's umask (it can only be read by setting it, so briefly and under a lock)."""
+    with _umask_lock:
+        mask = os.umask(0o077)
+        os.umask(mask)
+    return mask

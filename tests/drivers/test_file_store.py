@@ -25,7 +25,7 @@ def test_create_write_read_back_exact(tmp_path: Path) -> None:
     again = FileScaleStore(tmp_path / "cal.json").read_all()
     assert again[4] == Calibration(scale, 0.25)
     assert again[:4] == DEFAULTS[:4] and again[5:] == DEFAULTS[5:]
-    assert [p.name for p in tmp_path.iterdir()] == ["cal.json"]  # no temporary files left
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".cal.json.lock", "cal.json"]  # no temp
 
 
 def test_refused_write_leaves_the_file_unchanged(tmp_path: Path) -> None:
@@ -38,7 +38,7 @@ def test_refused_write_leaves_the_file_unchanged(tmp_path: Path) -> None:
         store.write(2, bias=float("nan"))
     with pytest.raises(DriverConfigError, match=r"channel: value 9 outside 0\.\.8"):
         store.write(9, scale=1.0)
-    with pytest.raises(DriverConfigError, match="scale: expected a number, got '1'"):
+    with pytest.raises(DriverConfigError, match="scale: expected a real number, got '1'"):
         store.write(0, scale="1")  # type: ignore[arg-type]
     assert (tmp_path / "cal.json").read_bytes() == before
 
@@ -57,7 +57,7 @@ def test_failed_rename_keeps_old_content_and_removes_temp(
         store.write(0, scale=2.0)
     monkeypatch.undo()
     assert store.read_all() == DEFAULTS
-    assert [p.name for p in tmp_path.iterdir()] == ["cal.json"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [".cal.json.lock", "cal.json"]
 
 
 def test_data_and_directory_are_synced_before_and_after_rename(
