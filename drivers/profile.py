@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import configparser
 import math
+import numbers
 import struct
 from functools import cache
 from pathlib import Path
@@ -169,17 +170,24 @@ def real_limits(index: int, eds: Path | str | None = None) -> tuple[float, float
     return table[index]
 
 
-def check_real(field: str, value: float, index: int, eds: Path | str | None = None) -> float:
+def check_real(field: str, value: object, index: int, eds: Path | str | None = None) -> float:
     """Validate a value for a REAL32 object and return it rounded to float32.
 
-    Rejects non-finite values and values outside the EDS limits, naming the field.
+    Accepts any ``numbers.Real`` (``int``, ``float``, numpy scalars such as ``numpy.float32``
+    or ``numpy.int64``, ``fractions.Fraction``) except ``bool``; rejects non-finite values and
+    values outside the EDS limits, naming the field.
     """
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise DriverConfigError(f"{field}: expected a number, got {value!r}")
-    value = float(value)
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise DriverConfigError(f"{field}: expected a real number, got {_short_repr(value)}")
+    low, high = real_limits(index, eds)
+    try:
+        value = float(value)
+    except OverflowError:  # an integer beyond any double
+        raise DriverConfigError(
+            f"{field}: value {_short_repr(value)} outside the device range [{low}, {high}]"
+        ) from None
     if not math.isfinite(value):
         raise DriverConfigError(f"{field}: value {value!r} is not finite")
-    low, high = real_limits(index, eds)
     try:
         single = float32(value)
     except OverflowError:
@@ -194,6 +202,12 @@ def check_real(field: str, value: float, index: int, eds: Path | str | None = No
 
 
 _F32 = struct.Struct("<f")
+
+
+def _short_repr(value: Any) -> str:
+    """``repr(value)`` cut to 40 characters (a 400-digit integer makes no readable message)."""
+    text = repr(value)
+    return text if len(text) <= 40 else f"{text[:37]}..."
 
 
 def float32(value: float) -> float:

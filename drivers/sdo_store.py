@@ -138,6 +138,9 @@ class SdoScaleStore:
     ) -> Calibration:
         """Download, verify by read-back, store; return the calibration now in the node.
 
+        ``scale`` and ``bias`` may be any real number (``int``, ``float``, ``numpy.float32``,
+        ``numpy.int64``, ``fractions.Fraction``, ...); ``bool`` is refused.
+
         Raises
         ------
         DriverConfigError

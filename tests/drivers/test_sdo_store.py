@@ -5,9 +5,11 @@ from __future__ import annotations
 import struct
 import time
 from collections.abc import Iterator
+from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from drivers import profile as P
@@ -131,7 +133,7 @@ def test_bad_arguments_sent_nothing(store: SdoScaleStore, rig: SimulatedRig) -> 
         ({"scale": float("nan")}, "scale: value nan is not finite"),
         ({"scale": 0.0}, r"scale: value 0\.0 outside the device range \[0\.001, 1000\.0\]"),
         ({"bias": 1e40}, "bias: value 1e.40 outside the device range"),
-        ({"scale": "1"}, "scale: expected a number, got '1'"),
+        ({"scale": "1"}, "scale: expected a real number, got '1'"),
         ({}, "write: give scale, bias or both"),
     ]:
         with pytest.raises(DriverConfigError, match=message):
@@ -148,3 +150,35 @@ def test_bad_arguments_sent_nothing(store: SdoScaleStore, rig: SimulatedRig) -> 
 def test_unknown_abort_code_meaning() -> None:
     assert abort_meaning(0x06090030) == "Value range of parameter exceeded"
     assert abort_meaning(0x12345678) == "unknown abort code"
+
+
+@pytest.mark.parametrize(
+    ("scale", "bias"),
+    [
+        (np.float32(1.5), np.float32(-0.25)),
+        (np.float64(1.25), np.int64(0)),
+        (np.int64(2), np.int8(-1)),
+        (Fraction(3, 2), Fraction(1, 4)),
+    ],
+    ids=["float32", "float64", "int64", "Fraction"],
+)
+def test_any_real_number_type_is_written(
+    store: SdoScaleStore, rig: SimulatedRig, scale: Any, bias: Any
+) -> None:
+    result = store.write(2, scale=scale, bias=bias)
+    assert result == Calibration(float(scale), float(bias))
+    assert rig[2].stores == 1
+
+
+@pytest.mark.parametrize("scale", [True, np.bool_(True), complex(1, 0), "1.0"])
+def test_bool_and_non_real_scale_refused(
+    store: SdoScaleStore, rig: SimulatedRig, scale: Any
+) -> None:
+    with pytest.raises(DriverConfigError, match="scale: expected a real number, got"):
+        store.write(0, scale=scale)
+    assert rig[0].stores == 0
+
+
+def test_huge_integer_scale_refused_in_one_line(store: SdoScaleStore) -> None:
+    with pytest.raises(DriverConfigError, match=r"scale: value 10{36}\.\.\. outside the device"):
+        store.write(0, scale=10**400)
