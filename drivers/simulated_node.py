@@ -181,6 +181,7 @@ class SimulatedNode:
         self._delayed: _DelayedSender | None = None
         self._boots = 0
         self._stores = 0
+        self._malformed_nmt = 0
         self._attached = False
         self._closed = False
         self._local: Any = _LocalNode(node_id, P.object_dictionary(node_id, eds))
@@ -287,6 +288,11 @@ class SimulatedNode:
         return self._stores
 
     @property
+    def malformed_nmt(self) -> int:
+        """NMT frames of a length other than 2 bytes, ignored."""
+        return self._malformed_nmt
+
+    @property
     def nmt_state(self) -> str:
         """The node's NMT state ("OPERATIONAL", "PRE-OPERATIONAL", ...)."""
         state: str = self._local.nmt.state
@@ -308,6 +314,10 @@ class SimulatedNode:
     # ---------------------------------------------------------------- network plumbing
     def _attach(self) -> None:
         self._network[self.node_id] = self._local
+        # canopen's NMT slave unpacks every NMT frame as two bytes and raises on any other
+        # length (logged as an error by the network, and the exception stops the delivery to
+        # later subscribers): :meth:`_on_nmt` screens the frames and hands it the good ones.
+        self._network.unsubscribe(P.NMT_COB_ID, self._local.nmt.on_command)
         self._network.subscribe(P.SYNC_COB_ID, self._on_sync)
         self._network.subscribe(P.NMT_COB_ID, self._on_nmt)
         self._attached = True
@@ -318,6 +328,8 @@ class SimulatedNode:
         self._local.nmt.stop_heartbeat()
         self._network.unsubscribe(P.SYNC_COB_ID, self._on_sync)
         self._network.unsubscribe(P.NMT_COB_ID, self._on_nmt)
+        # canopen's own detach unsubscribes its NMT slave: give it back its subscription.
+        self._network.subscribe(P.NMT_COB_ID, self._local.nmt.on_command)
         if self.node_id in self._network.nodes:
             del self._network[self.node_id]
         self._attached = False
@@ -344,8 +356,12 @@ class SimulatedNode:
 
     # ---------------------------------------------------------------- protocol handlers
     def _on_nmt(self, can_id: int, data: bytearray, timestamp: float) -> None:
-        if len(data) != 2:
+        if len(data) != 2:  # CiA 301: command and node ID, nothing else
+            with self._lock:
+                self._malformed_nmt += 1
+            logger.debug("node %d: malformed NMT frame %s ignored", self.node_id, data.hex())
             return
+        self._local.nmt.on_command(can_id, data, timestamp)
         command, target = data[0], data[1]
         if target not in (0, self.node_id):
             return

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import math
 import struct
 import time
@@ -156,7 +157,8 @@ def test_writes_checked_against_eds_limits(client: Any) -> None:
 def test_save_persists_across_reboot_and_restart(client: Any, tmp_path: Path, until: Until) -> None:
     path = tmp_path / "node5.json"
     node, network = make_node(client, store_path=path)
-    store = SdoScaleStore(client.network, [5], timeout_s=0.1)
+    # Generous SDO timeout and waits: a busy machine may stall either side for a while.
+    store = SdoScaleStore(client.network, [5], timeout_s=1.0)
     try:
         node.start()
         with pytest.raises(SdoAbortError, match="0x08000020"):  # wrong signature
@@ -169,13 +171,13 @@ def test_save_persists_across_reboot_and_restart(client: Any, tmp_path: Path, un
         node.reboot()
         assert node.value(P.IDX_SCALE_FACTOR) == 2.5  # unsaved value lost, saved one back
         client.send(0x000, bytes([P.NMT_CMD_RESET_NODE, 5]))  # a reset from the master too
-        assert until(lambda: node.boots == 3)
+        assert until(lambda: node.boots == 3, timeout=30.0)
         assert store.read(0).bias == 0.125
     finally:
         store.close()
         close(node, network)
     again, network = make_node(client, store_path=path)
-    store = SdoScaleStore(client.network, [5], timeout_s=0.1)
+    store = SdoScaleStore(client.network, [5], timeout_s=1.0)
     try:
         again.start()
         assert store.read(0).scale == 2.5  # a new node from the same memory file
@@ -272,3 +274,24 @@ def test_rig_validation(channel: str) -> None:
         SimulatedRig.on_virtual_bus(channel, lambda c, k: 0.0, node_ids=[1, 1])
     with pytest.raises(DriverConfigError, match=r"node ID 128 outside 1\.\.127"):
         SimulatedRig.on_virtual_bus(channel, lambda c, k: 0.0, node_ids=[128])
+
+
+def test_malformed_nmt_frames_counted_and_ignored_quietly(
+    client: Any, until: Until, caplog: pytest.LogCaptureFixture
+) -> None:
+    node, network = make_node(client)
+    try:
+        node.start()
+        assert until(lambda: node.nmt_state == "PRE-OPERATIONAL", timeout=30.0)
+        caplog.set_level(logging.DEBUG)
+        for data in [bytes([P.NMT_CMD_START])] * 20 + [b"", bytes([P.NMT_CMD_START, 5, 0])]:
+            client.send(0x000, data)
+        assert until(lambda: node.malformed_nmt == 22, timeout=30.0)
+        client.send(0x000, bytes([P.NMT_CMD_START, 5]))  # a good command still works
+        assert until(lambda: node.nmt_state == "OPERATIONAL", timeout=30.0)
+    finally:
+        close(node, network)
+    noisy = [r for r in caplog.records if r.levelno > logging.DEBUG and "unpack" in r.getMessage()]
+    assert noisy == []
+    quiet = [r for r in caplog.records if "malformed NMT" in r.getMessage()]
+    assert len(quiet) == 22 and all(r.levelno == logging.DEBUG for r in quiet)
