@@ -132,10 +132,14 @@ class DecoderCounters:
         Times a frame's sequence number was not the previous one + 1 (mod 65536).
     frames_lost : int
         Sum over gaps of the sequence numbers skipped, ``(seq - last - 1) mod 65536``.
+    duplicates : int
+        Frames identical, byte for byte, to the frame delivered just before (the same frame
+        sent twice): dropped, and neither a gap nor a loss.
     bytes_in : int
         Bytes fed to the decoder.
     bytes_discarded : int
-        Bytes that were not part of a delivered frame and are no longer buffered.
+        Bytes that were not part of a delivered frame and are no longer buffered (dropped
+        duplicates included).
     """
 
     frames: int
@@ -145,6 +149,7 @@ class DecoderCounters:
     nonfinite: int
     sequence_gaps: int
     frames_lost: int
+    duplicates: int
     bytes_in: int
     bytes_discarded: int
 
@@ -167,6 +172,8 @@ class FrameDecoder:
         self._nonfinite = 0
         self._gaps = 0
         self._lost = 0
+        self._duplicates = 0
+        self._last_frame = b""  # the last delivered frame's bytes, to recognise a repeat
         self._bytes_in = 0
 
     def counters(self) -> DecoderCounters:
@@ -180,6 +187,7 @@ class FrameDecoder:
             nonfinite=self._nonfinite,
             sequence_gaps=self._gaps,
             frames_lost=self._lost,
+            duplicates=self._duplicates,
             bytes_in=self._bytes_in,
             bytes_discarded=discarded,
         )
@@ -192,6 +200,7 @@ class FrameDecoder:
     def reset_sequence(self) -> None:
         """Forget the last sequence number (the next frame starts a new count)."""
         self._last_seq = None
+        self._last_frame = b""
 
     def feed(self, data: bytes | bytearray | memoryview) -> list[BoardFrame]:
         """Consume ``data``; return the frames completed by it, in stream order."""
@@ -231,6 +240,13 @@ class FrameDecoder:
                 self._reserved_errors += 1
                 pos = i + 1
                 continue
+            if seq == self._last_seq and buf[i : i + FRAME_SIZE] == self._last_frame:
+                # The same frame again (a repeating link or a board re-sending): a sequence
+                # number that has not moved is not a wrap of 65535 lost frames.
+                self._duplicates += 1
+                pos = i + FRAME_SIZE
+                continue
+            self._last_frame = bytes(buf[i : i + FRAME_SIZE])
             raw = tuple(fields[3:])
             valid = []
             for k in range(N_CHANNELS):

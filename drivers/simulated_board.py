@@ -89,6 +89,7 @@ class SimulatedBoard(Lifecycle):
         self._frame_index = 0
         self._corrupt_next = 0
         self._skip_next = 0
+        self._repeat_next = 0
         self._garbage: bytearray = bytearray()
         self._overruns = 0
         self._stop = threading.Event()
@@ -129,7 +130,9 @@ class SimulatedBoard(Lifecycle):
         return self._finished.wait(timeout)
 
     # ---------------------------------------------------------------- fault knobs
-    def inject(self, data: bytes = b"", *, skip: int = 0, corrupt: int = 0) -> None:
+    def inject(
+        self, data: bytes = b"", *, skip: int = 0, corrupt: int = 0, repeat: int = 0
+    ) -> None:
         """Faults on the wire, applied atomically from the next frame on.
 
         Parameters
@@ -140,13 +143,17 @@ class SimulatedBoard(Lifecycle):
             The next ``skip`` sequence numbers are consumed without sending (a sequence gap).
         corrupt : int
             The ``corrupt`` frames after the skipped ones get one flipped bit (CRC failure).
+        repeat : int
+            The next ``repeat`` frames that go out intact are each sent twice in a row.
         """
-        if skip < 0 or corrupt < 0:
-            raise DriverConfigError(f"skip, corrupt: values {skip!r}, {corrupt!r} must be >= 0")
+        for name, count in (("skip", skip), ("corrupt", corrupt), ("repeat", repeat)):
+            if isinstance(count, bool) or not isinstance(count, int) or count < 0:
+                raise DriverConfigError(f"{name}: value {count!r} must be an integer >= 0")
         with self._lock:
             self._garbage += data
             self._skip_next += skip
             self._corrupt_next += corrupt
+            self._repeat_next += repeat
 
     # ---------------------------------------------------------------- observation
     @property
@@ -193,9 +200,12 @@ class SimulatedBoard(Lifecycle):
             if corrupt:
                 self._corrupt_next -= 1
                 frame[3 + (k % 40)] ^= 1 << (k % 8)  # a bit after the length byte
+            repeat = not (skip or corrupt) and self._repeat_next > 0
+            if repeat:
+                self._repeat_next -= 1
             self._sent.append(SentFrame(self._seq, tuple(raw), mask, intact=not (skip or corrupt)))
         self._seq = (self._seq + 1) & 0xFFFF
-        self._write(prefix + (b"" if skip else bytes(frame)))
+        self._write(prefix + (b"" if skip else bytes(frame) * (2 if repeat else 1)))
         return True
 
     def _write(self, data: bytes) -> None:

@@ -101,7 +101,9 @@ def test_decoder_never_raises_and_never_invents_a_frame(data: bytes, cuts: list[
 def test_every_embedded_frame_is_found(parts: list[tuple[bytes, bytes]]) -> None:
     data = b"".join(garbage + frame for garbage, frame in parts)
     frames = FrameDecoder().feed(data)
-    embedded = [frame for _, frame in parts]
+    # a frame identical to the one before (garbage between or not) is the same frame sent
+    # twice: delivered once
+    embedded = [frame for k, (_, frame) in enumerate(parts) if k == 0 or frame != parts[k - 1][1]]
     # each embedded frame appears among the decoded ones, in order
     k = 0
     for chunk in embedded:

@@ -119,6 +119,24 @@ def test_sequence_wrap_is_not_a_gap() -> None:
     assert (counters.sequence_gaps, counters.frames_lost) == (1, 1)
 
 
+def test_frame_sent_twice_is_delivered_once_and_counted_as_duplicate() -> None:
+    decoder = FrameDecoder()
+    first, second = encode_frame(7, [1.0] * 9), encode_frame(8, [2.0] * 9)
+    frames = decoder.feed(first + first + second + second + second)
+    assert [f.seq for f in frames] == [7, 8]
+    counters = decoder.counters()
+    assert counters.duplicates == 3
+    assert (counters.sequence_gaps, counters.frames_lost) == (0, 0)
+    assert counters.bytes_discarded == 3 * FRAME_SIZE
+
+
+def test_same_sequence_number_with_other_content_is_not_a_duplicate() -> None:
+    decoder = FrameDecoder()
+    frames = decoder.feed(encode_frame(7, [1.0] * 9) + encode_frame(7, [3.0] * 9))
+    assert [f.raw[0] for f in frames] == [1.0, 3.0]  # a reset board restarting at the same seq
+    assert decoder.counters().duplicates == 0
+
+
 def test_byte_by_byte_equals_all_at_once_and_buffer_stays_small() -> None:
     rng = np.random.default_rng(3)
     stream = bytearray()

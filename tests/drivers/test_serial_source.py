@@ -79,6 +79,24 @@ def test_faults_on_the_wire_are_counted() -> None:
     assert board.overruns == 0
 
 
+def test_frame_sent_twice_on_the_wire_is_delivered_once() -> None:
+    rows = _rows(40, seed=13)
+    board = SimulatedBoard(iter(rows), rate_hz=500.0)
+    with closing(board), SerialSource.open(board.port_name) as source:
+        board.start()
+        samples = _collect(source, 5, 10.0)
+        board.inject(repeat=4)  # the next four frames each go out twice
+        samples += _collect(source, 35, 10.0)
+        assert board.wait_finished(5.0)
+        while (extra := source.read(0.1)) is not None:
+            samples.append(extra)
+    assert [s.seq for s in samples] == list(range(40))  # every frame once, in order
+    counters = source.counters().decoder
+    assert counters.duplicates == 4
+    assert (counters.sequence_gaps, counters.frames_lost) == (0, 0)
+    assert counters.frames == 40
+
+
 def test_read_never_blocks_past_its_timeout() -> None:
     board = SimulatedBoard(lambda k: [0.0] * 9, rate_hz=1.0)  # never started: a silent line
     with closing(board), SerialSource.open(board.port_name) as source:
