@@ -18,8 +18,12 @@ Works on any python-can bus (socketcan, slcan, virtual, ...). One cycle per SYNC
 
 Supervision: a channel goes OFFLINE after ``offline_after_misses`` consecutive absent cycles or
 when its heartbeat is not seen for ``heartbeat_timeout_s``; it comes back ONLINE with its next
-good answer. A boot-up message makes a worker thread re-read that node's calibration over SDO
-and start it again (NMT); every such change is a :class:`SourceEvent` in a bounded queue and
+answer that is on time (before its cycle's deadline). Answers after the deadline never change
+the state, so a node that is late every cycle stays OFFLINE instead of flapping, and a LATE
+event says so once per episode (an episode ends after ``offline_after_misses`` answers on time
+in a row). A second answer to the same SYNC is a duplicate, also after its cycle has closed.
+A boot-up message makes a worker thread re-read that node's calibration over SDO and start it
+again (NMT); every such change is a :class:`SourceEvent` in a bounded queue and
 to an optional callback. Nothing on the bus makes the source raise: bad frames are counted.
 """
 
@@ -239,6 +243,7 @@ class EventKind(enum.Enum):
     CALIBRATION_FAILED = "calibration-failed"  # could not read it; see .detail
     OFFLINE = "offline"
     ONLINE = "online"
+    LATE = "late"  # answers arrive after the deadline (once, until an answer is on time again)
 
 
 @dataclass(frozen=True, slots=True)
@@ -264,7 +269,11 @@ class SourceCounters:
     missing : cycles in which the channel was absent.
     malformed : answers with a wrong DLC, a non-finite value, or a SYNC echo without SYNC.
     device_fault : answers with the device's fault bit set (channel absent).
-    duplicate : second answers within one cycle.
+    unawaited : answers before their deadline to a cycle that had already closed without
+        waiting for them (the channel was OFFLINE, or the cycle was closed early to make room
+        for newer ones): not in a sample; an OFFLINE channel is ONLINE again with it.
+    duplicate : further answers to a SYNC the channel has already answered, whether its
+        cycle is still open or already closed (a station repeating the node's TPDOs).
     boots : boot-up messages.
     heartbeat_errors : heartbeats with a wrong DLC.
     cycles, complete : cycles closed, and those with every channel present.
@@ -282,6 +291,7 @@ class SourceCounters:
     missing: tuple[int, ...]
     malformed: tuple[int, ...]
     device_fault: tuple[int, ...]
+    unawaited: tuple[int, ...]
     duplicate: tuple[int, ...]
     boots: tuple[int, ...]
     heartbeat_errors: tuple[int, ...]
@@ -306,6 +316,7 @@ class _Counts:
     missing: list[int] = field(default_factory=list)
     malformed: list[int] = field(default_factory=list)
     device_fault: list[int] = field(default_factory=list)
+    unawaited: list[int] = field(default_factory=list)
     duplicate: list[int] = field(default_factory=list)
     boots: list[int] = field(default_factory=list)
     heartbeat_errors: list[int] = field(default_factory=list)
@@ -338,6 +349,7 @@ _PER_CHANNEL = (
     "missing",
     "malformed",
     "device_fault",
+    "unawaited",
     "duplicate",
     "boots",
     "heartbeat_errors",
@@ -470,6 +482,8 @@ class CanopenSource(Lifecycle):
         self._lock = threading.Lock()
         self._cycles: deque[_Cycle] = deque()
         self._by_counter: dict[int, _Cycle] = {}
+        # closed cycles by SYNC counter, until the counter is sent again
+        self._recent: dict[int, _Cycle] = {}
         self._seq = -1
         self._max_open = cfg.max_open_cycles
         # supervision state
@@ -479,6 +493,9 @@ class CanopenSource(Lifecycle):
         self._hb_state: list[int] = [-1] * n
         self._hb_lost: list[bool] = [False] * n
         self._restart_asked: list[float] = [0.0] * n
+        # LATE event sent and not yet offline_after_misses answers on time in a row since
+        self._late_reported: list[bool] = [False] * n
+        self._on_time: list[int] = [0] * n
         # threads
         self._stop = threading.Event()
         self._wake = threading.Condition(self._lock)
@@ -691,28 +708,48 @@ class CanopenSource(Lifecycle):
             counts.malformed[channel] += 1
             return
         back_online = False
+        late_news = ""
         closed: list[tuple[Sample, list[int]]] = []
         with self._lock:
             cycle = self._by_counter.get(echo)
-            if cycle is not None and arrival > cycle.deadline_t:
-                cycle = None  # arrived after the deadline, even if not yet closed
-            if cycle is None:
-                if echo > self._counter_max or (echo == 0) != (self._counter_max == 0):
+            # A cycle can close before its deadline (complete), so an answer that finds no open
+            # cycle is judged against the record of the closed one with its counter.
+            seen = cycle if cycle is not None else self._recent.get(echo)
+            if seen is not None and seen.present[channel]:
+                counts.duplicate[channel] += 1  # the same answer again (a repeating station)
+            elif seen is None or cycle is None or arrival > seen.deadline_t:
+                if seen is None and (
+                    echo > self._counter_max or (echo == 0) != (self._counter_max == 0)
+                ):
                     counts.malformed[channel] += 1  # echo of a counter never sent
+                elif seen is not None and arrival <= seen.deadline_t:
+                    # On time, but its cycle closed without waiting for it (it was OFFLINE,
+                    # or the cycle was closed early to make room): await it from now on.
+                    counts.unawaited[channel] += 1
+                    if self._state[channel] is ChannelState.OFFLINE:
+                        back_online = self._mark_online(channel)
                 else:
                     counts.late[channel] += 1
-                    if self._state[channel] is ChannelState.OFFLINE:
-                        back_online = self._mark_online(channel)  # expect it next cycle
+                    self._on_time[channel] = 0
+                    if seen is not None and not self._late_reported[channel]:
+                        # Really late: it stays in its state (no ONLINE/OFFLINE flapping for
+                        # a node that is late every cycle), and says so once per episode.
+                        self._late_reported[channel] = True
+                        late_news = (
+                            f"answer {arrival - seen.t:.3g} s after its SYNC; deadline "
+                            f"{self._deadline:g} s"
+                        )
             elif status & P.STATUS_FAULT:
                 counts.device_fault[channel] += 1
-            elif cycle.present[channel]:
-                counts.duplicate[channel] += 1
             else:
                 counts.received[channel] += 1
                 cycle.raw[channel] = value
                 cycle.present[channel] = True
                 cycle.status[channel] = status
                 cycle.got += 1
+                self._on_time[channel] += 1
+                if self._on_time[channel] >= self.config.offline_after_misses:
+                    self._late_reported[channel] = False  # the late episode is over
                 if self._state[channel] is ChannelState.OFFLINE:
                     back_online = self._mark_online(channel)
                     cycle.expected += 1
@@ -720,6 +757,8 @@ class CanopenSource(Lifecycle):
             # deadline is before this frame's arrival.
             self._close_ready_locked(closed, arrival)
             self._hand_off(closed)
+        if late_news:
+            self._emit(EventKind.LATE, channel, late_news)
         if back_online:
             self._emit(EventKind.ONLINE, channel, "answering again")
         self._finish(closed)
@@ -782,6 +821,7 @@ class CanopenSource(Lifecycle):
         cycle = _Cycle(self._seq, counter, now, now + self._deadline, self._n, expected)
         self._cycles.append(cycle)
         self._by_counter[counter] = cycle
+        self._recent.pop(counter, None)  # the counter is reused: the old cycle is history
 
     def _close_ready_locked(self, out: list[tuple[Sample, list[int]]], now: float) -> None:
         """Close, oldest first, every cycle that is complete or past its deadline."""
@@ -803,6 +843,7 @@ class CanopenSource(Lifecycle):
         """
         if self._by_counter.get(cycle.counter) is cycle:
             del self._by_counter[cycle.counter]
+            self._recent[cycle.counter] = cycle  # answers after closing: duplicate or late
         counts = self._counts
         counts.cycles += 1
         present = cycle.present

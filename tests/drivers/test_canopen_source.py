@@ -79,10 +79,12 @@ def running(
             yield simulated, source, recorder
 
 
-def settle(recorder: Recorder, until: Callable[..., bool], cycles: int = 20) -> int:
+def settle(
+    recorder: Recorder, until: Callable[..., bool], cycles: int = 20, timeout: float = 10.0
+) -> int:
     """Wait for ``cycles`` more samples; return the count before."""
     start = len(recorder.samples)
-    assert until(lambda: len(recorder.samples) >= start + cycles)
+    assert until(lambda: len(recorder.samples) >= start + cycles, timeout=timeout)
     return start
 
 
@@ -252,13 +254,16 @@ def test_producer_counts_foreign_sync(
 
 def test_missing_node_at_start(channel: str, until: Callable[..., bool]) -> None:
     ids = (1, 2, 3, 4, 5, 6, 7, 8, 10)  # node 10 does not exist
-    config = SourceConfig(node_ids=ids, sdo_timeout_s=0.02, sdo_attempts=2)
+    # SDO timeout and deadline generous enough that the nodes that do exist are never taken
+    # for missing ones on a busy machine; the missing one costs 2 x 0.5 s at start.
+    config = SourceConfig(node_ids=ids, sdo_timeout_s=0.5, sdo_attempts=2, deadline_s=0.2)
     with running(channel, config, rig_ids=(1, 2, 3, 4, 5, 6, 7, 8, 9)) as (_rig, source, rec):
-        settle(rec, until)
+        settle(rec, until, timeout=30.0)
         assert source.channel_states()[8] is ChannelState.OFFLINE
     assert "set-up failed" in rec.events(EventKind.OFFLINE, 8)[0].detail
+    assert [e.channel for e in rec.events(EventKind.OFFLINE)] == [8]
     assert all(s.present[:8] == (True,) * 8 and not s.present[8] for s in rec.samples)
-    strict = SourceConfig(node_ids=ids, sdo_timeout_s=0.02, sdo_attempts=2, require_all_nodes=True)
+    strict = SourceConfig(node_ids=ids, sdo_timeout_s=0.5, sdo_attempts=2, require_all_nodes=True)
     nine = (1, 2, 3, 4, 5, 6, 7, 8, 9)
     with pytest.raises(DeviceTimeoutError, match="node 10"), running(channel + "-b", strict, nine):
         pass
@@ -353,3 +358,96 @@ def test_closed_source(channel: str) -> None:
         source.start()
     with pytest.raises(DriverConfigError, match="timeout: value -1"):
         source.read(-1)
+
+
+# ------------------------------------------------------------------ fault injection (issue 12)
+def test_third_station_echoing_tpdos_counts_duplicates_not_late(
+    channel: str, client: Any, until: Callable[..., bool]
+) -> None:
+    """A station that repeats node 1's TPDO1: each repeat is a duplicate, never a value."""
+    echoed = threading.Event()
+    echoes: list[bytes] = []
+
+    def repeat(can_id: int, data: bytearray, timestamp: float) -> None:
+        if not echoed.is_set():
+            return
+        echoes.append(bytes(data))
+        client.bus.send(can.Message(arbitration_id=can_id, data=bytes(data), is_extended_id=False))
+
+    client.network.subscribe(P.TPDO1_BASE + 1, repeat)
+    with running(channel, SourceConfig(sdo_timeout_s=0.5, deadline_s=0.05)) as (_r, source, rec):
+        settle(rec, until, 5)
+        before = source.counters()
+        echoed.set()
+        settle(rec, until, 100, timeout=30.0)
+        echoed.clear()
+        n_echoes = len(echoes)
+        assert until(
+            lambda: (
+                source.counters().duplicate[0] + source.counters().late[0] - before.late[0]
+                >= n_echoes
+            ),
+            timeout=10.0,
+        )
+        counters = source.counters()
+    assert n_echoes >= 100
+    late = counters.late[0] - before.late[0]
+    assert counters.duplicate[0] + late == n_echoes  # each repeat counted once
+    assert counters.duplicate[0] >= n_echoes - 3 * max(counters.late[1:]) - 2  # bar hiccups
+    assert counters.duplicate[1:] == (0,) * 8
+    assert counters.malformed == (0,) * 9
+    for s in rec.samples:  # the repeats never changed a value
+        assert not s.present[0] or s.raw[0] == value(0, s.seq)
+
+
+def test_node_late_every_cycle_stays_offline_and_says_late_once(
+    channel: str, until: Callable[..., bool]
+) -> None:
+    config = SourceConfig(offline_after_misses=5, sdo_timeout_s=0.5, deadline_s=0.05)
+    with running(channel, config) as (rig, source, rec):
+        settle(rec, until)
+        rig[3].answer_late(0.15)  # three deadlines late, every cycle
+        assert until(lambda: rec.events(EventKind.LATE, 3), timeout=10.0)
+        late_at = len(rec.samples)
+        settle(rec, until, 200, timeout=30.0)  # a second at 200 Hz: it would flap ~5 times
+        states_while_late = source.channel_states()
+        late_while_late = source.counters().late[3]
+        rig[3].answer_late(0.0)
+        assert until(lambda: rec.events(EventKind.ONLINE, 3), timeout=10.0)
+        settle(rec, until, 20)
+    kinds = [e.kind for e in rec.events(channel=3) if e.kind is not EventKind.CALIBRATION]
+    assert kinds == [EventKind.OFFLINE, EventKind.LATE, EventKind.ONLINE]
+    assert rec.events(EventKind.OFFLINE, 3)[0].detail == "absent for 5 cycles"
+    assert "after its SYNC; deadline 0.05 s" in rec.events(EventKind.LATE, 3)[0].detail
+    assert states_while_late[3] is ChannelState.OFFLINE
+    assert states_while_late[:3] + states_while_late[4:] == (ChannelState.ONLINE,) * 8
+    assert late_while_late >= 150  # every answer of the late second counted late
+    assert not any(s.present[3] for s in rec.samples[late_at:][:200])
+    assert rec.samples[-1].present[3] and source.channel_states()[3] is ChannelState.ONLINE
+
+
+def test_node_silent_mid_run_then_back(channel: str, until: Callable[..., bool]) -> None:
+    config = SourceConfig(
+        offline_after_misses=5, heartbeat_ms=50, sdo_timeout_s=0.5, deadline_s=0.05
+    )
+    with running(channel, config) as (rig, source, rec):
+        settle(rec, until)
+        before = source.counters()
+        rig[7].silence()  # no TPDO, no heartbeat
+        assert until(lambda: rec.events(EventKind.OFFLINE, 7), timeout=10.0)
+        settle(rec, until, 50)
+        during = source.counters()
+        states_during = source.channel_states()
+        rig[7].resume()
+        assert until(lambda: rec.events(EventKind.ONLINE, 7), timeout=10.0)
+        settle(rec, until, 20)
+        after = source.counters()
+    assert states_during[7] is ChannelState.OFFLINE
+    assert source.channel_states() == (ChannelState.ONLINE,) * 9
+    assert len(rec.events(EventKind.OFFLINE, 7)) == 1
+    assert rec.events(EventKind.LATE) == []
+    assert during.received[7] == before.received[7]  # nothing from it while silent
+    assert during.missing[7] - before.missing[7] >= 55
+    assert after.received[7] > during.received[7]
+    assert (after.late[7], after.duplicate[7], after.malformed[7]) == (0, 0, 0)
+    assert rec.samples[-1].present == (True,) * 9
