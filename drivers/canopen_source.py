@@ -61,6 +61,7 @@ __all__ = [
     "SourceCounters",
     "SourceEvent",
     "open_bus",
+    "recover_interface",
 ]
 
 logger = logging.getLogger(__name__)
@@ -90,6 +91,26 @@ def open_bus(interface: str, channel: str, **kwargs: Any) -> can.BusABC:
     except (can.CanError, ValueError, OSError, ImportError) as error:
         raise DeviceError(f"CAN interface {interface!r} channel {channel!r}: {error}") from error
     return bus
+
+
+def recover_interface(bus: can.BusABC) -> None:
+    """The default way to bring an interface back after repeated receive errors.
+
+    Calls the bus's ``recover()`` when it has one (the slcan bus of
+    :func:`drivers.slcan.open_slcan_bus`: flush, then reopen the port), else its ``flush()``
+    when it has one (python-can's slcan and serial buses: drop the half-read input that keeps
+    failing), else does nothing (socketcan recovers in the kernel).
+    """
+    for name in ("recover", "flush"):
+        method = getattr(bus, name, None)
+        if callable(method):
+            method()
+            return
+
+
+#: Backoff between recovery attempts while receive errors go on: first, then at most.
+_RECOVER_BACKOFF_FIRST_S = 0.05
+_RECOVER_BACKOFF_MAX_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -133,6 +154,10 @@ class SourceConfig:
         Bound of the event queue.
     sdo_timeout_s, sdo_attempts :
         SDO answer timeout and attempts (see drivers.sdo_store).
+    bus_recover_after : int
+        Receive errors in a row after which the source tries to recover the interface (see
+        :func:`recover_interface`); further attempts follow with a backoff doubling from
+        50 ms to 2 s while the errors go on.
     """
 
     node_ids: tuple[int, ...] = P.DEFAULT_NODE_IDS
@@ -151,6 +176,7 @@ class SourceConfig:
     event_queue: int = 256
     sdo_timeout_s: float = 0.1
     sdo_attempts: int = 3
+    bus_recover_after: int = 3
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "node_ids", P.check_node_ids(list(self.node_ids)))
@@ -168,6 +194,7 @@ class SourceConfig:
         _in_range("event_queue", self.event_queue, 1, 1_000_000, integer=True)
         _in_range("sdo_timeout_s", self.sdo_timeout_s, 0.001, 10.0)
         _in_range("sdo_attempts", self.sdo_attempts, 1, 10, integer=True)
+        _in_range("bus_recover_after", self.bus_recover_after, 1, 1000, integer=True)
         if self.sync_counter_max and self.max_open_cycles > self.sync_counter_max // 2:
             raise DriverConfigError(
                 f"deadline_s: value {self.deadline_s!r} keeps {self.max_open_cycles} SYNC "
@@ -278,6 +305,8 @@ class SourceCounters:
     heartbeat_errors : heartbeats with a wrong DLC.
     cycles, complete : cycles closed, and those with every channel present.
     error_frames, bus_errors : CAN error frames seen, receive errors of the interface.
+    bus_error_episodes : runs of receive errors (a run ends with the next frame received).
+    bus_recoveries : attempts to recover the interface (flush or reopen) during such runs.
     foreign_sync : SYNC frames from someone else while producing SYNC ourselves.
     bad_sync : SYNC frames with DLC > 1.
     sync_send_errors : SYNC frames the interface refused.
@@ -299,6 +328,8 @@ class SourceCounters:
     complete: int
     error_frames: int
     bus_errors: int
+    bus_error_episodes: int
+    bus_recoveries: int
     foreign_sync: int
     bad_sync: int
     sync_send_errors: int
@@ -324,6 +355,8 @@ class _Counts:
     complete: int = 0
     error_frames: int = 0
     bus_errors: int = 0
+    bus_error_episodes: int = 0
+    bus_recoveries: int = 0
     foreign_sync: int = 0
     bad_sync: int = 0
     sync_send_errors: int = 0
@@ -359,6 +392,8 @@ _GLOBAL = (
     "complete",
     "error_frames",
     "bus_errors",
+    "bus_error_episodes",
+    "bus_recoveries",
     "foreign_sync",
     "bad_sync",
     "sync_send_errors",
@@ -394,9 +429,16 @@ class _Listener(can.Listener):
     def __init__(self, source: CanopenSource) -> None:
         self._source = source
         self._dispatch: dict[int, Callable[[bytearray, float], None]] = {}
+        # receive-error episode; only the notifier thread touches these
+        self._errors_in_row = 0
+        self._episode_recoveries = 0
+        self._backoff = _RECOVER_BACKOFF_FIRST_S
+        self._next_recovery = 0.0
 
     def on_message_received(self, msg: can.Message) -> None:
         source = self._source
+        if self._errors_in_row:
+            self._end_error_episode()
         try:
             if msg.is_error_frame:
                 source._counts.error_frames += 1
@@ -419,10 +461,43 @@ class _Listener(can.Listener):
             logger.exception("CANopen source: error handling frame 0x%X", msg.arbitration_id)
 
     def on_error(self, exc: Exception) -> None:
-        """An interface receive error: count it and keep the notifier thread alive."""
-        self._source._counts.bus_errors += 1
-        logger.warning("CANopen source: receive error: %s", exc)
+        """An interface receive error: count it, recover after a run of them, keep receiving.
+
+        Runs in the notifier's receive thread, so a recovery (flush, reopen) never races the
+        interface's own reading. Logged once per episode (a run of errors ended by the next
+        frame received), with the recoveries counted.
+        """
+        source = self._source
+        counts = source._counts
+        counts.bus_errors += 1
+        self._errors_in_row += 1
+        if self._errors_in_row == 1:
+            counts.bus_error_episodes += 1
+            logger.warning("CANopen source: interface receive error, recovering: %s", exc)
+        else:
+            logger.debug("CANopen source: receive error %d in a row: %s", self._errors_in_row, exc)
+        now = _monotonic()
+        if self._errors_in_row >= source.config.bus_recover_after and now >= self._next_recovery:
+            counts.bus_recoveries += 1
+            self._episode_recoveries += 1
+            self._next_recovery = now + self._backoff
+            self._backoff = min(2.0 * self._backoff, _RECOVER_BACKOFF_MAX_S)
+            try:
+                source._recover_bus(source._bus)
+            except Exception as error:  # a failed attempt is retried after the backoff
+                logger.debug("CANopen source: interface recovery failed: %s", error)
         time.sleep(0.01)  # a persistent error must not spin the thread
+
+    def _end_error_episode(self) -> None:
+        logger.info(
+            "CANopen source: receiving again after %d receive errors and %d recoveries",
+            self._errors_in_row,
+            self._episode_recoveries,
+        )
+        self._errors_in_row = 0
+        self._episode_recoveries = 0
+        self._backoff = _RECOVER_BACKOFF_FIRST_S
+        self._next_recovery = 0.0
 
     def stop(self) -> None:
         """Nothing to release."""
@@ -443,6 +518,10 @@ class CanopenSource(Lifecycle):
         Called with every :class:`SourceEvent` (from the receive, scheduler or worker thread).
     own_bus : bool
         Whether :meth:`close` shuts the bus down.
+    recover_bus : callable, optional
+        ``recover_bus(bus)`` after ``config.bus_recover_after`` receive errors in a row (then
+        with backoff while they go on); :func:`recover_interface` when omitted. Called from
+        the receive thread; an exception it raises is logged at DEBUG and retried.
 
     Examples
     --------
@@ -459,8 +538,10 @@ class CanopenSource(Lifecycle):
         on_sample: Callable[[Sample], None] | None = None,
         on_event: Callable[[SourceEvent], None] | None = None,
         own_bus: bool = False,
+        recover_bus: Callable[[can.BusABC], None] | None = None,
     ) -> None:
         self.config = config or SourceConfig()
+        self._recover_bus = recover_bus or recover_interface
         cfg = self.config
         self._bus = bus
         self._own_bus = own_bus

@@ -17,6 +17,14 @@ BEL for an error)::
     riiil / Riiiiiiiil           send a remote frame
 
 Frames received from the bus while open are written as ``tiiildd..`` / ``Tiiiiiiiildd..``.
+
+Line noise. python-can's slcan reader (4.6.1) collects bytes until CR or BEL, decodes them as
+ASCII and only then clears its buffer: one byte that is not ASCII makes the decoding raise
+before the clearing, so the same bad bytes are decoded again by every later read and the bus
+never delivers a frame again. The bus :func:`open_slcan_bus` returns therefore has a
+``recover()`` method, which :class:`drivers.canopen_source.CanopenSource` calls after a run of
+receive errors (:func:`drivers.canopen_source.recover_interface`): it drops the buffered input
+and, when the port itself has failed, closes and reopens it and opens the CAN channel again.
 """
 
 from __future__ import annotations
@@ -31,12 +39,12 @@ import tty
 from typing import Any
 
 import can
+from can.interfaces.slcan import slcanBus
 
-from drivers.canopen_source import open_bus
-from drivers.errors import DriverConfigError, SourceStateError
+from drivers.errors import DeviceError, DriverConfigError, SourceStateError
 from drivers.lifecycle import Lifecycle
 
-__all__ = ["SLCAN_BITRATES", "SimulatedSlcanAdapter", "open_slcan_bus"]
+__all__ = ["SLCAN_BITRATES", "RecoveringSlcanBus", "SimulatedSlcanAdapter", "open_slcan_bus"]
 
 logger = logging.getLogger(__name__)
 
@@ -55,6 +63,44 @@ SLCAN_BITRATES: tuple[int, ...] = (
 )
 
 
+class RecoveringSlcanBus(slcanBus):
+    """python-can's slcan bus with a way back from line noise and a failed port.
+
+    Attributes
+    ----------
+    reopens : int
+        Times :meth:`recover` had to close and reopen the serial port.
+    """
+
+    reopens = 0
+
+    def recover(self) -> None:
+        """Drop the buffered input; if the port has failed, reopen it and reopen the channel.
+
+        Raises
+        ------
+        can.CanError
+            The port could not be reopened (the caller tries again later).
+        """
+        port = self.serialPortOrig
+        try:
+            self.flush()  # clears the reader's buffer and the port's input
+            if port.is_open:
+                return
+        except can.CanError as error:
+            logger.debug("slcan: flush failed, reopening the port: %s", error)
+        self._buffer.clear()
+        with contextlib.suppress(Exception):
+            port.close()
+        try:
+            port.open()
+        except Exception as error:  # pyserial raises SerialException or OSError
+            raise can.CanOperationError(f"slcan: cannot reopen {port.port}: {error}") from error
+        self.reopens += 1
+        self.open()  # the adapter may have closed the CAN channel with the port
+        logger.info("slcan: port %s reopened", port.port)
+
+
 def open_slcan_bus(
     port: str,
     bitrate: int = 500_000,
@@ -62,8 +108,8 @@ def open_slcan_bus(
     tty_baudrate: int = 115_200,
     sleep_after_open: float = 2.0,
     **kwargs: Any,
-) -> can.BusABC:
-    """A python-can ``slcan`` bus on a serial port.
+) -> RecoveringSlcanBus:
+    """A python-can ``slcan`` bus on a serial port, with :meth:`RecoveringSlcanBus.recover`.
 
     Parameters
     ----------
@@ -82,14 +128,18 @@ def open_slcan_bus(
         raise DriverConfigError(f"bitrate: value {bitrate!r} not an slcan bit rate ({allowed})")
     if not 0.0 <= sleep_after_open <= 10.0:
         raise DriverConfigError(f"sleep_after_open: value {sleep_after_open!r} outside [0, 10] s")
-    return open_bus(
-        "slcan",
-        port,
-        bitrate=bitrate,
-        tty_baudrate=tty_baudrate,
-        sleep_after_open=sleep_after_open,
-        **kwargs,
-    )
+    if not port:
+        raise DriverConfigError("port: empty (a serial device such as /dev/ttyACM0)")
+    try:
+        return RecoveringSlcanBus(
+            channel=port,
+            bitrate=bitrate,
+            tty_baudrate=tty_baudrate,
+            sleep_after_open=sleep_after_open,
+            **kwargs,
+        )
+    except (can.CanError, ValueError, OSError) as error:
+        raise DeviceError(f"CAN interface 'slcan' channel {port!r}: {error}") from error
 
 
 class SimulatedSlcanAdapter(Lifecycle):
@@ -161,6 +211,10 @@ class SimulatedSlcanAdapter(Lifecycle):
                 os.close(fd)
         if self._own_bus:
             self._bus.shutdown()
+
+    def inject(self, data: bytes) -> None:
+        """Write raw bytes on the adapter's serial line (noise, a truncated line, ...)."""
+        self._write(bytes(data))
 
     # ---------------------------------------------------------------- serial side
     def _serial_side(self) -> None:

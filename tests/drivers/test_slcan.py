@@ -3,18 +3,19 @@
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import pytest
 
 from drivers import profile as P
-from drivers.canopen_source import CanopenSource, SourceConfig
+from drivers.canopen_source import CanopenSource, SourceConfig, recover_interface
 from drivers.errors import DriverConfigError
 from drivers.sample import Sample
 from drivers.simulated_node import SimulatedRig
-from drivers.slcan import SimulatedSlcanAdapter, open_slcan_bus
+from drivers.slcan import RecoveringSlcanBus, SimulatedSlcanAdapter, open_slcan_bus
 
 
 def value(channel: int, k: int) -> float:
@@ -67,3 +68,96 @@ def test_adapter_answers_and_rejects(channel: str, until: Callable[..., bool]) -
 def test_bitrate_checked() -> None:
     with pytest.raises(DriverConfigError, match="bitrate: value 400000 not an slcan bit rate"):
         open_slcan_bus("/dev/null", 400_000)
+
+
+# ------------------------------------------------------------------ line noise (issue 12.1)
+@contextlib.contextmanager
+def _source_over_slcan(channel: str) -> Iterator[tuple[SimulatedSlcanAdapter, CanopenSource]]:
+    with (
+        SimulatedRig.on_virtual_bus(channel, value),
+        SimulatedSlcanAdapter.on_virtual_bus(channel) as adapter,
+    ):
+        bus = open_slcan_bus(adapter.port_name, 500_000, sleep_after_open=0.0)
+        config = SourceConfig(sync_rate_hz=50.0, deadline_s=0.1, sdo_timeout_s=0.5)
+        with CanopenSource(bus, config, own_bus=True) as source:
+            yield adapter, source
+
+
+def _samples_with_all_channels(source: CanopenSource, count: int, timeout: float) -> int:
+    """Read until ``count`` complete samples arrived (or ``timeout``); return how many did."""
+    got = 0
+    deadline = time.monotonic() + timeout
+    while got < count and time.monotonic() < deadline:
+        sample = source.read(0.1)
+        if sample is not None and sample.complete:
+            got += 1
+    return got
+
+
+def test_noise_byte_on_the_line_is_recovered_from(
+    channel: str, caplog: pytest.LogCaptureFixture
+) -> None:
+    caplog.set_level(logging.INFO, logger="drivers.canopen_source")
+    with _source_over_slcan(channel) as (adapter, source):
+        assert _samples_with_all_channels(source, 10, 30.0) == 10
+        adapter.inject(b"\xff")  # python-can cannot decode this byte and keeps it buffered
+        assert _wait(lambda: source.counters().bus_errors > 0, 30.0)
+        assert _samples_with_all_channels(source, 20, 30.0) == 20  # receiving again
+        adapter.inject(b"t18\xfe\xff\r\x80")  # noise inside a line, and a lone byte after it
+        assert _wait(lambda: source.counters().bus_error_episodes >= 2, 30.0)
+        assert _samples_with_all_channels(source, 20, 30.0) == 20
+        counters = source.counters()
+    assert counters.bus_recoveries >= 2 and counters.bus_error_episodes >= 2
+    warnings = [r for r in caplog.records if r.levelno == logging.WARNING]
+    # one warning per episode, not one per error
+    assert len(warnings) == counters.bus_error_episodes < counters.bus_errors
+    assert all("recovering" in r.getMessage() for r in warnings)
+
+
+def test_truncated_line_costs_one_error_and_no_recovery(channel: str) -> None:
+    with _source_over_slcan(channel) as (adapter, source):
+        assert _samples_with_all_channels(source, 10, 30.0) == 10
+        adapter.inject(b"t18\r")  # a frame line cut after its identifier
+        assert _wait(lambda: source.counters().bus_errors > 0, 30.0)
+        assert _samples_with_all_channels(source, 20, 30.0) == 20
+        counters = source.counters()
+    assert counters.bus_errors == counters.bus_error_episodes == 1
+    assert counters.bus_recoveries == 0
+
+
+def test_port_failing_under_the_source_is_reopened(channel: str) -> None:
+    with _source_over_slcan(channel) as (_adapter, source):
+        assert _samples_with_all_channels(source, 10, 30.0) == 10
+        bus = source._bus
+        assert isinstance(bus, RecoveringSlcanBus)
+        bus.serialPortOrig.close()  # as if the USB adapter had gone away and come back
+        assert _wait(lambda: bus.reopens >= 1, 30.0)
+        assert _samples_with_all_channels(source, 20, 30.0) == 20
+        counters = source.counters()
+    assert counters.bus_recoveries >= 1 and counters.bus_errors >= 3
+
+
+def test_recover_interface_falls_back_to_flush_or_nothing() -> None:
+    calls: list[str] = []
+
+    class Flushing:
+        def flush(self) -> None:
+            calls.append("flush")
+
+    class Recovering(Flushing):
+        def recover(self) -> None:
+            calls.append("recover")
+
+    recover_interface(Recovering())  # type: ignore[arg-type]
+    recover_interface(Flushing())  # type: ignore[arg-type]
+    recover_interface(object())  # type: ignore[arg-type]
+    assert calls == ["recover", "flush"]
+
+
+def _wait(predicate: Callable[[], bool], timeout: float) -> bool:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.01)
+    return True
