@@ -21,10 +21,13 @@ Frames received from the bus while open are written as ``tiiildd..`` / ``Tiiiiii
 Line noise. python-can's slcan reader (4.6.1) collects bytes until CR or BEL, decodes them as
 ASCII and only then clears its buffer: one byte that is not ASCII makes the decoding raise
 before the clearing, so the same bad bytes are decoded again by every later read and the bus
-never delivers a frame again. The bus :func:`open_slcan_bus` returns therefore has a
-``recover()`` method, which :class:`drivers.canopen_source.CanopenSource` calls after a run of
-receive errors (:func:`drivers.canopen_source.recover_interface`): it drops the buffered input
-and, when the port itself has failed, closes and reopens it and opens the CAN channel again.
+never delivers a frame again. A line cut short (``t18``) raises ``IndexError`` or
+``ValueError`` out of ``recv``, outside python-can's own error tree. The bus
+:func:`open_slcan_bus` returns (:class:`RecoveringSlcanBus`) drops such a line and raises one
+``can.CanOperationError`` for it, so the next line is read normally; and it has a ``recover()``
+method, which :class:`drivers.canopen_source.CanopenSource` calls after a run of receive errors
+(:func:`drivers.canopen_source.recover_interface`): it drops the buffered input and, when the
+port itself has failed, closes and reopens it and opens the CAN channel again.
 """
 
 from __future__ import annotations
@@ -73,6 +76,24 @@ class RecoveringSlcanBus(slcanBus):
     """
 
     reopens = 0
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        """python-can's reading, with a bad line dropped and reported as one CanOperationError.
+
+        Every exception leaving here is a ``can.CanError``, and no bad line is read twice.
+        """
+        try:
+            result: tuple[can.Message | None, bool] = super()._recv_internal(timeout)
+        except can.CanError as error:
+            if isinstance(error.__cause__, UnicodeDecodeError):
+                self._buffer.clear()  # python-can decoded before clearing: drop the line here
+                raise can.CanOperationError(
+                    f"slcan: line with bytes that are not ASCII dropped: {error.__cause__}"
+                ) from error
+            raise
+        except (ValueError, IndexError) as error:  # parsed after the buffer was cleared
+            raise can.CanOperationError(f"slcan: malformed line dropped: {error}") from error
+        return result
 
     def recover(self) -> None:
         """Drop the buffered input; if the port has failed, reopen it and reopen the channel.

@@ -8,6 +8,7 @@ import os
 import time
 from collections.abc import Callable, Iterator
 
+import can
 import pytest
 
 from drivers import profile as P
@@ -72,12 +73,23 @@ def test_bitrate_checked() -> None:
 
 # ------------------------------------------------------------------ line noise (issue 12.1)
 @contextlib.contextmanager
-def _source_over_slcan(channel: str) -> Iterator[tuple[SimulatedSlcanAdapter, CanopenSource]]:
+def _source_over_slcan(
+    channel: str, *, plain_python_can: bool = False
+) -> Iterator[tuple[SimulatedSlcanAdapter, CanopenSource]]:
     with (
         SimulatedRig.on_virtual_bus(channel, value),
         SimulatedSlcanAdapter.on_virtual_bus(channel) as adapter,
     ):
-        bus = open_slcan_bus(adapter.port_name, 500_000, sleep_after_open=0.0)
+        if plain_python_can:  # python-can's own slcan bus, without RecoveringSlcanBus's fixes
+            bus = can.Bus(
+                interface="slcan",
+                channel=adapter.port_name,
+                bitrate=500_000,
+                sleep_after_open=0.0,
+                ignore_config=True,
+            )
+        else:
+            bus = open_slcan_bus(adapter.port_name, 500_000, sleep_after_open=0.0)
         config = SourceConfig(sync_rate_hz=50.0, deadline_s=0.1, sdo_timeout_s=0.5)
         with CanopenSource(bus, config, own_bus=True) as source:
             yield adapter, source
@@ -94,24 +106,41 @@ def _samples_with_all_channels(source: CanopenSource, count: int, timeout: float
     return got
 
 
-def test_noise_byte_on_the_line_is_recovered_from(
-    channel: str, caplog: pytest.LogCaptureFixture
-) -> None:
-    caplog.set_level(logging.INFO, logger="drivers.canopen_source")
+NOISE = [b"\xff", b"t18\xfe\xff\r", b"\x80\x81"]  # a lone byte, noise in a line, two bytes
+
+
+def test_noise_bytes_cost_one_error_each(channel: str) -> None:
     with _source_over_slcan(channel) as (adapter, source):
         assert _samples_with_all_channels(source, 10, 30.0) == 10
-        adapter.inject(b"\xff")  # python-can cannot decode this byte and keeps it buffered
-        assert _wait(lambda: source.counters().bus_errors > 0, 30.0)
-        assert _samples_with_all_channels(source, 20, 30.0) == 20  # receiving again
-        adapter.inject(b"t18\xfe\xff\r\x80")  # noise inside a line, and a lone byte after it
-        assert _wait(lambda: source.counters().bus_error_episodes >= 2, 30.0)
-        assert _samples_with_all_channels(source, 20, 30.0) == 20
+        for count, noise in enumerate(NOISE, start=1):
+            adapter.inject(noise)
+            assert _wait(lambda n=count: source.counters().bus_errors >= n, 30.0)
+            assert _samples_with_all_channels(source, 10, 30.0) == 10  # receiving again
         counters = source.counters()
-    assert counters.bus_recoveries >= 2 and counters.bus_error_episodes >= 2
+    assert counters.bus_errors == counters.bus_error_episodes == len(NOISE)
+    assert counters.bus_recoveries == 0  # the bad line was dropped where it was read
+
+
+def test_plain_python_can_slcan_is_recovered_by_the_source(
+    channel: str, caplog: pytest.LogCaptureFixture
+) -> None:
+    """python-can's own slcan bus never reads again after a noise byte, unless flushed."""
+    caplog.set_level(logging.INFO, logger="drivers.canopen_source")
+    with _source_over_slcan(channel, plain_python_can=True) as (adapter, source):
+        assert _samples_with_all_channels(source, 10, 30.0) == 10
+        for count, noise in enumerate(NOISE, start=1):
+            adapter.inject(noise)
+            assert _wait(lambda n=count: source.counters().bus_error_episodes >= n, 30.0)
+            assert _samples_with_all_channels(source, 10, 30.0) == 10  # receiving again
+        counters = source.counters()
+    assert counters.bus_error_episodes == len(NOISE)
+    assert counters.bus_recoveries >= len(NOISE)  # each noise needed a flush
+    assert counters.bus_errors >= counters.bus_recoveries * SourceConfig().bus_recover_after
     warnings = [r for r in caplog.records if r.levelno == logging.WARNING]
-    # one warning per episode, not one per error
-    assert len(warnings) == counters.bus_error_episodes < counters.bus_errors
+    assert len(warnings) == len(NOISE)  # one per episode, not one per error
     assert all("recovering" in r.getMessage() for r in warnings)
+    ends = [r for r in caplog.records if "receiving again" in r.getMessage()]
+    assert len(ends) == len(NOISE) and all(r.levelno == logging.INFO for r in ends)
 
 
 def test_truncated_line_costs_one_error_and_no_recovery(channel: str) -> None:
