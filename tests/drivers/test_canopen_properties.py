@@ -85,8 +85,7 @@ def test_arbitrary_frames_never_raise_and_never_yield_a_wrong_sample(channel: st
             time.sleep(0.001)
 
     @settings(
-        max_examples=100,
-        derandomize=True,
+        max_examples=max(100, settings.default.max_examples // 4),  # more under a long profile
         deadline=None,
         suppress_health_check=[HealthCheck.too_slow],
     )

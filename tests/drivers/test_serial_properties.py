@@ -15,8 +15,7 @@ from drivers.serial_protocol import FRAME_SIZE, SYNC_WORD, BoardFrame, FrameDeco
 from drivers.serial_source import SerialSource
 
 SETTINGS = settings(
-    max_examples=300,
-    derandomize=True,
+    max_examples=max(300, settings.default.max_examples),  # more under --hypothesis-profile
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow],
 )
@@ -113,7 +112,7 @@ def test_every_embedded_frame_is_found(parts: list[tuple[bytes, bytes]]) -> None
         k += 1
 
 
-@settings(max_examples=40, derandomize=True, deadline=None)
+@settings(max_examples=max(40, settings.default.max_examples // 10), deadline=None)
 @given(st.lists(pieces, max_size=8).map(b"".join))
 def test_reader_never_raises_on_arbitrary_bytes(data: bytes) -> None:
     port = serial.serial_for_url("loop://", timeout=0.001)

@@ -1,0 +1,36 @@
+"""Hypothesis profiles for the whole suite.
+
+``default`` (what ``make test`` runs) and ``ci`` are short and derandomised, so a run is
+reproducible and bounded on a busy machine; ``long`` is for fuzzing sessions: many examples,
+random seeds, no deadline. Pick one with pytest's ``--hypothesis-profile=long``. A test that
+sets ``max_examples`` itself keeps it in the short profiles; the fuzz tests in
+``tests/drivers/test_fuzz.py`` take theirs from the profile.
+"""
+
+from __future__ import annotations
+
+import pytest
+from hypothesis import HealthCheck, settings
+
+_SHORT = {
+    "max_examples": 100,
+    "derandomize": True,
+    "deadline": None,  # time limits per example would fail on a machine whose cores are busy
+    "suppress_health_check": [HealthCheck.too_slow],
+}
+
+settings.register_profile("default", **_SHORT)
+settings.register_profile("ci", **_SHORT)
+settings.register_profile(
+    "long",
+    max_examples=20_000,
+    derandomize=False,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Load ``default`` unless ``--hypothesis-profile`` chose another (hypothesis loads it)."""
+    if not config.getoption("--hypothesis-profile", default=None):
+        settings.load_profile("default")
