@@ -57,7 +57,8 @@ def atomic_write_text(path: Path, text: str) -> None:
             os.fchmod(fd, 0o666 & ~_umask())
         else:
             os.fchmod(fd, stat.S_IMODE(existing.st_mode))
-            if (existing.st_uid, existing.st_gid) != (os.geteuid(), os.getegid()):
+            created = os.fstat(fd)  # its group may come from a set-group-ID directory
+            if (created.st_uid, created.st_gid) != (existing.st_uid, existing.st_gid):
                 os.fchown(fd, existing.st_uid, existing.st_gid)
         handle = os.fdopen(fd, "w", encoding="utf-8")  # owns fd from here on
         with handle:
@@ -85,7 +86,19 @@ def atomic_write_text(path: Path, text: str) -> None:
 
 
 def _umask() -> int:
-    """The process's umask (it can only be read by setting it, so briefly and under a lock)."""
+    """The process's umask.
+
+    Linux shows it in /proc; elsewhere it can only be read by setting it, so that is done
+    briefly, to a strict value (a file another thread creates meanwhile gets fewer rights,
+    never more) and under a lock.
+    """
+    with (
+        contextlib.suppress(OSError, ValueError),
+        open("/proc/self/status", encoding="ascii") as status,
+    ):
+        for line in status:
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
     with _umask_lock:
         mask = os.umask(0o077)
         os.umask(mask)
