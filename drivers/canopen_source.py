@@ -270,7 +270,7 @@ class EventKind(enum.Enum):
     CALIBRATION_FAILED = "calibration-failed"  # could not read it; see .detail
     OFFLINE = "offline"
     ONLINE = "online"
-    LATE = "late"  # answers arrive after the deadline (once, until an answer is on time again)
+    LATE = "late"  # answers arrive after the deadline (once per episode of late answers)
 
 
 @dataclass(frozen=True, slots=True)
