@@ -2,7 +2,8 @@
 
 ``default`` (what ``make test`` runs) and ``ci`` are short and derandomised, so a run is
 reproducible and bounded on a busy machine; ``long`` is for fuzzing sessions: many examples,
-random seeds, no deadline. Pick one with pytest's ``--hypothesis-profile=long``. A test that
+random seeds, no deadline. Pick one with pytest's ``--hypothesis-profile=long`` (the suite's
+per-test timeout of 300 s still applies; add ``--timeout=0`` for longer sessions). A test that
 sets ``max_examples`` itself keeps it in the short profiles; the fuzz tests in
 ``tests/drivers/test_fuzz.py`` take theirs from the profile.
 """
@@ -23,7 +24,7 @@ settings.register_profile("default", **_SHORT)
 settings.register_profile("ci", **_SHORT)
 settings.register_profile(
     "long",
-    max_examples=20_000,
+    max_examples=5_000,  # about a minute per fuzz test on one core
     derandomize=False,
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow],
