@@ -283,11 +283,14 @@ def test_sample_queue_is_bounded(channel: str, until: Callable[..., bool]) -> No
     config = SourceConfig(sample_queue=4, sdo_timeout_s=0.05, deadline_s=0.05)
     with running(channel, config) as (_rig, source, rec):
         settle(rec, until, 30)
-        got = [source.read(0.0) for _ in range(4)]
-        counters = source.counters()
+    # Read after close: while running, a new sample may come in between two reads.
+    counters = source.counters()
+    got = [source.read(0.0) for _ in range(4)]
     seqs = [s.seq for s in got if s is not None]
     assert len(seqs) == 4 and seqs == sorted(seqs)
+    assert seqs == [s.seq for s in rec.samples[-4:]]  # the newest four were kept
     assert counters.samples_dropped >= 20
+    assert counters.samples_dropped == counters.cycles - 4
     assert source.read() is None  # drained: four were kept, the rest dropped and counted
 
 
