@@ -142,7 +142,7 @@ def test_lost_heartbeat_goes_offline_once(channel: str, until: Callable[..., boo
         rig[6].stop_heartbeat()  # its answers keep coming
         assert until(lambda: rec.events(EventKind.OFFLINE, 6))
         assert until(lambda: rec.events(EventKind.ONLINE, 6))
-        time.sleep(0.4)  # would flap many times if it were level-triggered
+        settle(rec, until, 80)  # 0.4 s: it would flap many times if it were level-triggered
     assert rec.events(EventKind.OFFLINE, 6)[0].detail == "no heartbeat for 0.12 s"
     assert len(rec.events(EventKind.OFFLINE, 6)) == 1
     assert len(rec.events(EventKind.ONLINE, 6)) == 1
@@ -233,7 +233,7 @@ def test_follower_of_an_external_sync(
         assert until(lambda: len(rec.samples) == 5)  # closed by the deadline
         assert time.monotonic() - start >= 0.04
         client.send(P.SYNC_COB_ID, b"\x01\x02")  # not a SYNC
-        time.sleep(0.02)
+        assert until(lambda: source.counters().bad_sync == 1, timeout=10.0)
         counters = source.counters()
     samples = rec.samples
     assert [s.seq for s in samples] == [0, 1, 2, 3, 4]
