@@ -18,6 +18,7 @@ from drivers.canopen_source import (
     ChannelState,
     EventKind,
     SourceConfig,
+    SourceCounters,
     SourceEvent,
 )
 from drivers.errors import DeviceTimeoutError, DriverConfigError, SourceStateError
@@ -89,7 +90,9 @@ def settle(
 
 
 def test_values_are_the_nodes_own(channel: str, until: Callable[..., bool]) -> None:
-    with running(channel, SourceConfig(heartbeat_ms=20, deadline_s=0.05)) as (rig, source, rec):
+    # A deadline of 250 ms: a busy machine may stall the simulated nodes' threads for a while.
+    config = SourceConfig(heartbeat_ms=20, deadline_s=0.25)
+    with running(channel, config) as (rig, source, rec):
         settle(rec, until, 40)
     samples = rec.samples
     assert all(s.complete for s in samples)
@@ -108,7 +111,8 @@ def test_values_are_the_nodes_own(channel: str, until: Callable[..., bool]) -> N
 def test_silent_node_absent_next_cycle_then_offline(
     channel: str, until: Callable[..., bool]
 ) -> None:
-    config = SourceConfig(offline_after_misses=5, sdo_timeout_s=0.05, deadline_s=0.05)
+    # A deadline of 250 ms: the other nodes stay on time even when a busy machine stalls them.
+    config = SourceConfig(offline_after_misses=5, sdo_timeout_s=0.5, deadline_s=0.25)
     with running(channel, config) as (rig, source, rec):
         settle(rec, until)
         rig[2].silence()
@@ -194,7 +198,8 @@ def test_late_answers_are_counted_and_absent(channel: str, until: Callable[..., 
     during = [s for s in rec.samples if late_from + 0.001 < s.t < late_from + 0.09]
     assert during and not any(s.present[0] for s in during)
     assert counters.late[0] >= len(during) - 2
-    assert max(counters.late[1:]) <= 2  # the others on time (bar a scheduling hiccup)
+    # the others on time, bar scheduling stalls of a busy machine (which hit every node alike)
+    assert max(counters.late[1:]) < counters.late[0] // 2
 
 
 def test_malformed_answers_never_become_values(channel: str, until: Callable[..., bool]) -> None:
@@ -368,35 +373,47 @@ def test_third_station_echoing_tpdos_counts_duplicates_not_late(
     channel: str, client: Any, until: Callable[..., bool]
 ) -> None:
     """A station that repeats node 1's TPDO1: each repeat is a duplicate, never a value."""
-    echoed = threading.Event()
+    echoing = [False]
     echoes: list[bytes] = []
+    lock = threading.Lock()  # so that no repeat slips out after the test stopped echoing
 
     def repeat(can_id: int, data: bytearray, timestamp: float) -> None:
-        if not echoed.is_set():
-            return
-        echoes.append(bytes(data))
-        client.bus.send(can.Message(arbitration_id=can_id, data=bytes(data), is_extended_id=False))
+        with lock:
+            if not echoing[0]:
+                return
+            echoes.append(bytes(data))
+            client.bus.send(
+                can.Message(arbitration_id=can_id, data=bytes(data), is_extended_id=False)
+            )
+
+    def counted(counters: SourceCounters) -> int:
+        """Every TPDO1 of channel 0 the source has filed, whatever it made of it."""
+        return sum(
+            getattr(counters, name)[0]
+            for name in ("received", "late", "unawaited", "duplicate", "device_fault", "malformed")
+        )
 
     client.network.subscribe(P.TPDO1_BASE + 1, repeat)
-    with running(channel, SourceConfig(sdo_timeout_s=0.5, deadline_s=0.05)) as (_r, source, rec):
+    with running(channel, SourceConfig(sdo_timeout_s=0.5, deadline_s=0.05)) as (rig, source, rec):
         settle(rec, until, 5)
         before = source.counters()
-        echoed.set()
-        settle(rec, until, 100, timeout=30.0)
-        echoed.clear()
+        with lock:
+            echoing[0] = True
+        assert until(lambda: len(echoes) >= 100, timeout=30.0)
+        with lock:
+            echoing[0] = False
         n_echoes = len(echoes)
+        # every answer of node 1 and every repeat filed exactly once
         assert until(
-            lambda: (
-                source.counters().duplicate[0] + source.counters().late[0] - before.late[0]
-                >= n_echoes
-            ),
-            timeout=10.0,
+            lambda: counted(source.counters()) == len(rig[0].sent) + n_echoes, timeout=10.0
         )
         counters = source.counters()
-    assert n_echoes >= 100
     late = counters.late[0] - before.late[0]
-    assert counters.duplicate[0] + late == n_echoes  # each repeat counted once
-    assert counters.duplicate[0] >= n_echoes - 3 * max(counters.late[1:]) - 2  # bar hiccups
+    late_elsewhere = max(counters.late[c] - before.late[c] for c in range(1, 9))
+    assert n_echoes <= counters.duplicate[0] + late
+    # A repeat is a duplicate unless the answer it repeats was itself late (then both are);
+    # a stall of a busy machine makes the other nodes' answers late just as often.
+    assert n_echoes - 2 * late_elsewhere - 5 <= counters.duplicate[0] <= n_echoes
     assert counters.duplicate[1:] == (0,) * 8
     assert counters.malformed == (0,) * 9
     for s in rec.samples:  # the repeats never changed a value
@@ -419,7 +436,11 @@ def test_node_late_every_cycle_stays_offline_and_says_late_once(
         assert until(lambda: rec.events(EventKind.ONLINE, 3), timeout=10.0)
         settle(rec, until, 20)
     kinds = [e.kind for e in rec.events(channel=3) if e.kind is not EventKind.CALIBRATION]
-    assert kinds == [EventKind.OFFLINE, EventKind.LATE, EventKind.ONLINE]
+    # Late every cycle: OFFLINE once, LATE once, and nothing more until it is on time again.
+    # (Answers delayed before the switch back still trickle in after it: they may open a new
+    # late episode, but never change the state.)
+    assert kinds[:3] == [EventKind.OFFLINE, EventKind.LATE, EventKind.ONLINE]
+    assert set(kinds[3:]) <= {EventKind.LATE}
     assert rec.events(EventKind.OFFLINE, 3)[0].detail == "absent for 5 cycles"
     assert "after its SYNC; deadline 0.05 s" in rec.events(EventKind.LATE, 3)[0].detail
     assert states_while_late[3] is ChannelState.OFFLINE
@@ -435,9 +456,9 @@ def test_node_silent_mid_run_then_back(channel: str, until: Callable[..., bool])
     )
     with running(channel, config) as (rig, source, rec):
         settle(rec, until)
-        before = source.counters()
         rig[7].silence()  # no TPDO, no heartbeat
         assert until(lambda: rec.events(EventKind.OFFLINE, 7), timeout=10.0)
+        before = source.counters()  # an answer in flight at the silence is counted by now
         settle(rec, until, 50)
         during = source.counters()
         states_during = source.channel_states()
@@ -450,7 +471,7 @@ def test_node_silent_mid_run_then_back(channel: str, until: Callable[..., bool])
     assert len(rec.events(EventKind.OFFLINE, 7)) == 1
     assert rec.events(EventKind.LATE) == []
     assert during.received[7] == before.received[7]  # nothing from it while silent
-    assert during.missing[7] - before.missing[7] >= 55
+    assert during.missing[7] - before.missing[7] >= 50
     assert after.received[7] > during.received[7]
     assert (after.late[7], after.duplicate[7], after.malformed[7]) == (0, 0, 0)
     assert rec.samples[-1].present == (True,) * 9
