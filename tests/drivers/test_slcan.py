@@ -29,7 +29,8 @@ def test_source_over_slcan(channel: str, until: Callable[..., bool]) -> None:
         SimulatedSlcanAdapter.on_virtual_bus(channel) as adapter,
     ):
         bus = open_slcan_bus(adapter.port_name, 500_000, sleep_after_open=0.0)
-        config = SourceConfig(sync_rate_hz=50.0, deadline_s=0.1, sdo_timeout_s=0.2)
+        # generous deadline and SDO timeout: the pty and a busy machine add their own delays
+        config = SourceConfig(sync_rate_hz=50.0, deadline_s=0.5, sdo_timeout_s=0.5)
         samples: list[Sample] = []
         with CanopenSource(bus, config, own_bus=True) as source:
             end = time.monotonic() + 1.0
