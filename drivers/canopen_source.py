@@ -18,8 +18,12 @@ Works on any python-can bus (socketcan, slcan, virtual, ...). One cycle per SYNC
 
 Supervision: a channel goes OFFLINE after ``offline_after_misses`` consecutive absent cycles or
 when its heartbeat is not seen for ``heartbeat_timeout_s``; it comes back ONLINE with its next
-good answer. A boot-up message makes a worker thread re-read that node's calibration over SDO
-and start it again (NMT); every such change is a :class:`SourceEvent` in a bounded queue and
+answer that is on time (before its cycle's deadline). Answers after the deadline never change
+the state, so a node that is late every cycle stays OFFLINE instead of flapping, and a LATE
+event says so once per episode (an episode ends after ``offline_after_misses`` answers on time
+in a row). A second answer to the same SYNC is a duplicate, also after its cycle has closed.
+A boot-up message makes a worker thread re-read that node's calibration over SDO and start it
+again (NMT); every such change is a :class:`SourceEvent` in a bounded queue and
 to an optional callback. Nothing on the bus makes the source raise: bad frames are counted.
 """
 
@@ -57,6 +61,7 @@ __all__ = [
     "SourceCounters",
     "SourceEvent",
     "open_bus",
+    "recover_interface",
 ]
 
 logger = logging.getLogger(__name__)
@@ -86,6 +91,26 @@ def open_bus(interface: str, channel: str, **kwargs: Any) -> can.BusABC:
     except (can.CanError, ValueError, OSError, ImportError) as error:
         raise DeviceError(f"CAN interface {interface!r} channel {channel!r}: {error}") from error
     return bus
+
+
+def recover_interface(bus: can.BusABC) -> None:
+    """The default way to bring an interface back after repeated receive errors.
+
+    Calls the bus's ``recover()`` when it has one (the slcan bus of
+    :func:`drivers.slcan.open_slcan_bus`: flush, then reopen the port), else its ``flush()``
+    when it has one (python-can's slcan and serial buses: drop the half-read input that keeps
+    failing), else does nothing (socketcan recovers in the kernel).
+    """
+    for name in ("recover", "flush"):
+        method = getattr(bus, name, None)
+        if callable(method):
+            method()
+            return
+
+
+#: Backoff between recovery attempts while receive errors go on: first, then at most.
+_RECOVER_BACKOFF_FIRST_S = 0.05
+_RECOVER_BACKOFF_MAX_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -129,6 +154,10 @@ class SourceConfig:
         Bound of the event queue.
     sdo_timeout_s, sdo_attempts :
         SDO answer timeout and attempts (see drivers.sdo_store).
+    bus_recover_after : int
+        Receive errors in a row after which the source tries to recover the interface (see
+        :func:`recover_interface`); further attempts follow with a backoff doubling from
+        50 ms to 2 s while the errors go on.
     """
 
     node_ids: tuple[int, ...] = P.DEFAULT_NODE_IDS
@@ -147,6 +176,7 @@ class SourceConfig:
     event_queue: int = 256
     sdo_timeout_s: float = 0.1
     sdo_attempts: int = 3
+    bus_recover_after: int = 3
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "node_ids", P.check_node_ids(list(self.node_ids)))
@@ -164,6 +194,7 @@ class SourceConfig:
         _in_range("event_queue", self.event_queue, 1, 1_000_000, integer=True)
         _in_range("sdo_timeout_s", self.sdo_timeout_s, 0.001, 10.0)
         _in_range("sdo_attempts", self.sdo_attempts, 1, 10, integer=True)
+        _in_range("bus_recover_after", self.bus_recover_after, 1, 1000, integer=True)
         if self.sync_counter_max and self.max_open_cycles > self.sync_counter_max // 2:
             raise DriverConfigError(
                 f"deadline_s: value {self.deadline_s!r} keeps {self.max_open_cycles} SYNC "
@@ -239,6 +270,7 @@ class EventKind(enum.Enum):
     CALIBRATION_FAILED = "calibration-failed"  # could not read it; see .detail
     OFFLINE = "offline"
     ONLINE = "online"
+    LATE = "late"  # answers arrive after the deadline (once per episode of late answers)
 
 
 @dataclass(frozen=True, slots=True)
@@ -264,11 +296,17 @@ class SourceCounters:
     missing : cycles in which the channel was absent.
     malformed : answers with a wrong DLC, a non-finite value, or a SYNC echo without SYNC.
     device_fault : answers with the device's fault bit set (channel absent).
-    duplicate : second answers within one cycle.
+    unawaited : answers before their deadline to a cycle that had already closed without
+        waiting for them (the channel was OFFLINE, or the cycle was closed early to make room
+        for newer ones): not in a sample; an OFFLINE channel is ONLINE again with it.
+    duplicate : further answers to a SYNC the channel has already answered, whether its
+        cycle is still open or already closed (a station repeating the node's TPDOs).
     boots : boot-up messages.
     heartbeat_errors : heartbeats with a wrong DLC.
     cycles, complete : cycles closed, and those with every channel present.
     error_frames, bus_errors : CAN error frames seen, receive errors of the interface.
+    bus_error_episodes : runs of receive errors (a run ends with the next frame received).
+    bus_recoveries : attempts to recover the interface (flush or reopen) during such runs.
     foreign_sync : SYNC frames from someone else while producing SYNC ourselves.
     bad_sync : SYNC frames with DLC > 1.
     sync_send_errors : SYNC frames the interface refused.
@@ -282,6 +320,7 @@ class SourceCounters:
     missing: tuple[int, ...]
     malformed: tuple[int, ...]
     device_fault: tuple[int, ...]
+    unawaited: tuple[int, ...]
     duplicate: tuple[int, ...]
     boots: tuple[int, ...]
     heartbeat_errors: tuple[int, ...]
@@ -289,6 +328,8 @@ class SourceCounters:
     complete: int
     error_frames: int
     bus_errors: int
+    bus_error_episodes: int
+    bus_recoveries: int
     foreign_sync: int
     bad_sync: int
     sync_send_errors: int
@@ -306,6 +347,7 @@ class _Counts:
     missing: list[int] = field(default_factory=list)
     malformed: list[int] = field(default_factory=list)
     device_fault: list[int] = field(default_factory=list)
+    unawaited: list[int] = field(default_factory=list)
     duplicate: list[int] = field(default_factory=list)
     boots: list[int] = field(default_factory=list)
     heartbeat_errors: list[int] = field(default_factory=list)
@@ -313,6 +355,8 @@ class _Counts:
     complete: int = 0
     error_frames: int = 0
     bus_errors: int = 0
+    bus_error_episodes: int = 0
+    bus_recoveries: int = 0
     foreign_sync: int = 0
     bad_sync: int = 0
     sync_send_errors: int = 0
@@ -338,6 +382,7 @@ _PER_CHANNEL = (
     "missing",
     "malformed",
     "device_fault",
+    "unawaited",
     "duplicate",
     "boots",
     "heartbeat_errors",
@@ -347,6 +392,8 @@ _GLOBAL = (
     "complete",
     "error_frames",
     "bus_errors",
+    "bus_error_episodes",
+    "bus_recoveries",
     "foreign_sync",
     "bad_sync",
     "sync_send_errors",
@@ -382,9 +429,16 @@ class _Listener(can.Listener):
     def __init__(self, source: CanopenSource) -> None:
         self._source = source
         self._dispatch: dict[int, Callable[[bytearray, float], None]] = {}
+        # receive-error episode; only the notifier thread touches these
+        self._errors_in_row = 0
+        self._episode_recoveries = 0
+        self._backoff = _RECOVER_BACKOFF_FIRST_S
+        self._next_recovery = 0.0
 
     def on_message_received(self, msg: can.Message) -> None:
         source = self._source
+        if self._errors_in_row:
+            self._end_error_episode()
         try:
             if msg.is_error_frame:
                 source._counts.error_frames += 1
@@ -407,10 +461,43 @@ class _Listener(can.Listener):
             logger.exception("CANopen source: error handling frame 0x%X", msg.arbitration_id)
 
     def on_error(self, exc: Exception) -> None:
-        """An interface receive error: count it and keep the notifier thread alive."""
-        self._source._counts.bus_errors += 1
-        logger.warning("CANopen source: receive error: %s", exc)
+        """An interface receive error: count it, recover after a run of them, keep receiving.
+
+        Runs in the notifier's receive thread, so a recovery (flush, reopen) never races the
+        interface's own reading. Logged once per episode (a run of errors ended by the next
+        frame received), with the recoveries counted.
+        """
+        source = self._source
+        counts = source._counts
+        counts.bus_errors += 1
+        self._errors_in_row += 1
+        if self._errors_in_row == 1:
+            counts.bus_error_episodes += 1
+            logger.warning("CANopen source: interface receive error, recovering: %s", exc)
+        else:
+            logger.debug("CANopen source: receive error %d in a row: %s", self._errors_in_row, exc)
+        now = _monotonic()
+        if self._errors_in_row >= source.config.bus_recover_after and now >= self._next_recovery:
+            counts.bus_recoveries += 1
+            self._episode_recoveries += 1
+            self._next_recovery = now + self._backoff
+            self._backoff = min(2.0 * self._backoff, _RECOVER_BACKOFF_MAX_S)
+            try:
+                source._recover_bus(source._bus)
+            except Exception as error:  # a failed attempt is retried after the backoff
+                logger.debug("CANopen source: interface recovery failed: %s", error)
         time.sleep(0.01)  # a persistent error must not spin the thread
+
+    def _end_error_episode(self) -> None:
+        logger.info(
+            "CANopen source: receiving again after %d receive errors and %d recoveries",
+            self._errors_in_row,
+            self._episode_recoveries,
+        )
+        self._errors_in_row = 0
+        self._episode_recoveries = 0
+        self._backoff = _RECOVER_BACKOFF_FIRST_S
+        self._next_recovery = 0.0
 
     def stop(self) -> None:
         """Nothing to release."""
@@ -431,6 +518,10 @@ class CanopenSource(Lifecycle):
         Called with every :class:`SourceEvent` (from the receive, scheduler or worker thread).
     own_bus : bool
         Whether :meth:`close` shuts the bus down.
+    recover_bus : callable, optional
+        ``recover_bus(bus)`` after ``config.bus_recover_after`` receive errors in a row (then
+        with backoff while they go on); :func:`recover_interface` when omitted. Called from
+        the receive thread; an exception it raises is logged at DEBUG and retried.
 
     Examples
     --------
@@ -447,8 +538,10 @@ class CanopenSource(Lifecycle):
         on_sample: Callable[[Sample], None] | None = None,
         on_event: Callable[[SourceEvent], None] | None = None,
         own_bus: bool = False,
+        recover_bus: Callable[[can.BusABC], None] | None = None,
     ) -> None:
         self.config = config or SourceConfig()
+        self._recover_bus = recover_bus or recover_interface
         cfg = self.config
         self._bus = bus
         self._own_bus = own_bus
@@ -470,6 +563,8 @@ class CanopenSource(Lifecycle):
         self._lock = threading.Lock()
         self._cycles: deque[_Cycle] = deque()
         self._by_counter: dict[int, _Cycle] = {}
+        # closed cycles by SYNC counter, until the counter is sent again
+        self._recent: dict[int, _Cycle] = {}
         self._seq = -1
         self._max_open = cfg.max_open_cycles
         # supervision state
@@ -479,6 +574,9 @@ class CanopenSource(Lifecycle):
         self._hb_state: list[int] = [-1] * n
         self._hb_lost: list[bool] = [False] * n
         self._restart_asked: list[float] = [0.0] * n
+        # LATE event sent and not yet offline_after_misses answers on time in a row since
+        self._late_reported: list[bool] = [False] * n
+        self._on_time: list[int] = [0] * n
         # threads
         self._stop = threading.Event()
         self._wake = threading.Condition(self._lock)
@@ -696,28 +794,48 @@ class CanopenSource(Lifecycle):
             counts.malformed[channel] += 1
             return
         back_online = False
+        late_news = ""
         closed: list[tuple[Sample, list[int]]] = []
         with self._lock:
             cycle = self._by_counter.get(echo)
-            if cycle is not None and arrival > cycle.deadline_t:
-                cycle = None  # arrived after the deadline, even if not yet closed
-            if cycle is None:
-                if echo > self._counter_max or (echo == 0) != (self._counter_max == 0):
+            # A cycle can close before its deadline (complete), so an answer that finds no open
+            # cycle is judged against the record of the closed one with its counter.
+            seen = cycle if cycle is not None else self._recent.get(echo)
+            if seen is not None and seen.present[channel]:
+                counts.duplicate[channel] += 1  # the same answer again (a repeating station)
+            elif seen is None or cycle is None or arrival > seen.deadline_t:
+                if seen is None and (
+                    echo > self._counter_max or (echo == 0) != (self._counter_max == 0)
+                ):
                     counts.malformed[channel] += 1  # echo of a counter never sent
+                elif seen is not None and arrival <= seen.deadline_t:
+                    # On time, but its cycle closed without waiting for it (it was OFFLINE,
+                    # or the cycle was closed early to make room): await it from now on.
+                    counts.unawaited[channel] += 1
+                    if self._state[channel] is ChannelState.OFFLINE:
+                        back_online = self._mark_online(channel)
                 else:
                     counts.late[channel] += 1
-                    if self._state[channel] is ChannelState.OFFLINE:
-                        back_online = self._mark_online(channel)  # expect it next cycle
+                    self._on_time[channel] = 0
+                    if seen is not None and not self._late_reported[channel]:
+                        # Really late: it stays in its state (no ONLINE/OFFLINE flapping for
+                        # a node that is late every cycle), and says so once per episode.
+                        self._late_reported[channel] = True
+                        late_news = (
+                            f"answer {arrival - seen.t:.3g} s after its SYNC; deadline "
+                            f"{self._deadline:g} s"
+                        )
             elif status & P.STATUS_FAULT:
                 counts.device_fault[channel] += 1
-            elif cycle.present[channel]:
-                counts.duplicate[channel] += 1
             else:
                 counts.received[channel] += 1
                 cycle.raw[channel] = value
                 cycle.present[channel] = True
                 cycle.status[channel] = status
                 cycle.got += 1
+                self._on_time[channel] += 1
+                if self._on_time[channel] >= self.config.offline_after_misses:
+                    self._late_reported[channel] = False  # the late episode is over
                 if self._state[channel] is ChannelState.OFFLINE:
                     back_online = self._mark_online(channel)
                     cycle.expected += 1
@@ -725,6 +843,8 @@ class CanopenSource(Lifecycle):
             # deadline is before this frame's arrival.
             self._close_ready_locked(closed, arrival)
             self._hand_off(closed)
+        if late_news:
+            self._emit(EventKind.LATE, channel, late_news)
         if back_online:
             self._emit(EventKind.ONLINE, channel, "answering again")
         self._finish(closed)
@@ -787,6 +907,7 @@ class CanopenSource(Lifecycle):
         cycle = _Cycle(self._seq, counter, now, now + self._deadline, self._n, expected)
         self._cycles.append(cycle)
         self._by_counter[counter] = cycle
+        self._recent.pop(counter, None)  # the counter is reused: the old cycle is history
 
     def _close_ready_locked(self, out: list[tuple[Sample, list[int]]], now: float) -> None:
         """Close, oldest first, every cycle that is complete or past its deadline."""
@@ -808,6 +929,7 @@ class CanopenSource(Lifecycle):
         """
         if self._by_counter.get(cycle.counter) is cycle:
             del self._by_counter[cycle.counter]
+            self._recent[cycle.counter] = cycle  # answers after closing: duplicate or late
         counts = self._counts
         counts.cycles += 1
         present = cycle.present

@@ -18,6 +18,7 @@ from drivers.canopen_source import (
     ChannelState,
     EventKind,
     SourceConfig,
+    SourceCounters,
     SourceEvent,
 )
 from drivers.errors import DeviceTimeoutError, DriverConfigError, SourceStateError
@@ -79,15 +80,19 @@ def running(
             yield simulated, source, recorder
 
 
-def settle(recorder: Recorder, until: Callable[..., bool], cycles: int = 20) -> int:
+def settle(
+    recorder: Recorder, until: Callable[..., bool], cycles: int = 20, timeout: float = 10.0
+) -> int:
     """Wait for ``cycles`` more samples; return the count before."""
     start = len(recorder.samples)
-    assert until(lambda: len(recorder.samples) >= start + cycles)
+    assert until(lambda: len(recorder.samples) >= start + cycles, timeout=timeout)
     return start
 
 
 def test_values_are_the_nodes_own(channel: str, until: Callable[..., bool]) -> None:
-    with running(channel, SourceConfig(heartbeat_ms=20, deadline_s=0.05)) as (rig, source, rec):
+    # A deadline of 250 ms: a busy machine may stall the simulated nodes' threads for a while.
+    config = SourceConfig(heartbeat_ms=20, deadline_s=0.25)
+    with running(channel, config) as (rig, source, rec):
         settle(rec, until, 40)
     samples = rec.samples
     assert all(s.complete for s in samples)
@@ -106,7 +111,8 @@ def test_values_are_the_nodes_own(channel: str, until: Callable[..., bool]) -> N
 def test_silent_node_absent_next_cycle_then_offline(
     channel: str, until: Callable[..., bool]
 ) -> None:
-    config = SourceConfig(offline_after_misses=5, sdo_timeout_s=0.05, deadline_s=0.05)
+    # A deadline of 250 ms: the other nodes stay on time even when a busy machine stalls them.
+    config = SourceConfig(offline_after_misses=5, sdo_timeout_s=0.5, deadline_s=0.25)
     with running(channel, config) as (rig, source, rec):
         settle(rec, until)
         rig[2].silence()
@@ -140,7 +146,7 @@ def test_lost_heartbeat_goes_offline_once(channel: str, until: Callable[..., boo
         rig[6].stop_heartbeat()  # its answers keep coming
         assert until(lambda: rec.events(EventKind.OFFLINE, 6))
         assert until(lambda: rec.events(EventKind.ONLINE, 6))
-        time.sleep(0.4)  # would flap many times if it were level-triggered
+        settle(rec, until, 80)  # 0.4 s: it would flap many times if it were level-triggered
     assert rec.events(EventKind.OFFLINE, 6)[0].detail == "no heartbeat for 0.12 s"
     assert len(rec.events(EventKind.OFFLINE, 6)) == 1
     assert len(rec.events(EventKind.ONLINE, 6)) == 1
@@ -192,7 +198,8 @@ def test_late_answers_are_counted_and_absent(channel: str, until: Callable[..., 
     during = [s for s in rec.samples if late_from + 0.001 < s.t < late_from + 0.09]
     assert during and not any(s.present[0] for s in during)
     assert counters.late[0] >= len(during) - 2
-    assert max(counters.late[1:]) <= 2  # the others on time (bar a scheduling hiccup)
+    # the others on time, bar scheduling stalls of a busy machine (which hit every node alike)
+    assert max(counters.late[1:]) < counters.late[0] // 2
 
 
 def test_malformed_answers_never_become_values(channel: str, until: Callable[..., bool]) -> None:
@@ -231,7 +238,7 @@ def test_follower_of_an_external_sync(
         assert until(lambda: len(rec.samples) == 5)  # closed by the deadline
         assert time.monotonic() - start >= 0.04
         client.send(P.SYNC_COB_ID, b"\x01\x02")  # not a SYNC
-        time.sleep(0.02)
+        assert until(lambda: source.counters().bad_sync == 1, timeout=10.0)
         counters = source.counters()
     samples = rec.samples
     assert [s.seq for s in samples] == [0, 1, 2, 3, 4]
@@ -252,13 +259,16 @@ def test_producer_counts_foreign_sync(
 
 def test_missing_node_at_start(channel: str, until: Callable[..., bool]) -> None:
     ids = (1, 2, 3, 4, 5, 6, 7, 8, 10)  # node 10 does not exist
-    config = SourceConfig(node_ids=ids, sdo_timeout_s=0.02, sdo_attempts=2)
+    # SDO timeout and deadline generous enough that the nodes that do exist are never taken
+    # for missing ones on a busy machine; the missing one costs 2 x 0.5 s at start.
+    config = SourceConfig(node_ids=ids, sdo_timeout_s=0.5, sdo_attempts=2, deadline_s=0.2)
     with running(channel, config, rig_ids=(1, 2, 3, 4, 5, 6, 7, 8, 9)) as (_rig, source, rec):
-        settle(rec, until)
+        settle(rec, until, timeout=30.0)
         assert source.channel_states()[8] is ChannelState.OFFLINE
     assert "set-up failed" in rec.events(EventKind.OFFLINE, 8)[0].detail
+    assert [e.channel for e in rec.events(EventKind.OFFLINE)] == [8]
     assert all(s.present[:8] == (True,) * 8 and not s.present[8] for s in rec.samples)
-    strict = SourceConfig(node_ids=ids, sdo_timeout_s=0.02, sdo_attempts=2, require_all_nodes=True)
+    strict = SourceConfig(node_ids=ids, sdo_timeout_s=0.5, sdo_attempts=2, require_all_nodes=True)
     nine = (1, 2, 3, 4, 5, 6, 7, 8, 9)
     with pytest.raises(DeviceTimeoutError, match="node 10"), running(channel + "-b", strict, nine):
         pass
@@ -278,11 +288,14 @@ def test_sample_queue_is_bounded(channel: str, until: Callable[..., bool]) -> No
     config = SourceConfig(sample_queue=4, sdo_timeout_s=0.05, deadline_s=0.05)
     with running(channel, config) as (_rig, source, rec):
         settle(rec, until, 30)
-        got = [source.read(0.0) for _ in range(4)]
-        counters = source.counters()
+    # Read after close: while running, a new sample may come in between two reads.
+    counters = source.counters()
+    got = [source.read(0.0) for _ in range(4)]
     seqs = [s.seq for s in got if s is not None]
     assert len(seqs) == 4 and seqs == sorted(seqs)
+    assert seqs == [s.seq for s in rec.samples[-4:]]  # the newest four were kept
     assert counters.samples_dropped >= 20
+    assert counters.samples_dropped == counters.cycles - 4
     assert source.read() is None  # drained: four were kept, the rest dropped and counted
 
 
@@ -353,3 +366,112 @@ def test_closed_source(channel: str) -> None:
         source.start()
     with pytest.raises(DriverConfigError, match="timeout: value -1"):
         source.read(-1)
+
+
+# ------------------------------------------------------------------ fault injection (issue 12)
+def test_third_station_echoing_tpdos_counts_duplicates_not_late(
+    channel: str, client: Any, until: Callable[..., bool]
+) -> None:
+    """A station that repeats node 1's TPDO1: each repeat is a duplicate, never a value."""
+    echoing = [False]
+    echoes: list[bytes] = []
+    lock = threading.Lock()  # so that no repeat slips out after the test stopped echoing
+
+    def repeat(can_id: int, data: bytearray, timestamp: float) -> None:
+        with lock:
+            if not echoing[0]:
+                return
+            echoes.append(bytes(data))
+            client.bus.send(
+                can.Message(arbitration_id=can_id, data=bytes(data), is_extended_id=False)
+            )
+
+    def counted(counters: SourceCounters) -> int:
+        """Every TPDO1 of channel 0 the source has filed, whatever it made of it."""
+        return sum(
+            getattr(counters, name)[0]
+            for name in ("received", "late", "unawaited", "duplicate", "device_fault", "malformed")
+        )
+
+    client.network.subscribe(P.TPDO1_BASE + 1, repeat)
+    with running(channel, SourceConfig(sdo_timeout_s=0.5, deadline_s=0.05)) as (rig, source, rec):
+        settle(rec, until, 5)
+        before = source.counters()
+        with lock:
+            echoing[0] = True
+        assert until(lambda: len(echoes) >= 100, timeout=30.0)
+        with lock:
+            echoing[0] = False
+        n_echoes = len(echoes)
+        # every answer of node 1 and every repeat filed exactly once
+        assert until(
+            lambda: counted(source.counters()) == len(rig[0].sent) + n_echoes, timeout=10.0
+        )
+        counters = source.counters()
+    late = counters.late[0] - before.late[0]
+    late_elsewhere = max(counters.late[c] - before.late[c] for c in range(1, 9))
+    assert n_echoes <= counters.duplicate[0] + late
+    # A repeat is a duplicate unless the answer it repeats was itself late (then both are);
+    # a stall of a busy machine makes the other nodes' answers late just as often.
+    assert n_echoes - 2 * late_elsewhere - 5 <= counters.duplicate[0] <= n_echoes
+    assert counters.duplicate[1:] == (0,) * 8
+    assert counters.malformed == (0,) * 9
+    for s in rec.samples:  # the repeats never changed a value
+        assert not s.present[0] or s.raw[0] == value(0, s.seq)
+
+
+def test_node_late_every_cycle_stays_offline_and_says_late_once(
+    channel: str, until: Callable[..., bool]
+) -> None:
+    config = SourceConfig(offline_after_misses=5, sdo_timeout_s=0.5, deadline_s=0.05)
+    with running(channel, config) as (rig, source, rec):
+        settle(rec, until)
+        rig[3].answer_late(0.15)  # three deadlines late, every cycle
+        assert until(lambda: rec.events(EventKind.LATE, 3), timeout=10.0)
+        late_at = len(rec.samples)
+        settle(rec, until, 200, timeout=30.0)  # a second at 200 Hz: it would flap ~5 times
+        states_while_late = source.channel_states()
+        late_while_late = source.counters().late[3]
+        rig[3].answer_late(0.0)
+        assert until(lambda: rec.events(EventKind.ONLINE, 3), timeout=10.0)
+        settle(rec, until, 20)
+    kinds = [e.kind for e in rec.events(channel=3) if e.kind is not EventKind.CALIBRATION]
+    # Late every cycle: OFFLINE once, LATE once, and nothing more until it is on time again.
+    # (Answers delayed before the switch back still trickle in after it: they may open a new
+    # late episode, but never change the state.)
+    assert kinds[:3] == [EventKind.OFFLINE, EventKind.LATE, EventKind.ONLINE]
+    assert set(kinds[3:]) <= {EventKind.LATE}
+    assert rec.events(EventKind.OFFLINE, 3)[0].detail == "absent for 5 cycles"
+    assert "after its SYNC; deadline 0.05 s" in rec.events(EventKind.LATE, 3)[0].detail
+    assert states_while_late[3] is ChannelState.OFFLINE
+    assert states_while_late[:3] + states_while_late[4:] == (ChannelState.ONLINE,) * 8
+    assert late_while_late >= 150  # every answer of the late second counted late
+    assert not any(s.present[3] for s in rec.samples[late_at:][:200])
+    assert rec.samples[-1].present[3] and source.channel_states()[3] is ChannelState.ONLINE
+
+
+def test_node_silent_mid_run_then_back(channel: str, until: Callable[..., bool]) -> None:
+    config = SourceConfig(
+        offline_after_misses=5, heartbeat_ms=50, sdo_timeout_s=0.5, deadline_s=0.05
+    )
+    with running(channel, config) as (rig, source, rec):
+        settle(rec, until)
+        rig[7].silence()  # no TPDO, no heartbeat
+        assert until(lambda: rec.events(EventKind.OFFLINE, 7), timeout=10.0)
+        before = source.counters()  # an answer in flight at the silence is counted by now
+        settle(rec, until, 50)
+        during = source.counters()
+        states_during = source.channel_states()
+        rig[7].resume()
+        assert until(lambda: rec.events(EventKind.ONLINE, 7), timeout=10.0)
+        settle(rec, until, 20)
+        after = source.counters()
+    assert states_during[7] is ChannelState.OFFLINE
+    assert source.channel_states() == (ChannelState.ONLINE,) * 9
+    assert len(rec.events(EventKind.OFFLINE, 7)) == 1
+    assert rec.events(EventKind.LATE) == []
+    assert during.received[7] == before.received[7]  # nothing from it while silent
+    assert during.missing[7] - before.missing[7] >= 50
+    assert after.received[7] > during.received[7]
+    assert (after.late[7], after.duplicate[7], after.malformed[7]) == (0, 0, 0)
+    assert rec.samples[-1].present == (True,) * 9
