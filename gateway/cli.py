@@ -38,6 +38,8 @@ COMMANDS: dict[str, str] = {
     "exclude": "operator",
     "include": "operator",
     "reset-faults": "operator",
+    "monitor": "monitor",
+    "record": "record",
     "install-units": "units",
     "simulate": "simulate",
 }
@@ -59,6 +61,8 @@ COMMAND_HELP: dict[str, str] = {
     "exclude": "take a sensor out of the solution",
     "include": "give an excluded sensor back to the solution",
     "reset-faults": "clear the fault verdicts of one sensor or all",
+    "monitor": "live view of the daemon (control socket) or of the bus (DBC) in a terminal",
+    "record": "record the bus to a log file (.log candump -L, .asc, .blf, .csv) until stopped",
     "install-units": "install the systemd units accelgw.service and accelgw@.service",
     "simulate": "simulated rig of CANopen nodes on a bus, for a gateway in another process",
 }
