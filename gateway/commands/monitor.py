@@ -44,6 +44,10 @@ EXIT_OK = 0
 EXIT_REFUSED = 1
 EXIT_GONE = 3
 
+#: Reports asked for by default: every 20th sample is ten a second at 200 Hz, as often as the
+#: screen redraws. Every sample (``--every 1``) is 200 reports of a few kilobytes a second,
+#: which a busy machine may not read fast enough: the daemon then drops the watch (exit 3).
+DEFAULT_EVERY = 20
 #: Shortest time between two redraws: a 200 Hz stream is not redrawn 200 times a second.
 REDRAW_S = 0.1
 #: How long one wait for reports or keys lasts, so that keys and resizes are seen promptly.
@@ -323,9 +327,10 @@ def register(sub: Any) -> None:
     parser.add_argument(
         "--every",
         type=int,
-        default=1,
+        default=DEFAULT_EVERY,
         metavar="N",
-        help="every N-th report (daemon) or sample (bus); default 1",
+        help=f"every N-th report (daemon) or sample (bus); default {DEFAULT_EVERY}, ten a "
+        "second at 200 Hz",
     )
     parser.set_defaults(func=run)
 

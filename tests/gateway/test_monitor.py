@@ -9,6 +9,7 @@ import os
 import re
 import select
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -573,7 +574,8 @@ def pty_monitor(server: ControlServer) -> Iterator[Callable[[], Pty]]:
     started: list[Pty] = []
 
     def start() -> Pty:
-        terminal = Pty(["monitor", "--socket", os.fspath(server.path)], (80, 24))
+        argv = ["monitor", "--socket", os.fspath(server.path), "--every", "1"]
+        terminal = Pty(argv, (80, 24))
         started.append(terminal)
         wait_for(lambda: server.counters()["watchers"] == 1, "the monitor's watch")
         server.broadcast(make_report())
@@ -638,3 +640,12 @@ def test_the_daemon_going_away_ends_the_screen_with_exit_3(
     assert code == 3
     tail = terminal.output[terminal.output.rfind("\x1b[?1049l") :]
     assert tail.count("\n") == 1 and "accelgw monitor: the daemon closed the stream" in tail
+
+
+def test_sigterm_restores_the_terminal_and_exits_143(pty_monitor: Callable[[], Pty]) -> None:
+    terminal = pty_monitor()
+    terminal.process.send_signal(signal.SIGTERM)
+    assert terminal.finish() == 128 + signal.SIGTERM
+    after = _local_flags(terminal.master)
+    assert after & termios.ICANON and after & termios.ECHO
+    assert "Traceback" not in terminal.output
