@@ -115,6 +115,15 @@ def _ratio(statistic: Any, threshold: Any) -> float | None:
     return float(statistic) / float(threshold)
 
 
+def _objects(report: Mapping[str, Any], key: str) -> list[Mapping[str, Any]]:
+    """The objects of the report's list ``key``; nothing when it is not a list (what answers
+    on the socket may not be the daemon)."""
+    items = report.get(key)
+    if not isinstance(items, list | tuple):
+        return []
+    return [item for item in items if isinstance(item, Mapping)]
+
+
 def _three_axes(report: Mapping[str, Any]) -> list[Any]:
     """The report's specific force as three entries x, y, z (null where it says nothing)."""
     force = report.get("specific_force")
@@ -225,7 +234,7 @@ def render(
         stat_text
         + evidence_bar(_ratio(statistic, threshold), max(width - len(stat_text), _BAR_WIDTH[0]))
     )
-    sensors = [s for s in report.get("sensors") or () if isinstance(s, Mapping)]
+    sensors = _objects(report, "sensors")
     labels = [_text(s.get("label"), _LABEL_WIDTH[1]) for s in sensors]
     label_width = min(max([_LABEL_WIDTH[0], *map(len, labels)]), _LABEL_WIDTH[1])
     # the sensor line without its bar: label, status, K and its mark, value, used
@@ -245,7 +254,7 @@ def render(
         keep = max(room - 1, 0)
         rows = [*rows[:keep], f"... {len(rows) - keep} more sensors (a taller terminal shows them)"]
     body += rows
-    events = [e for e in report.get("events") or () if isinstance(e, Mapping)]
+    events = _objects(report, "events")
     room -= len(rows)
     if room >= 2:
         shown = list(reversed(events))[: room - 1]
@@ -287,9 +296,8 @@ def plain_line(report: Mapping[str, Any]) -> str:
         "f=" + ",".join(_number(v) for v in _three_axes(report)),
         f"statistic={_number(report.get('statistic'), 2)}/{_number(report.get('threshold'), 2)}",
     ]
-    for sensor in report.get("sensors") or ():
-        if isinstance(sensor, Mapping):
-            parts.append(f"{_text(sensor.get('label'))}={_text(sensor.get('status'))}")
+    for sensor in _objects(report, "sensors"):
+        parts.append(f"{_text(sensor.get('label'))}={_text(sensor.get('status'))}")
     e2e = report.get("e2e")
     if isinstance(e2e, Mapping):
         bad = sum(int(e2e.get(k, 0)) for k in ("corrupted", "repeated", "lost"))
@@ -327,6 +335,9 @@ class BusModel:
         self.codec = codec or Codec()
         self.checker = E2EChecker(self.codec)
         self._names = {self.codec.frame_id(name): name for name in self.codec.names}
+        self._extended = {
+            self.codec.frame_id(n): self.codec.is_extended(n) for n in self._names.values()
+        }
         self.samples = 0
         self.foreign_frames = 0
         self.undecodable = 0
@@ -344,7 +355,14 @@ class BusModel:
         self._scale: dict[int, float] = {}
         self._events: deque[dict[str, Any]] = deque(maxlen=MAX_EVENTS)
 
-    def feed(self, frame_id: int, data: bytes | bytearray, timestamp: float) -> bool:
+    def feed(
+        self,
+        frame_id: int,
+        data: bytes | bytearray,
+        timestamp: float,
+        *,
+        is_extended: bool = False,
+    ) -> bool:
         """Take one received frame; True when it completed a sample (a Health frame).
 
         Parameters
@@ -356,7 +374,13 @@ class BusModel:
         timestamp : float
             When it was received, seconds (the bus's clock); times shown count from the first
             gateway frame.
+        is_extended : bool
+            A 29-bit identifier: never one of the gateway's 11-bit messages, whatever its
+            number.
         """
+        if is_extended != self._extended.get(frame_id, False):
+            self.foreign_frames += 1
+            return False
         check = self.checker.check(frame_id, data)
         if check is None:
             self.foreign_frames += 1

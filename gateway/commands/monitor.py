@@ -32,8 +32,8 @@ from typing import Any, Protocol, TextIO
 import can
 
 from gateway.cli import EXIT_USAGE, UsageError
-from gateway.client import ControlClient, ControlFailed, DaemonUnreachable
-from gateway.commands.operator import REPLY_TIMEOUT_S, socket_path
+from gateway.client import DEFAULT_SOCKET, ControlClient, ControlFailed, DaemonUnreachable
+from gateway.commands.operator import ENV_SOCKET, REPLY_TIMEOUT_S, socket_path
 from gateway.commands.record import add_bus_arguments, bus_description, open_bus_from
 from gateway.control import MAX_WATCH_EVERY, ControlRefused, ControlUsage
 from gateway.monitor import BusModel, plain_line, render
@@ -184,7 +184,12 @@ class BusSource:
             except (can.CanError, OSError) as error:
                 raise SourceEnded(f"the bus failed: {' '.join(str(error).split())}") from None
             if message is not None and not message.is_error_frame:
-                sample = self.model.feed(message.arbitration_id, message.data, message.timestamp)
+                sample = self.model.feed(
+                    message.arbitration_id,
+                    message.data,
+                    message.timestamp,
+                    is_extended=message.is_extended_id,
+                )
                 if sample and self.model.samples % self.every == 0:
                     report = self.model.report()
                     if report is not None:
@@ -320,8 +325,7 @@ def register(sub: Any) -> None:
         "--socket",
         metavar="PATH",
         default=None,
-        help="the daemon's control socket (default: $ACCELGW_SOCKET, else "
-        "/run/accelgw/control.sock)",
+        help=f"the daemon's control socket (default: ${ENV_SOCKET}, else {DEFAULT_SOCKET})",
     )
     add_bus_arguments(parser, default_interface=None)
     parser.add_argument(

@@ -182,6 +182,15 @@ def test_unknown_and_hostile_values_are_drawn_safely() -> None:
     assert first.split()[0] == "a]0;xb" and first.split()[2] == "-"
 
 
+def test_a_report_of_another_shape_is_drawn_without_failing() -> None:
+    # what answers on the socket may not be the daemon: lists that are not lists draw nothing
+    odd = {"mode": 3, "sensors": 5, "events": "abc", "specific_force": "xyz", "t": "soon"}
+    lines = render(odd, 80, 24, title="daemon s")
+    assert len(lines) == 24 and lines[1].startswith("mode 3  valid -")
+    assert lines[5] == "events (newest first, 0 of 0)"
+    assert plain_line(odd).startswith("t=- mode=3 valid=- samples=- f=-,-,-")
+
+
 def test_evidence_bar_scale() -> None:
     width = 32
     inner = width - 2
@@ -320,6 +329,14 @@ def test_bus_model_counts_corrupted_repeated_and_lost_frames_and_ignores_them() 
     assert e2e["lost"] == 5 and e2e["lost_frames"] == 10
     assert report["events"] == []  # a corrupted frame does not change the statuses
     assert plain_line(report).endswith("e2e_bad=7")
+
+
+def test_bus_model_takes_an_extended_frame_of_the_same_number_for_foreign() -> None:
+    gateway, model = Gateway(), BusModel()
+    health_id, health = gateway.sample(["OK"], "NOMINAL")[3]
+    assert model.feed(health_id, health, 1.0, is_extended=True) is False
+    assert model.foreign_frames == 1 and model.samples == 0
+    assert model.feed(health_id, health, 1.0) is True
 
 
 # -- the terminal, rendered through a virtual console ---------------------------------------------
