@@ -39,6 +39,14 @@ from gateway.control import MAX_WATCH_EVERY, ControlRefused, ControlUsage
 from gateway.monitor import BusModel, plain_line, render
 
 HELP = "live view of the daemon (control socket) or of the bus (DBC) in a terminal"
+DESCRIPTION = (
+    "A live view of the running daemon through its control socket (the default), or of the "
+    "gateway's frames on a bus (--interface): mode, validity, specific force, each sensor's "
+    "status, scale factor and evidence against its threshold, recent events, and on the bus "
+    "the E2E counts. q or Ctrl-C quits. When stdout is not a terminal, one line per report. "
+    "Exit codes: 0 quit; 1 the daemon refused the watch; 2 usage error; 3 the daemon is "
+    "unreachable or its stream ended, or the bus failed."
+)
 
 EXIT_OK = 0
 EXIT_REFUSED = 1
@@ -320,7 +328,7 @@ def run_plain(source: Source, out: TextIO) -> int:
 
 
 def register(sub: Any) -> None:
-    parser: argparse.ArgumentParser = sub.add_parser("monitor", help=HELP, description=__doc__)
+    parser: argparse.ArgumentParser = sub.add_parser("monitor", help=HELP, description=DESCRIPTION)
     parser.add_argument(
         "--socket",
         metavar="PATH",

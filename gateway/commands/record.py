@@ -39,6 +39,12 @@ _PORT_LIMITS = (1, 65535)
 _MAX_CHANNEL = 255
 
 HELP = "record the bus to a log file (.log candump -L, .asc, .blf, .csv) until stopped"
+DESCRIPTION = (
+    "Write every frame on the bus to FILE in the format of its suffix: .log (candump -L "
+    "lines), .asc (Vector ASCII), .blf (Vector binary) or .csv (python-can). The recording "
+    "ends at Ctrl-C, at SIGTERM or after --duration seconds, with the file closed and exit "
+    "code 0. An existing FILE is kept unless --overwrite."
+)
 
 
 def add_bus_arguments(parser: argparse.ArgumentParser, *, default_interface: str | None) -> None:
@@ -223,7 +229,7 @@ class Recording:
 
 
 def register(sub: Any) -> None:
-    parser: argparse.ArgumentParser = sub.add_parser("record", help=HELP, description=__doc__)
+    parser: argparse.ArgumentParser = sub.add_parser("record", help=HELP, description=DESCRIPTION)
     add_bus_arguments(parser, default_interface=DEFAULT_INTERFACE)
     parser.add_argument("file", metavar="FILE", help="the log file: .log, .asc, .blf or .csv")
     parser.add_argument(

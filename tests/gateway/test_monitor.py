@@ -666,3 +666,10 @@ def test_sigterm_restores_the_terminal_and_exits_143(pty_monitor: Callable[[], P
     after = _local_flags(terminal.master)
     assert after & termios.ICANON and after & termios.ECHO
     assert "Traceback" not in terminal.output
+
+
+def test_help_has_no_markup(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["monitor", "--help"])
+    out = capsys.readouterr().out
+    assert exit_info.value.code == 0 and "`" not in out and "monitor" in out

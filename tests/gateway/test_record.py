@@ -169,3 +169,10 @@ def test_overwrite_replaces_an_existing_file(
     argv = ["record", "--interface", "virtual", "--channel", channel, str(path), "--overwrite"]
     assert cli.main([*argv, "--duration", "0.1"]) == 0
     assert path.read_text() == ""
+
+
+def test_help_has_no_markup(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["record", "--help"])
+    out = capsys.readouterr().out
+    assert exit_info.value.code == 0 and "`" not in out and "record" in out
