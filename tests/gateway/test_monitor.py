@@ -482,6 +482,26 @@ def test_plain_lines_every_nth_report_then_exit_3_when_the_daemon_goes_away(
     assert err.count("\n") == 1 and "the daemon closed the stream" in err
 
 
+def test_by_default_every_20th_report_is_asked_for(
+    server: ControlServer, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # ten a second at 200 Hz: every report would be 200 a second, more than a busy machine
+    # reads before the daemon's queue of 64 fills and the watch is dropped
+    result: list[int] = []
+    watcher = threading.Thread(
+        target=lambda: result.append(cli.main(["monitor", "--socket", os.fspath(server.path)]))
+    )
+    watcher.start()
+    wait_for(lambda: server.counters()["watchers"] == 1, "the monitor's watch")
+    for index in range(1, 41):
+        server.broadcast(make_report(samples=index))
+    server.close()
+    watcher.join(DEADLINE_S)
+    assert result == [3]
+    out, _ = capsys.readouterr()
+    assert [line.split()[3] for line in out.splitlines()] == ["samples=20", "samples=40"]
+
+
 def test_no_daemon_is_one_line_and_exit_3(
     short_dir: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
