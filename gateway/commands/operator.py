@@ -53,6 +53,12 @@ def socket_path(args: argparse.Namespace) -> str:
 # -- the parsers ---------------------------------------------------------------------------------
 
 
+#: Reports a ``status --watch`` asks for by default: one in 20 samples (10 a second at 200 Hz),
+#: few enough for a terminal over ssh on a busy machine; the daemon drops a client that falls
+#: behind.
+DEFAULT_WATCH_EVERY = 20
+
+
 def register(sub: Any) -> None:
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument(
@@ -73,7 +79,7 @@ def register(sub: Any) -> None:
         "--watch", action="store_true", help="one line per report until interrupted"
     )
     status.add_argument(
-        "--every", type=int, metavar="N", help="with --watch: every N-th report (default 1)"
+        "--every", type=int, metavar="N", help="with --watch: every N-th report (default 20: 10 a second at 200 Hz)"
     )
     status.set_defaults(func=_status, label="status")
 
@@ -142,7 +148,7 @@ def _status(args: argparse.Namespace) -> int:
         if args.every is not None:
             raise UsageError(f"--every: {args.every} given without --watch")
         return _call(args, "status", {}, _show_status)
-    every = 1 if args.every is None else args.every
+    every = DEFAULT_WATCH_EVERY if args.every is None else args.every
     if not 1 <= every <= MAX_WATCH_EVERY:
         raise UsageError(f"--every: {every} is not allowed (an integer in [1, {MAX_WATCH_EVERY}])")
     return _watch(args, every)
