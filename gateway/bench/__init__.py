@@ -8,6 +8,7 @@ memory targets live here, never in timed unit tests.
 TARGETS: dict[str, str] = {
     "fdir": "gateway.bench.campaign",
     "drivers": "gateway.bench.drivers",
+    "gateway": "gateway.bench.gateway",
     "pipeline": "gateway.bench.pipeline",
     "selfcal": "gateway.bench.selfcal",
 }
