@@ -1,8 +1,9 @@
-"""Gateway: the service's cycle against a rig in another process, SYNC rate by SYNC rate.
+"""Gateway: the service's cycle against a simulated rig, SYNC rate by SYNC rate.
 
-``accelgw bench gateway [--quick] [--rates 200,400,...] [--seconds S] [--port P] [--json FILE]``
-runs three processes on python-can's ``udp_multicast`` interface (hop limit 0: the frames
-never leave the host), on a UDP port of their own:
+``accelgw bench gateway [--quick] [--rates 200,400,...] [--seconds S] [--port P]
+[--interface udp_multicast|virtual] [--json FILE]`` runs, by default, three processes on
+python-can's ``udp_multicast`` interface (hop limit 0: the frames never leave the host), on a
+UDP port of their own:
 
 1. **the rig**: ``accelgw simulate --loop``, nine simulated CANopen nodes in a process of
    their own, so that their cost is not in the figures of the service;
@@ -12,6 +13,12 @@ never leave the host), on a UDP port of their own:
    main thread;
 3. **python-can's own cost**: a ``can.Notifier`` with a listener that only counts, in a third
    process, on the same traffic at the same time (the baseline).
+
+With ``--interface virtual`` the rig and the baseline are threads of this process on one
+virtual channel instead (no msgpack, no datagrams, and a bus does not receive its own frames):
+the service's CPU is then the sum of its own threads' CPU clocks, the rig's and the
+baseline's threads are counted apart (`thread_roles`), but they share the interpreter lock
+with the service and lengthen its latency.
 
 For each SYNC rate of the ladder (200 to 1000 Hz and the two bus limits computed from the DBC,
 see `bus_limit`), a new service runs for a warm-up and then for the measured window. Reported
@@ -25,7 +32,8 @@ its SpecificForce frames are sent (p50/p99), the baseline's CPU per frame, and t
 The latency is measured by wrapping, the product's code is unchanged: the source's delivery
 method is wrapped on the instance to stamp the hand-over, the publisher's bus is replaced by a
 proxy that stamps the send of the last SpecificForce frame, and the service's ``on_estimate``
-hook pairs the two by the sample's cycle number. The stamps cost about a microsecond per cycle.
+hook pairs the two by the sample's cycle number. The stamps add a few clock reads, dict
+operations and one comparison per frame sent to each cycle, inside the measured CPU.
 
 A benchmark reports: a goal that is not met is printed as "NOT met" and the exit code stays 0.
 It exits 1 only on a wrong result: a rate at which no cycle was closed or processed, or no
@@ -65,6 +73,8 @@ TARGET_CPU_SHARE = 1.0 / 3.0
 TARGET_P99_MS = 2.0
 #: Multicast group of the three processes (python-can's IPv4 default); the port sets them apart.
 GROUP = "239.74.163.2"
+#: Where the rig and the baseline run: other processes (udp_multicast) or this one (virtual).
+INTERFACES = ("udp_multicast", "virtual")
 #: Limits of the options.
 _SECONDS_LIMITS = (0.5, 3600.0)
 _RATE_LIMITS = (10.0, 1000.0)  # the rig's and the configuration's SYNC limits
@@ -171,6 +181,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--port", type=int, default=0, help="udp_multicast UDP port (0: a free one)"
     )
+    parser.add_argument(
+        "--interface",
+        choices=INTERFACES,
+        default=INTERFACES[0],
+        help="udp_multicast: rig and baseline in processes of their own (default); virtual: "
+        "as threads of this process, their CPU told apart by thread clocks",
+    )
     parser.add_argument("--json", metavar="FILE", help="write the figures to FILE")
 
 
@@ -181,6 +198,7 @@ class _Plan:
     warmup_s: float
     port: int
     json_path: Path | None
+    interface: str = "udp_multicast"
 
 
 def _parse_rates(text: str) -> tuple[float, ...]:
@@ -222,7 +240,8 @@ def _plan(args: argparse.Namespace, limit: BusLimit) -> _Plan:
     rates = _parse_rates(args.rates) if args.rates is not None else default_rates(limit)
     json_path = check_output_file("--json", args.json) if args.json else None
     warmup = min(1.0, max(0.5, 0.1 * seconds))
-    return _Plan(rates, float(seconds), warmup, args.port or _free_udp_port(), json_path)
+    port = args.port or _free_udp_port()
+    return _Plan(rates, float(seconds), warmup, port, json_path, args.interface)
 
 
 def _free_udp_port() -> int:
@@ -331,6 +350,21 @@ class _Baseline:
         self.child.close()
 
 
+def _counting_notifier(bus: Any) -> tuple[Any, Callable[[], int]]:
+    """A ``can.Notifier`` on ``bus`` whose listener only counts; the notifier and the count."""
+    import can
+
+    class Counting(can.Listener):
+        def __init__(self) -> None:
+            self.frames = 0
+
+        def on_message_received(self, msg: can.Message) -> None:
+            self.frames += 1
+
+    counting = Counting()
+    return can.Notifier(bus, [counting]), lambda: counting.frames
+
+
 def baseline_main(argv: Sequence[str] | None = None) -> None:
     """The baseline process: count every frame of the group and port, answer ``mark`` lines.
 
@@ -340,29 +374,86 @@ def baseline_main(argv: Sequence[str] | None = None) -> None:
     import can
 
     group, port = list(sys.argv[1:] if argv is None else argv)
-
-    class Counting(can.Listener):
-        def __init__(self) -> None:
-            self.frames = 0
-
-        def on_message_received(self, msg: can.Message) -> None:
-            self.frames += 1
-
     bus = can.Bus(
         interface="udp_multicast", channel=group, port=int(port), hop_limit=0, ignore_config=True
     )
-    counting = Counting()
-    notifier = can.Notifier(bus, [counting])
+    notifier, frames = _counting_notifier(bus)
     try:
         sys.stdout.write("ready\n")
         sys.stdout.flush()
         for line in sys.stdin:
             if line.strip() == "mark":
-                sys.stdout.write(f"{counting.frames} {time.process_time():.6f}\n")
+                sys.stdout.write(f"{frames()} {time.process_time():.6f}\n")
                 sys.stdout.flush()
     finally:
         notifier.stop()
         bus.shutdown()
+
+
+class _Separate:
+    """udp_multicast: the rig and the baseline in processes of their own."""
+
+    interface = "udp_multicast"
+    channel = GROUP
+    in_process = False
+
+    def __init__(self, port: int, stderr: IO[str]) -> None:
+        self.baseline_threads: set[int] = set()
+        self.rig = _start_rig(port, stderr)
+        try:
+            self.baseline = _Baseline(port, stderr)
+        except BaseException:
+            self.rig.close()
+            raise
+
+    def mark(self) -> tuple[int, float, float]:
+        """Baseline frames, baseline CPU s and rig CPU s so far."""
+        frames, cpu = self.baseline.mark()
+        return frames, cpu, self.rig.cpu_s()
+
+    def close(self) -> None:
+        self.baseline.close()
+        self.rig.close()
+
+
+class _InProcess:
+    """virtual: the rig and the baseline as threads of this process, told apart by thread."""
+
+    interface = "virtual"
+    in_process = True
+
+    def __init__(self) -> None:
+        import can
+
+        from gateway.simulate import RigSimulation, SimulationConfig
+
+        self.channel = f"accelgw-bench-gateway-{os.getpid()}"
+        config = SimulationConfig(
+            interface="virtual", channel=self.channel, rate_hz=1000.0, duration_s=60.0, loop=True
+        )
+        self.simulation = RigSimulation(config).start()
+        try:
+            before = set(_thread_clocks())
+            self.bus = can.Bus(
+                interface="virtual",
+                channel=self.channel,
+                receive_own_messages=False,
+                ignore_config=True,
+            )
+            self.notifier, self._frames = _counting_notifier(self.bus)
+            self.baseline_threads = set(_thread_clocks()) - before
+        except BaseException:
+            self.simulation.close()
+            raise
+
+    def mark(self) -> tuple[int, float, float]:
+        """Baseline frames so far; the CPU comes from the thread clocks (NaN here)."""
+        return self._frames(), math.nan, math.nan
+
+    def close(self) -> None:
+        self.notifier.stop()
+        self.bus.shutdown()
+        self.simulation.close()
 
 
 # ------------------------------------------------------------------------------ the service
@@ -420,34 +511,77 @@ class _LatencyProbe:
             self.sync_ms.append(1e3 * (sent - sample.t))
 
 
-def _thread_cpu() -> dict[str, float]:
-    """CPU seconds of this process's threads by role: cycle, receive, sync, other."""
-    out = {"cycle": 0.0, "receive": 0.0, "sync": 0.0}
+#: Names of the service's own threads besides the cycle thread and its notifier thread.
+_SERVICE_THREADS = (
+    "canopen-source-sync",
+    "canopen-source-sdo",
+    "accelgw-writeback",
+    "control-accept",
+    "control-client",
+)
+#: Roles a thread's CPU is counted under.
+ROLES = ("cycle", "receive", "sync", "service_other", "rig", "baseline")
+
+
+def _thread_clocks() -> dict[int, tuple[str, float]]:
+    """CPU seconds of every thread of this process so far: ident -> (name, seconds)."""
+    out: dict[int, tuple[str, float]] = {}
     if not hasattr(time, "pthread_getcpuclockid"):
-        return {k: math.nan for k in out}
+        return out
     for thread in threading.enumerate():
         if thread.ident is None:
             continue
         try:
-            cpu = time.clock_gettime(time.pthread_getcpuclockid(thread.ident))
+            out[thread.ident] = (
+                thread.name,
+                time.clock_gettime(time.pthread_getcpuclockid(thread.ident)),
+            )
         except OSError:  # the thread ended meanwhile
             continue
-        if thread is threading.main_thread():
-            out["cycle"] += cpu
-        elif thread.name.startswith("Notifier for bus"):
-            out["receive"] += cpu
-        elif thread.name == "canopen-source-sync":
-            out["sync"] += cpu
     return out
 
 
-def _service_config(rate: float, port: int, workdir: Path) -> Any:
+def thread_roles(
+    before: dict[int, tuple[str, float]],
+    after: dict[int, tuple[str, float]],
+    preexisting: set[int],
+    baseline: set[int],
+) -> dict[str, float]:
+    """CPU seconds spent between two `_thread_clocks` snapshots, by role.
+
+    The service's threads are known by name (the SYNC thread, the SDO worker, write-back,
+    control) and its receive thread is the python-can notifier thread that did not exist
+    before the service (``preexisting``); the main thread is the cycle thread. ``baseline``
+    holds the counting notifier's thread; every other thread is the in-process rig's (its
+    notifier, the nodes' heartbeat tasks) and counted under "rig".
+    """
+    roles = dict.fromkeys(ROLES, 0.0)
+    main = threading.main_thread().ident
+    for ident, (name, cpu) in after.items():
+        spent = cpu - before[ident][1] if ident in before else cpu
+        if ident == main:
+            role = "cycle"
+        elif ident in baseline:
+            role = "baseline"
+        elif name == "canopen-source-sync":
+            role = "sync"
+        elif name.startswith("Notifier for bus") and ident not in preexisting:
+            role = "receive"
+        elif name in _SERVICE_THREADS:
+            role = "service_other"
+        else:
+            role = "rig"
+        roles[role] += spent
+    return roles
+
+
+def _service_config(interface: str, channel: str, rate: float, port: int, workdir: Path) -> Any:
     from gateway.config import GatewayConfig
 
     return GatewayConfig().replace(
         source={
-            "interface": "udp_multicast",
-            "channel": GROUP,
+            "interface": interface,
+            "channel": channel,
             "multicast_port": port,
             "multicast_hop_limit": 0,
             "sync_rate_hz": rate,
@@ -479,6 +613,7 @@ class RateResult:
     published_frames: int
     cpu_us_per_cycle: float
     cpu_share: float
+    process_cpu_share: float
     cpu_us_cycle_thread: float
     cpu_us_receive_thread: float
     cpu_us_sync_thread: float
@@ -501,16 +636,21 @@ def _percentile(values: list[float], q: float) -> float:
 
 
 def measure_rate(
-    rate: float, plan: _Plan, baseline: _Baseline, rig: _Child, workdir: Path
+    rate: float, plan: _Plan, env: _Separate | _InProcess, workdir: Path
 ) -> RateResult:
-    """A fresh service at ``rate`` Hz: warm-up, then the measured window."""
+    """A fresh service at ``rate`` Hz: warm-up, then the measured window.
+
+    Its CPU is the process's with the rig and the baseline in processes of their own, and the
+    sum of its own threads' clocks when they are threads of this process (`thread_roles`).
+    """
     from gateway.service import GatewayService
     from gateway.systemd import SystemdNotifier
 
     probe = _LatencyProbe()
     workdir.mkdir()
+    preexisting = set(_thread_clocks())
     service = GatewayService(
-        _service_config(rate, plan.port, workdir),
+        _service_config(env.interface, env.channel, rate, plan.port, workdir),
         notifier=SystemdNotifier(""),
         on_estimate=probe.on_estimate,
     )
@@ -522,7 +662,7 @@ def measure_rate(
             service.cycle(0.1)
         s0, n0 = source.counters(), service.counters.cycles
         f0 = service.counters.published_frames
-        b0, threads0, rig0 = baseline.mark(), _thread_cpu(), rig.cpu_s()
+        b0, clocks0 = env.mark(), _thread_clocks()
         probe.recording = True
         cpu0, wall0 = time.process_time(), time.monotonic()
         end = wall0 + plan.seconds
@@ -532,13 +672,20 @@ def measure_rate(
         probe.recording = False
         s1, n1 = source.counters(), service.counters.cycles
         f1 = service.counters.published_frames
-        b1, threads1, rig1 = baseline.mark(), _thread_cpu(), rig.cpu_s()
+        b1, clocks1 = env.mark(), _thread_clocks()
     cycles = s1.cycles - s0.cycles
     complete = s1.complete - s0.complete
     overruns = s1.overruns - s0.overruns
     dropped = s1.samples_dropped - s0.samples_dropped
     per_cycle = 1e6 / cycles if cycles else math.nan
     frames = b1[0] - b0[0]
+    roles = thread_roles(clocks0, clocks1, preexisting, env.baseline_threads)
+    process_cpu = cpu
+    if env.in_process:
+        cpu = roles["cycle"] + roles["receive"] + roles["sync"] + roles["service_other"]
+        baseline_cpu, rig_cpu = roles["baseline"], roles["rig"]
+    else:
+        baseline_cpu, rig_cpu = b1[1] - b0[1], b1[2] - b0[2]
     return RateResult(
         rate_hz=rate,
         seconds=wall,
@@ -554,17 +701,18 @@ def measure_rate(
         published_frames=f1 - f0,
         cpu_us_per_cycle=cpu * per_cycle,
         cpu_share=cpu / wall,
-        cpu_us_cycle_thread=(threads1["cycle"] - threads0["cycle"]) * per_cycle,
-        cpu_us_receive_thread=(threads1["receive"] - threads0["receive"]) * per_cycle,
-        cpu_us_sync_thread=(threads1["sync"] - threads0["sync"]) * per_cycle,
+        process_cpu_share=process_cpu / wall,
+        cpu_us_cycle_thread=roles["cycle"] * per_cycle,
+        cpu_us_receive_thread=roles["receive"] * per_cycle,
+        cpu_us_sync_thread=roles["sync"] * per_cycle,
         latency_samples=len(probe.handover_ms),
         latency_p50_ms=_percentile(probe.handover_ms, 50),
         latency_p99_ms=_percentile(probe.handover_ms, 99),
         sync_to_frames_p50_ms=_percentile(probe.sync_ms, 50),
         sync_to_frames_p99_ms=_percentile(probe.sync_ms, 99),
         baseline_frames=frames,
-        baseline_cpu_us_per_frame=1e6 * (b1[1] - b0[1]) / frames if frames else math.nan,
-        rig_cpu_share=(rig1 - rig0) / wall,
+        baseline_cpu_us_per_frame=1e6 * baseline_cpu / frames if frames else math.nan,
+        rig_cpu_share=rig_cpu / wall,
     )
 
 
@@ -638,7 +786,7 @@ def _describe_limit(limit: BusLimit) -> list[str]:
     ]
 
 
-def _describe_rate(r: RateResult) -> list[str]:
+def _describe_rate(r: RateResult, in_process: bool) -> list[str]:
     ratio = r.cpu_us_per_cycle / (10 * r.baseline_cpu_us_per_frame)
     return [
         f"SYNC {r.rate_hz:g} Hz, {r.seconds:.1f} s: cycles {r.cycles} (expected "
@@ -653,8 +801,9 @@ def _describe_rate(r: RateResult) -> list[str]:
         f"{r.sync_to_frames_p99_ms:.3f} ms",
         f"  python-can Notifier + counting listener: {r.baseline_cpu_us_per_frame:.1f} us CPU "
         f"per frame ({r.baseline_frames} frames, {r.baseline_frames / max(r.cycles, 1):.1f} per "
-        f"cycle); service per cycle = {ratio:.1f} x its receive of 10 frames; rig process "
-        f"{100 * r.rig_cpu_share:.1f} % of one core",
+        f"cycle); service per cycle = {ratio:.1f} x its receive of 10 frames; "
+        f"{'rig threads' if in_process else 'rig process'} {100 * r.rig_cpu_share:.1f} % of one "
+        f"core{f', whole process {100 * r.process_cpu_share:.1f} %' if in_process else ''}",
     ]
 
 
@@ -695,16 +844,14 @@ def _finite(value: Any) -> Any:
 
 
 @contextlib.contextmanager
-def _processes(port: int, stderr: IO[str]) -> Iterator[tuple[_Child, _Baseline]]:
-    rig = _start_rig(port, stderr)
+def _environment(plan: _Plan, stderr: IO[str]) -> Iterator[_Separate | _InProcess]:
+    env: _Separate | _InProcess = (
+        _InProcess() if plan.interface == "virtual" else _Separate(plan.port, stderr)
+    )
     try:
-        baseline = _Baseline(port, stderr)
-        try:
-            yield rig, baseline
-        finally:
-            baseline.close()
+        yield env
     finally:
-        rig.close()
+        env.close()
 
 
 def run(args: argparse.Namespace) -> int:
@@ -714,11 +861,17 @@ def run(args: argparse.Namespace) -> int:
     limit = bus_limit()
     plan = _plan(args, limit)
     load_before = _load()
+    where = (
+        "virtual bus; rig and baseline listener as threads of this process (their CPU told "
+        "apart by thread clocks)"
+        if plan.interface == "virtual"
+        else f"udp_multicast port {plan.port} hop limit 0; rig and baseline listener in "
+        "processes of their own"
+    )
     print(
         f"accelgw bench gateway: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}, "
         f"{os.cpu_count()} cores, load average {load_before[0]:.2f} at the start; Python "
-        f"{platform.python_version()}, python-can {can.__version__}; udp_multicast port "
-        f"{plan.port} hop limit 0; rig and baseline listener in processes of their own; "
+        f"{platform.python_version()}, python-can {can.__version__}; {where}; "
         f"{plan.seconds:g} s per rate after {plan.warmup_s:g} s of warm-up",
         flush=True,
     )
@@ -729,11 +882,11 @@ def run(args: argparse.Namespace) -> int:
         work = Path(tmp)
         with (work / "children.stderr").open("w") as stderr:
             try:
-                with _processes(plan.port, stderr) as (rig, baseline):
+                with _environment(plan, stderr) as env:
                     for k, rate in enumerate(plan.rates):
-                        result = measure_rate(rate, plan, baseline, rig, work / f"rate-{k}")
+                        result = measure_rate(rate, plan, env, work / f"rate-{k}")
                         results.append(result)
-                        for line in _describe_rate(result):
+                        for line in _describe_rate(result, env.in_process):
                             print(line, flush=True)
             except RuntimeError as error:
                 stderr.flush()
@@ -761,6 +914,7 @@ def run(args: argparse.Namespace) -> int:
                 "load_average_before": load_before,
                 "load_average_after": load_after,
             },
+            "interface": plan.interface,
             "seconds_per_rate": plan.seconds,
             "warmup_s": plan.warmup_s,
             "bus_limit": asdict(limit),

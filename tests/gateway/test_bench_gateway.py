@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -115,14 +116,32 @@ def test_only_a_rate_without_cycles_latency_or_baseline_frames_is_wrong() -> Non
     ]
 
 
-@pytest.mark.slow
-def test_a_short_run_at_one_rate_reports_every_figure(
-    tmp_path: Path, capsys: pytest.CaptureFixture[str]
-) -> None:
-    out_file = tmp_path / "gateway.json"
-    argv = ["bench", "gateway", "--quick", "--rates", "100", "--seconds", "1.5"]
-    assert cli.main([*argv, "--json", str(out_file)]) == 0
-    out = capsys.readouterr().out
+def test_thread_roles_tell_the_service_threads_from_the_rig_and_the_baseline() -> None:
+    main = threading.main_thread().ident
+    assert main is not None
+    notifier = 'Notifier for bus "Virtual bus channel c"'
+    before = {main: ("MainThread", 1.0), 11: (notifier, 5.0), 12: (notifier, 2.0)}
+    after = {
+        main: ("MainThread", 1.5),
+        11: (notifier, 5.25),  # the rig's notifier: there before the service
+        12: (notifier, 2.125),  # the baseline's
+        13: (notifier, 0.5),  # the service's: new since the service started
+        14: ("canopen-source-sync", 0.0625),
+        15: ("accelgw-writeback", 0.03125),
+        16: ("Cyclic send task for 0x701", 0.0078125),  # a node's heartbeat
+    }
+    roles = bench.thread_roles(before, after, preexisting={main, 11, 12}, baseline={12})
+    assert roles == {
+        "cycle": 0.5,
+        "receive": 0.5,
+        "sync": 0.0625,
+        "service_other": 0.03125,
+        "rig": 0.25 + 0.0078125,
+        "baseline": 0.125,
+    }
+
+
+def _check_report(out: str, doc: dict[str, Any]) -> None:
     assert "worst-case bit stuffing 1775 bits/cycle -> 563.4 cycles/s" in out
     assert "without stuff bits 1465 bits/cycle -> 682.6 cycles/s" in out
     assert "SYNC 100 Hz, " in out and "service CPU " in out and "latency hand-over" in out
@@ -130,8 +149,6 @@ def test_a_short_run_at_one_rate_reports_every_figure(
     assert "highest SYNC rate with no missed cycle: " in out
     assert "goals at the bus limit (682 Hz): not measured (not in --rates)" in out
     assert "result: correct" in out
-
-    doc = json.loads(out_file.read_text())
     assert doc["command"] == "accelgw bench gateway" and doc["machine"]["cores"] >= 1
     assert len(doc["machine"]["load_average_before"]) == 3
     assert doc["bus_limit"]["bits_worst"] == 1775 and doc["wrong"] == []
@@ -140,7 +157,35 @@ def test_a_short_run_at_one_rate_reports_every_figure(
     assert rate["cycles"] > 0 and rate["processed"] > 0 and rate["latency_samples"] > 0
     assert rate["published_frames"] >= 5 * rate["processed"] - 5
     assert rate["baseline_frames"] > 0
-    for name in ("cpu_us_per_cycle", "latency_p50_ms", "latency_p99_ms"):
+    for name in ("cpu_us_per_cycle", "latency_p50_ms", "latency_p99_ms", "rig_cpu_share"):
         assert isinstance(rate[name], float) and math.isfinite(rate[name]), name
     assert rate["missed"] == rate["overruns"] + rate["incomplete"] + rate["dropped"]
     assert doc["verdict"]["measured_at_goal_rate"] is False
+
+
+def test_a_short_run_in_one_process_on_the_virtual_bus(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out_file = tmp_path / "gateway.json"
+    argv = ["bench", "gateway", "--interface", "virtual", "--rates", "100", "--seconds", "1"]
+    assert cli.main([*argv, "--json", str(out_file)]) == 0
+    out = capsys.readouterr().out
+    doc = json.loads(out_file.read_text())
+    _check_report(out, doc)
+    assert "rig threads " in out and "whole process " in out and doc["interface"] == "virtual"
+    (rate,) = doc["rates"]
+    # the service's threads, the rig's and the baseline's are parts of the process's CPU
+    assert rate["cpu_share"] < rate["process_cpu_share"]
+
+
+@pytest.mark.slow
+def test_a_short_run_at_one_rate_reports_every_figure(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out_file = tmp_path / "gateway.json"
+    argv = ["bench", "gateway", "--quick", "--rates", "100", "--seconds", "1.5"]
+    assert cli.main([*argv, "--json", str(out_file)]) == 0
+    out = capsys.readouterr().out
+    doc = json.loads(out_file.read_text())
+    _check_report(out, doc)
+    assert "rig process " in out and doc["interface"] == "udp_multicast"
