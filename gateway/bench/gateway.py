@@ -503,9 +503,12 @@ class _LatencyProbe:
     def on_estimate(self, sample: Any, estimate: Any) -> None:
         """The service's hook, called after the sample's frames went out."""
         handed = self.handed.pop(sample.seq, None)
-        if not self.recording or handed is None or self.stamp is None:
+        if self.stamp is None:
             return
-        sent = self.stamp.sent_at
+        if not self.recording or handed is None:
+            self.stamp.sent_at = math.nan
+            return
+        sent, self.stamp.sent_at = self.stamp.sent_at, math.nan  # a sample sent nothing: no pair
         if math.isfinite(sent):
             self.handover_ms.append(1e3 * (sent - handed))
             self.sync_ms.append(1e3 * (sent - sample.t))

@@ -10,6 +10,8 @@ import dataclasses
 import json
 import math
 import threading
+import time
+import types
 from pathlib import Path
 from typing import Any
 
@@ -189,3 +191,27 @@ def test_a_short_run_at_one_rate_reports_every_figure(
     doc = json.loads(out_file.read_text())
     _check_report(out, doc)
     assert "rig process " in out and doc["interface"] == "udp_multicast"
+
+
+class _Bus:
+    def __init__(self) -> None:
+        self.sent: list[int] = []
+
+    def send(self, msg: Any, timeout: float | None = None) -> None:
+        self.sent.append(msg.arbitration_id)
+
+
+def test_a_sample_whose_frames_were_not_sent_gets_no_latency_from_the_previous_send() -> None:
+    """A sample the publisher could not encode sends nothing: pairing it with the last
+    sample's send stamp would report a wrong (even negative) latency."""
+    probe = bench._LatencyProbe()
+    probe.stamp = bench._SendStamp(_Bus(), frame_id=0x692)
+    probe.recording = True
+    sample = types.SimpleNamespace(seq=1, t=10.0)
+    probe.handed[1] = 10.001
+    probe.stamp.send(types.SimpleNamespace(arbitration_id=0x692))
+    probe.on_estimate(sample, None)
+    assert len(probe.handover_ms) == 1 and probe.handover_ms[0] >= 0.0
+    probe.handed[2] = time.monotonic()
+    probe.on_estimate(types.SimpleNamespace(seq=2, t=10.005), None)  # nothing was sent
+    assert len(probe.handover_ms) == 1 and len(probe.sync_ms) == 1
