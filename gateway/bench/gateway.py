@@ -33,11 +33,15 @@ The latency is measured by wrapping, the product's code is unchanged: the source
 method is wrapped on the instance to stamp the hand-over, the publisher's bus is replaced by a
 proxy that stamps the send of the last SpecificForce frame, and the service's ``on_estimate``
 hook pairs the two by the sample's cycle number. The stamps add a few clock reads, dict
-operations and one comparison per frame sent to each cycle, inside the measured CPU.
+operations and one comparison per frame sent to each cycle, inside the measured CPU. The
+probe is attached once the service has started (its source exists only then): samples handed
+over before, a backlog that a service slower than the SYNC may still be working through in the
+window, are counted apart and have no hand-over latency.
 
 A benchmark reports: a goal that is not met is printed as "NOT met" and the exit code stays 0.
-It exits 1 only on a wrong result: a rate at which no cycle was closed or processed, or no
-latency measured, or the baseline saw no frame (the traffic did not reach it).
+It exits 1 only on a wrong result: a rate at which no cycle was closed or processed, or at
+which no sample's SpecificForce frames were seen sent, or the baseline saw no frame (the
+traffic did not reach it).
 """
 
 from __future__ import annotations
@@ -479,6 +483,9 @@ class _LatencyProbe:
         self.recording = False
         self.handover_ms: list[float] = []
         self.sync_ms: list[float] = []
+        #: samples of the window handed over before the probe was attached (a backlog from
+        #: the service's start that the cycle has not caught up with)
+        self.unstamped = 0
         self.stamp: _SendStamp | None = None
 
     def attach(self, service: Any) -> None:
@@ -506,6 +513,7 @@ class _LatencyProbe:
         if self.stamp is None:
             return
         if not self.recording or handed is None:
+            self.unstamped += int(self.recording)
             self.stamp.sent_at = math.nan
             return
         sent, self.stamp.sent_at = self.stamp.sent_at, math.nan  # a sample sent nothing: no pair
@@ -621,6 +629,7 @@ class RateResult:
     cpu_us_receive_thread: float
     cpu_us_sync_thread: float
     latency_samples: int
+    latency_unstamped: int
     latency_p50_ms: float
     latency_p99_ms: float
     sync_to_frames_p50_ms: float
@@ -709,6 +718,7 @@ def measure_rate(
         cpu_us_receive_thread=roles["receive"] * per_cycle,
         cpu_us_sync_thread=roles["sync"] * per_cycle,
         latency_samples=len(probe.handover_ms),
+        latency_unstamped=probe.unstamped,
         latency_p50_ms=_percentile(probe.handover_ms, 50),
         latency_p99_ms=_percentile(probe.handover_ms, 99),
         sync_to_frames_p50_ms=_percentile(probe.sync_ms, 50),
@@ -769,7 +779,7 @@ def wrong_results(results: Sequence[RateResult]) -> list[str]:
     for r in results:
         if r.cycles == 0 or r.processed == 0:
             out.append(f"{r.rate_hz:g} Hz: no cycle closed or processed in {r.seconds:.1f} s")
-        elif r.latency_samples == 0:
+        elif r.latency_samples == 0 and r.latency_unstamped == 0:
             out.append(f"{r.rate_hz:g} Hz: no sample's SpecificForce frames were seen sent")
         if r.baseline_frames == 0:
             out.append(f"{r.rate_hz:g} Hz: the baseline listener received no frame")
@@ -791,6 +801,11 @@ def _describe_limit(limit: BusLimit) -> list[str]:
 
 def _describe_rate(r: RateResult, in_process: bool) -> list[str]:
     ratio = r.cpu_us_per_cycle / (10 * r.baseline_cpu_us_per_frame)
+    backlog = (
+        f"; {r.latency_unstamped} more handed over before the probe was attached"
+        if r.latency_unstamped
+        else ""
+    )
     return [
         f"SYNC {r.rate_hz:g} Hz, {r.seconds:.1f} s: cycles {r.cycles} (expected "
         f"{r.expected_cycles}), complete {r.complete}, missed {r.missed} (overruns "
@@ -800,7 +815,7 @@ def _describe_rate(r: RateResult, in_process: bool) -> list[str]:
         f"core (cycle thread {r.cpu_us_cycle_thread:.0f}, receive {r.cpu_us_receive_thread:.0f}, "
         f"SYNC {r.cpu_us_sync_thread:.0f} us/cycle); latency hand-over -> SpecificForce sent "
         f"p50 {r.latency_p50_ms:.3f} ms, p99 {r.latency_p99_ms:.3f} ms ({r.latency_samples} "
-        f"samples); SYNC -> sent p50 {r.sync_to_frames_p50_ms:.3f} ms, p99 "
+        f"samples{backlog}); SYNC -> sent p50 {r.sync_to_frames_p50_ms:.3f} ms, p99 "
         f"{r.sync_to_frames_p99_ms:.3f} ms",
         f"  python-can Notifier + counting listener: {r.baseline_cpu_us_per_frame:.1f} us CPU "
         f"per frame ({r.baseline_frames} frames, {r.baseline_frames / max(r.cycles, 1):.1f} per "

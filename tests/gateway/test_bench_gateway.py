@@ -104,10 +104,12 @@ def test_verdict_at_the_bus_limit_and_the_highest_rate_without_a_missed_cycle() 
 
 def test_only_a_rate_without_cycles_latency_or_baseline_frames_is_wrong() -> None:
     assert bench.wrong_results([_result(200.0, missed=50, latency_p99_ms=40.0)]) == []
+    # a slow service still working through the samples of its start: slow, not wrong
+    assert bench.wrong_results([_result(1000.0, latency_samples=0, latency_unstamped=900)]) == []
     wrong = bench.wrong_results(
         [
             _result(200.0, cycles=0),
-            _result(400.0, latency_samples=0),
+            _result(400.0, latency_samples=0, latency_unstamped=0),
             _result(600.0, baseline_frames=0),
         ]
     )
@@ -215,3 +217,8 @@ def test_a_sample_whose_frames_were_not_sent_gets_no_latency_from_the_previous_s
     probe.handed[2] = time.monotonic()
     probe.on_estimate(types.SimpleNamespace(seq=2, t=10.005), None)  # nothing was sent
     assert len(probe.handover_ms) == 1 and len(probe.sync_ms) == 1
+    assert probe.unstamped == 0
+    # a sample of the window handed over before the probe was attached: counted apart
+    probe.stamp.send(types.SimpleNamespace(arbitration_id=0x692))
+    probe.on_estimate(types.SimpleNamespace(seq=3, t=10.010), None)
+    assert probe.unstamped == 1 and len(probe.handover_ms) == 1
