@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import itertools
 import struct
 import threading
 import time
@@ -409,8 +410,10 @@ def test_third_station_echoing_tpdos_counts_duplicates_not_late(
         )
         counters = source.counters()
     late = counters.late[0] - before.late[0]
+    unawaited = counters.unawaited[0] - before.unawaited[0]
     late_elsewhere = max(counters.late[c] - before.late[c] for c in range(1, 9))
-    assert n_echoes <= counters.duplicate[0] + late
+    # a stall can close node 1's cycle without it (then its answer and the echo are unawaited)
+    assert n_echoes <= counters.duplicate[0] + late + unawaited
     # A repeat is a duplicate unless the answer it repeats was itself late (then both are);
     # a stall of a busy machine makes the other nodes' answers late just as often.
     assert n_echoes - 2 * late_elsewhere - 5 <= counters.duplicate[0] <= n_echoes
@@ -468,7 +471,14 @@ def test_node_silent_mid_run_then_back(channel: str, until: Callable[..., bool])
         after = source.counters()
     assert states_during[7] is ChannelState.OFFLINE
     assert source.channel_states() == (ChannelState.ONLINE,) * 9
-    assert len(rec.events(EventKind.OFFLINE, 7)) == 1
+    # OFFLINE once, then ONLINE; on a stalled machine an answer in flight at the silence may
+    # bring it back for a moment, but the events always alternate and end ONLINE
+    changes = [
+        e.kind for e in rec.events(channel=7) if e.kind in (EventKind.OFFLINE, EventKind.ONLINE)
+    ]
+    assert changes[0] is EventKind.OFFLINE and changes[-1] is EventKind.ONLINE
+    assert all(a is not b for a, b in itertools.pairwise(changes))
+    assert len(changes) <= 4
     assert rec.events(EventKind.LATE) == []
     assert during.received[7] == before.received[7]  # nothing from it while silent
     assert during.missing[7] - before.missing[7] >= 50
