@@ -4,23 +4,66 @@ Bad input never produces a traceback: the problem goes to stderr as one line and
 code is 2 (argparse's convention for usage errors). SIGTERM ends a command the way Ctrl-C
 does (its resources are released on the way out), with exit code 128 + the signal number.
 Every command logs through one setup (gateway.logsetup), chosen with ``--log-level``.
+
+Importing this module limits the BLAS library to one thread (`limit_blas_threads`) unless the
+user chose a thread count: it must happen before numpy loads, so numpy (through fdir) is only
+imported after it.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import signal
 import sys
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, MutableMapping, Sequence
 from contextlib import contextmanager
 from importlib import metadata
 from types import FrameType
 from typing import NoReturn
 
-from fdir.errors import FdirError
 from gateway.logsetup import DEFAULT_LEVEL, LEVEL_NAMES, LoggingSetup
 from gateway.terminal import printable
+
+#: Environment variables that set the thread count of the BLAS libraries numpy may use
+#: (OpenBLAS reads the first three in this order; MKL its own and OMP_NUM_THREADS).
+BLAS_THREAD_VARIABLES: tuple[str, ...] = (
+    "OPENBLAS_NUM_THREADS",
+    "GOTO_NUM_THREADS",
+    "OMP_NUM_THREADS",
+    "MKL_NUM_THREADS",
+)
+
+
+def limit_blas_threads(environ: MutableMapping[str, str]) -> bool:
+    """Set every BLAS thread count to 1 in ``environ``, unless the user set any of them.
+
+    The pipeline's matrix products are small (at most a block of 4096 samples times a
+    27 x 9 matrix): on a BLAS thread pool they cost far more in hand-over than they gain,
+    above all on a loaded machine (measured: 7.7 ms with OpenBLAS's threads against 0.16 ms
+    with one). The campaign runs in parallel over processes (``--jobs``) instead. Takes
+    effect only if numpy has not been loaded yet in this process; child processes inherit it.
+
+    Parameters
+    ----------
+    environ : mutable mapping
+        The process environment (``os.environ``).
+
+    Returns
+    -------
+    bool
+        True when the variables were set, False when the user's own choice was kept.
+    """
+    if any(name in environ for name in BLAS_THREAD_VARIABLES):
+        return False
+    for name in BLAS_THREAD_VARIABLES:
+        environ[name] = "1"
+    return True
+
+
+# before anything imports numpy (gateway.logsetup and gateway.terminal do not)
+limit_blas_threads(os.environ)
 
 #: Subcommand -> module under gateway.commands that registers it, in the order
 #: ``accelgw --help`` lists them. Several subcommands may share one module.
@@ -198,6 +241,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(arguments)
     if getattr(args, "func", None) is None:  # parsed by a listing entry: parse with its module
         args = build_parser(args.command).parse_args(arguments)
+    from fdir.errors import FdirError  # numpy loads with it: after limit_blas_threads
+
     with LoggingSetup(args.log_level or DEFAULT_LEVEL), stop_signals_interrupt():
         try:
             result: int = args.func(args)

@@ -1,0 +1,79 @@
+"""The CLI runs numpy's BLAS on one thread unless the user chose a thread count."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+from gateway import cli
+
+#: Imports the CLI module the way the ``accelgw`` entry point does, then reports whether numpy
+#: was already loaded, the variables, and the thread count OpenBLAS really uses (-1 when numpy
+#: runs on another BLAS, whose count is not read here).
+_PROBE = """
+import ctypes, json, os, sys
+import gateway.cli
+loaded_before = "numpy" in sys.modules
+import numpy
+threads = -1
+for line in open("/proc/self/maps"):
+    if "openblas" in line.lower():
+        lib = ctypes.CDLL(line.split()[-1])
+        for name in ("scipy_openblas_get_num_threads64_", "openblas_get_num_threads64_",
+                     "openblas_get_num_threads"):
+            if hasattr(lib, name):
+                threads = int(getattr(lib, name)())
+                break
+        break
+names = gateway.cli.BLAS_THREAD_VARIABLES
+print(json.dumps({"numpy_before": loaded_before, "threads": threads,
+                  "env": {n: os.environ.get(n) for n in names}}))
+"""
+
+
+def _probe(**chosen: str) -> dict[str, object]:
+    env = {k: v for k, v in os.environ.items() if k not in cli.BLAS_THREAD_VARIABLES}
+    env.update(chosen)
+    proc = subprocess.run(
+        [sys.executable, "-c", _PROBE],
+        cwd=Path(__file__).resolve().parents[2],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
+    result: dict[str, object] = json.loads(proc.stdout)
+    return result
+
+
+def test_limit_sets_every_variable_when_none_is_set() -> None:
+    environ = {"PATH": "/bin"}
+    assert cli.limit_blas_threads(environ) is True
+    assert {n: environ[n] for n in cli.BLAS_THREAD_VARIABLES} == dict.fromkeys(
+        cli.BLAS_THREAD_VARIABLES, "1"
+    )
+
+
+def test_limit_keeps_the_users_choice() -> None:
+    environ = {"OMP_NUM_THREADS": "4"}
+    assert cli.limit_blas_threads(environ) is False
+    assert environ == {"OMP_NUM_THREADS": "4"}
+
+
+def test_importing_the_cli_limits_blas_before_numpy_loads() -> None:
+    report = _probe()
+    assert report["numpy_before"] is False
+    assert report["env"] == dict.fromkeys(cli.BLAS_THREAD_VARIABLES, "1")
+    assert report["threads"] in (1, -1)
+
+
+def test_a_thread_count_set_by_the_user_is_left_alone() -> None:
+    report = _probe(OPENBLAS_NUM_THREADS="2")
+    env = report["env"]
+    assert isinstance(env, dict)
+    assert env["OPENBLAS_NUM_THREADS"] == "2" and env["OMP_NUM_THREADS"] is None
+    assert report["threads"] in (2, -1)
