@@ -25,8 +25,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from scipy.optimize import minimize
 
+# scipy is imported inside the functions that use it: loading it takes longer than most
+# commands' own work (accelgw --help, accelgw analyze), and not every caller needs it
 from fdir.errors import ConfigurationError
 from fdir.geometry import FloatArray
 
@@ -611,6 +612,8 @@ def optimise_layout(n: int, settings: OptimisationSettings | None = None) -> Opt
     -------
     OptimisedLayout
     """
+    from scipy.optimize import minimize
+
     s = settings or OptimisationSettings()
     if isinstance(n, bool) or not isinstance(n, int | np.integer):
         raise ConfigurationError(f"n: {n!r} is not an integer")

@@ -32,8 +32,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
-from scipy import optimize, stats
 
+# scipy is imported inside the functions that use it: loading it takes longer than most
+# commands' own work (accelgw --help, accelgw analyze), and not every caller needs it
 from fdir.errors import ConfigurationError
 from fdir.geometry import FloatArray, SensorArray
 from fdir.parity import projector
@@ -94,6 +95,8 @@ def false_alarms_per_hour(p_fa: float, rate_hz: float) -> float:
 
 def chi2_threshold(p_fa: float, dof: int) -> float:
     """Threshold of the chi-square test: ``chi2_inv(1 - P_FA, dof)``."""
+    from scipy import stats
+
     p = _check_probability("p_fa", p_fa)
     return float(stats.chi2.isf(p, _check_dof(dof)))
 
@@ -151,6 +154,8 @@ def detection_at_threshold(
     For tests whose threshold is not the Neyman-Pearson quantile (e.g. the larger of it and
     the document's minimum-error value).
     """
+    from scipy import stats
+
     d = _check_dof(dof)
     t = _check_positive("threshold", threshold)
     lam = noncentrality(bias_sigma, w_jj)
@@ -166,6 +171,8 @@ def required_noncentrality(dof: int, p_fa: float, p_md: float) -> float:
 
     Solves ``ncx2.sf(chi2_inv(1 - P_FA, dof), dof, lambda) = 1 - P_MD`` for lambda.
     """
+    from scipy import optimize, stats
+
     d = _check_dof(dof)
     p_miss = _check_probability("p_md", p_md)
     t = chi2_threshold(p_fa, d)

@@ -1,8 +1,10 @@
 """Diagnosis methods, chosen by name: the registry.
 
 ``METHODS`` maps a name to a `fdir.methods.base.DiagnosisMethod` subclass; a module registers
-its class with the `register_method` decorator and is listed in `MODULES`, which `method_class`
-imports on first use (so importing ``fdir`` stays cheap and free of cycles).
+its class with the `register_method` decorator and is listed in `METHOD_MODULES` under the name
+it registers. `method_class` imports only the module of the name asked for, on first use (so
+importing ``fdir`` stays cheap and free of cycles, and a Pipeline loads only its own method and
+what that needs: the peer baselines bring scipy.signal); `load_methods` imports them all.
 
 Built-in names:
 
@@ -26,15 +28,19 @@ from fdir.methods.base import DiagnosisMethod
 #: name -> method class (filled by `register_method`)
 METHODS: dict[str, type[DiagnosisMethod]] = {}
 
-#: Modules that define methods; imported by `load_methods`. Add yours here.
-MODULES: tuple[str, ...] = (
-    "fdir.methods.relations",
-    "fdir.methods.glt",
-    "fdir.methods.sequential",
-    "fdir.methods.combined",
-    "fdir.methods.px4",
-    "fdir.methods.ardupilot",
-)
+#: Method name -> the module that registers it, imported by `method_class` on first use of
+#: the name. Add yours here.
+METHOD_MODULES: dict[str, str] = {
+    "relations": "fdir.methods.relations",
+    "glt": "fdir.methods.glt",
+    "sequential": "fdir.methods.sequential",
+    "combined": "fdir.methods.combined",
+    "px4": "fdir.methods.px4",
+    "ardupilot": "fdir.methods.ardupilot",
+}
+
+#: Modules that define methods; imported by `load_methods` (every module of `METHOD_MODULES`).
+MODULES: tuple[str, ...] = tuple(dict.fromkeys(METHOD_MODULES.values()))
 
 #: The method a Pipeline uses when none is named.
 DEFAULT_METHOD = "combined"
@@ -73,7 +79,17 @@ def load_methods() -> dict[str, type[DiagnosisMethod]]:
 
 
 def method_class(name: str) -> type[DiagnosisMethod]:
-    """The class registered as ``name``; ConfigurationError naming the choices otherwise."""
+    """The class registered as ``name``; ConfigurationError naming the choices otherwise.
+
+    Only the module `METHOD_MODULES` gives for ``name`` is imported; every module is imported
+    (to list the choices) only when the name is not known there.
+    """
+    cls = METHODS.get(name)
+    if cls is None and name in METHOD_MODULES:
+        importlib.import_module(METHOD_MODULES[name])
+        cls = METHODS.get(name)
+    if cls is not None:
+        return cls
     methods = load_methods()
     try:
         return methods[name]
@@ -87,6 +103,7 @@ def method_class(name: str) -> type[DiagnosisMethod]:
 __all__ = [
     "DEFAULT_METHOD",
     "METHODS",
+    "METHOD_MODULES",
     "MODULES",
     "DiagnosisMethod",
     "load_methods",

@@ -44,8 +44,9 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from scipy import optimize, stats
 
+# scipy is imported inside the functions that use it: loading it takes longer than most
+# commands' own work (accelgw --help, accelgw analyze), and not every caller needs it
 from fdir.errors import ConfigurationError
 from fdir.geometry import FloatArray
 from fdir.methods import register_method
@@ -206,6 +207,8 @@ def alarm_rate_per_sample(limit: float, hold: int) -> float:
 
     ``(1 - q) q^M``: the sample M before is inside the limit, the last M are outside.
     """
+    from scipy import stats
+
     q = 2.0 * float(stats.norm.sf(limit))
     return (1.0 - q) * q**hold
 
@@ -219,6 +222,8 @@ def limit_for_budget(
     where a larger limit means fewer alarms), then ``limit = Phi^-1(1 - q / 2)``. The sum over
     sensors is a union bound, conservative for correlated residuals.
     """
+    from scipy import optimize, stats
+
     if not math.isfinite(budget_per_hour) or budget_per_hour <= 0.0:
         raise ConfigurationError(f"budget_per_hour: {budget_per_hour!r} must be finite and > 0")
     if not math.isfinite(rate_hz) or rate_hz <= 0.0:

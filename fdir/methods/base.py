@@ -30,7 +30,8 @@ Writing a method
             ...
             return Verdict(stat, thr, evidence, alarm, isolated=(j,))
 
-then list the module in `fdir.methods.MODULES` so ``Pipeline(..., method="mine")`` finds it.
+then list the module in `fdir.methods.METHOD_MODULES` under its name so
+``Pipeline(..., method="mine")`` finds it (only that module is imported for it).
 
 Rules: `step` must not keep references to the arrays of a `Sample` (they are reused every
 sample), must not raise on finite input, and must be deterministic. `scan` is an optional fast

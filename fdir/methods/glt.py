@@ -40,8 +40,9 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
-from scipy.stats import chi2
 
+# scipy is imported inside the functions that use it: loading it takes longer than most
+# commands' own work (accelgw --help, accelgw analyze), and not every caller needs it
 from fdir.geometry import FloatArray
 from fdir.methods import register_method
 from fdir.methods.base import Block, DiagnosisMethod, MethodContext, Sample, Verdict
@@ -98,6 +99,8 @@ class GLT(DiagnosisMethod):
 
     def _quantile(self, count: int, dof: int) -> float:
         """``chi2_inv(1 - fit_level, count dof)`` for count = 1 .. fit_samples (cached)."""
+        from scipy.stats import chi2
+
         table = self._quantiles.get(dof)
         if table is None:
             k = np.arange(1, self.fit_samples + 1) * max(dof, 1)
@@ -107,6 +110,8 @@ class GLT(DiagnosisMethod):
 
     def _window_limits(self, dof: int, count: int) -> tuple[float, float]:
         """Quantiles of the window-mean fit: chi2(r - 1) and chi2((N - 1) r), cached."""
+        from scipy.stats import chi2
+
         key = (dof, count)
         limits = self._mean_limits.get(key)
         if limits is None:

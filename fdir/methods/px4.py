@@ -47,9 +47,9 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-from scipy import optimize, stats
-from scipy.signal import lfilter
 
+# scipy is imported inside the functions that use it: loading it takes longer than most
+# commands' own work (accelgw --help, accelgw analyze), and not every caller needs it
 from fdir.errors import ConfigurationError
 from fdir.geometry import FloatArray
 from fdir.methods import register_method
@@ -241,6 +241,8 @@ def accumulators_offline(
     y : ndarray, same shape as z
         Filtered inconsistencies.
     """
+    from scipy.signal import lfilter
+
     zz = np.abs(np.asarray(z, dtype=np.float64))
     a = smoothing_gain(params.tau_s, rate_hz)
     y_prev = np.broadcast_to(np.asarray(y0, dtype=np.float64), zz.shape[1:])
@@ -283,6 +285,8 @@ def decay_rate(allowance: float, rate_hz: float) -> float:
     (Cramer-Lundberg). With ``c = theta dt`` and ``E exp(c |z|) = 2 exp(c^2 / 2) Phi(c)``:
     ``c^2 / 2 + ln(2 Phi(c)) = c allowance``.
     """
+    from scipy import optimize, stats
+
     mean_abs = math.sqrt(2.0 / math.pi)
     if not allowance > mean_abs:
         raise ConfigurationError(

@@ -1,0 +1,86 @@
+"""Start-up cost: scipy loads only when a function needs it, a Pipeline loads only its method.
+
+Each check runs in a fresh interpreter, since this test process has imported everything.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+#: Every fdir module that used to import scipy at its top, and those that import them.
+_MODULES = (
+    "fdir",
+    "fdir.analysis",
+    "fdir.evaluation",
+    "fdir.pipeline",
+    "fdir.selfcal",
+    "fdir.synthesis",
+    "fdir.theory",
+    "fdir.thresholds",
+    "fdir.methods.ardupilot",
+    "fdir.methods.combined",
+    "fdir.methods.glt",
+    "fdir.methods.px4",
+    "fdir.methods.relations",
+    "fdir.methods.sequential",
+)
+
+
+def _loaded_after(code: str) -> dict[str, list[str]]:
+    """Run ``code`` in a new interpreter; the scipy and fdir.methods modules then loaded."""
+    probe = (
+        code
+        + "\nimport json, sys\n"
+        + "print(json.dumps({\n"
+        + "    'scipy': sorted(m for m in sys.modules if m == 'scipy' or m.startswith('scipy.')),\n"
+        + "    'methods': sorted(m for m in sys.modules if m.startswith('fdir.methods.')),\n"
+        + "}))\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", probe],
+        cwd=Path(__file__).resolve().parents[2],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
+    loaded: dict[str, list[str]] = json.loads(proc.stdout.splitlines()[-1])
+    return loaded
+
+
+def test_importing_fdir_modules_loads_no_scipy() -> None:
+    loaded = _loaded_after("\n".join(f"import {m}" for m in _MODULES))
+    assert loaded["scipy"] == []
+
+
+@pytest.mark.parametrize(
+    ("method", "modules"),
+    [
+        ("glt", {"glt"}),
+        ("combined", {"combined", "glt", "sequential"}),
+        ("px4", {"px4"}),
+    ],
+)
+def test_a_pipeline_imports_only_its_own_method(method: str, modules: set[str]) -> None:
+    loaded = _loaded_after(
+        "from fdir import Pipeline, SensorArray\n"
+        f"Pipeline(SensorArray.preset('seed-9'), method={method!r})\n"
+    )
+    assert set(loaded["methods"]) == {"fdir.methods.base"} | {f"fdir.methods.{m}" for m in modules}
+    # the peer baselines' filter is the only user of scipy.signal
+    assert ("scipy.signal" in loaded["scipy"]) == (method == "px4")
+
+
+def test_an_unknown_method_still_names_every_choice() -> None:
+    from fdir.errors import ConfigurationError
+    from fdir.methods import METHOD_MODULES, method_class
+
+    with pytest.raises(ConfigurationError, match="not a diagnosis method") as info:
+        method_class("no-such-method")
+    for name in METHOD_MODULES:
+        assert name in str(info.value)
