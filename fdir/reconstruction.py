@@ -6,10 +6,12 @@ sensors' raw outputs are rebuilt as ``f_F = Kh_F * (H_F a_hat)``, i.e. the docum
 
     C_B = diag(Kh_F) H_F (H_G^T R_G^-1 H_G)^-1 H_G^T R_G^-1 diag(Kh_G)^-1,   f_F = C_B f_G.
 
-The sample loop never inverts a matrix: `GeometryTable` computes, once, for every subset G of
-the sensors that spans 3-D (all 2^n subsets up to n = 10, lazily above), the estimator, the
-reconstruction in acceleration units, the whitened parity matrix and the projections the tests
-need, stacked so that one matrix-vector product per sample gives all of them. The matrices work
+The sample loop never inverts a matrix: `GeometryTable` computes, once per subset G of the
+sensors, on the first sample that uses G, the estimator, the reconstruction in acceleration
+units, the whitened parity matrix and the projections the tests need, stacked so that one
+matrix-vector product per sample gives all of them. Only the sets a flight meets are built (the
+full set, then one per change of the sensors in use): building all 2^n subsets up front took
+most of the first `Pipeline` of nine sensors. The matrices work
 on measurements in acceleration units ``m = f / Kh``, so a new scale factor changes only the
 division, never a matrix.
 """
@@ -28,8 +30,6 @@ from fdir.geometry import FloatArray, SensorArray, matrix_rank
 
 IntArray = npt.NDArray[np.intp]
 
-#: Subsets are all precomputed up to this many sensors (2^n of them), lazily above.
-PRECOMPUTE_ALL_UP_TO = 10
 #: A 2 x 2 Gram matrix of parity columns with a relative determinant below this is singular.
 PAIR_TOLERANCE = 1e-9
 #: A sensor with w_jj below this is not covered by any relation (no parity, no isolation).
@@ -241,6 +241,9 @@ _TABLES_LIMIT = 16
 class GeometryTable:
     """`SubsetGeometry` for every subset of an array's sensors, looked up by bit mask.
 
+    Each subset is built on its first `get` and kept: the table only grows, and a subset's
+    geometry is one object for the table's life (the pipeline compares them with ``is``).
+
     Parameters
     ----------
     array : SensorArray
@@ -266,9 +269,6 @@ class GeometryTable:
         self._cache: dict[int, SubsetGeometry] = {}
         self._max_nonspanning: dict[int, int] = {}
         self.full_mask = (1 << n) - 1
-        if n <= PRECOMPUTE_ALL_UP_TO:
-            for mask in range(1 << n):
-                self.get(mask)
 
     @classmethod
     def shared(cls, array: SensorArray, sigma: npt.ArrayLike) -> GeometryTable:
@@ -318,15 +318,18 @@ class GeometryTable:
         return free, free // 2
 
     def get(self, mask: int) -> SubsetGeometry:
-        """The geometry of the sensor set ``mask`` (computed once, then cached)."""
+        """The geometry of the sensor set ``mask`` (computed on first use, then cached)."""
         geo = self._cache.get(mask)
         if geo is None:
             if not 0 <= mask <= self.full_mask:
                 raise ConfigurationError(f"mask: {mask!r} outside 0..{self.full_mask}")
             spans = self.spans(mask)
             detectable, isolable = self.fault_capacity(mask)
-            geo = _build(self.H, self.sigma, mask, spans, (self.bases(mask), detectable, isolable))
-            self._cache[mask] = geo
+            built = _build(
+                self.H, self.sigma, mask, spans, (self.bases(mask), detectable, isolable)
+            )
+            # a table shared by pipelines in two threads may build a set twice: keep the first
+            geo = self._cache.setdefault(mask, built)
         return geo
 
     def __getitem__(self, mask: int) -> SubsetGeometry:

@@ -29,11 +29,15 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from scipy import optimize, stats
-
+# scipy is imported inside the functions that use it: loading it takes longer than most
+# commands' own work (accelgw --help, accelgw analyze), and not every caller needs it
 from fdir.errors import ConfigurationError
 
 SECONDS_PER_HOUR = 3600.0
+
+#: ThresholdSet.build's results by argument tuple (oldest dropped beyond the limit).
+_BUILT: dict[tuple[object, ...], ThresholdSet] = {}
+_BUILT_LIMIT = 64
 
 
 @dataclass(frozen=True)
@@ -101,11 +105,15 @@ def per_test_false_alarm(
 
 def _gauss_pi(t: float, sigma: float, mu0: float) -> float:
     # P(|r| > t | r ~ N(mu0, sigma))
+    from scipy import stats
+
     return float(stats.norm.sf((t - mu0) / sigma) + stats.norm.cdf((-t - mu0) / sigma))
 
 
 def _gauss_pii(t: float, sigma: float, mu: float) -> float:
     # P(|r| <= t | r ~ N(mu, sigma))
+    from scipy import stats
+
     return float(stats.norm.cdf((t - mu) / sigma) - stats.norm.cdf((-t - mu) / sigma))
 
 
@@ -125,6 +133,8 @@ def gaussian_min_error(sigma: float, shift: float, healthy_shift: float = 0.0) -
     healthy_shift : float
         Largest mean a healthy residual may have (``mu0``, default 0).
     """
+    from scipy import optimize
+
     s = _positive("sigma", sigma)
     mu = _positive("shift", shift)
     mu0 = float(healthy_shift)
@@ -147,6 +157,8 @@ def gaussian_neyman_pearson(
     sigma: float, p_false_alarm: float, shift: float | None = None, healthy_shift: float = 0.0
 ) -> Threshold:
     """Two-sided Gaussian threshold with ``P(|r| > t | mu0) = p_false_alarm``."""
+    from scipy import optimize, stats
+
     s = _positive("sigma", sigma)
     p = _probability("p_false_alarm", p_false_alarm)
     mu0 = float(healthy_shift)
@@ -179,6 +191,8 @@ def _dof(dof: int) -> int:
 
 
 def _chi2_pii(t: float, dof: int, nc: float) -> float:
+    from scipy import stats
+
     return float(stats.ncx2.cdf(t, dof, nc)) if nc > 0.0 else float(stats.chi2.cdf(t, dof))
 
 
@@ -186,6 +200,8 @@ def chi2_neyman_pearson(
     dof: int, p_false_alarm: float, noncentrality_at_admissible: float | None = None
 ) -> Threshold:
     """``chi2_inv(1 - P_I, dof)``; P_II at the given non-centrality when there is one."""
+    from scipy import stats
+
     k = _dof(dof)
     p = _probability("p_false_alarm", p_false_alarm)
     t = float(stats.chi2.isf(p, k))
@@ -196,6 +212,8 @@ def chi2_neyman_pearson(
 
 def chi2_min_error(dof: int, noncentrality_at_admissible: float) -> Threshold:
     """Minimise ``P(chi2_k > t) + P(chi2_k(lambda) <= t)`` over t (the document's rule)."""
+    from scipy import optimize, stats
+
     k = _dof(dof)
     nc = _positive("noncentrality", noncentrality_at_admissible)
 
@@ -212,6 +230,8 @@ def chi2_min_error(dof: int, noncentrality_at_admissible: float) -> Threshold:
 
 def chi2_combined(dof: int, p_false_alarm: float, noncentrality_at_admissible: float) -> Threshold:
     """The larger of the chi-square minimum-error and Neyman-Pearson thresholds."""
+    from scipy import stats
+
     a = chi2_min_error(dof, noncentrality_at_admissible)
     b = chi2_neyman_pearson(dof, p_false_alarm, noncentrality_at_admissible)
     t = max(a.value, b.value)
@@ -223,6 +243,8 @@ def chi2_combined(dof: int, p_false_alarm: float, noncentrality_at_admissible: f
 def noncentrality(dof: int, p_false_alarm: float, p_missed: float) -> float:
     """Non-centrality lambda at which ``chi2_k(lambda)`` exceeds ``chi2_inv(1 - P_I, k)``
     with probability ``1 - P_II``: the minimum detectable fault, squared, in noise units."""
+    from scipy import optimize, stats
+
     k = _dof(dof)
     t = float(stats.chi2.isf(_probability("p_false_alarm", p_false_alarm), k))
     pm = _probability("p_missed", p_missed)
@@ -325,7 +347,52 @@ class ThresholdSet:
         noise_sigma, min_w : float
             Reference noise and the smallest ``w_jj`` of the layout, used only to report
             P_II of the chi-square thresholds at the admissible error.
+
+        The result depends on the arguments only and is immutable, so it is kept and handed to
+        every later call with equal arguments: deriving the minimum-error thresholds costs a
+        hundred milliseconds or more, most of a `Pipeline`'s construction, and the evaluation
+        campaign builds thousands of pipelines with the same settings.
         """
+        key = (
+            max_dof,
+            rate_hz,
+            false_alarm_budget,
+            admissible_error,
+            admissible_scale_error,
+            healthy_scale_error,
+            window_s,
+            isolation_margin,
+            noise_sigma,
+            min_w,
+        )
+        try:
+            built = _BUILT.get(key)
+        except TypeError:  # an unhashable argument: the checks of _derive refuse it by name
+            return cls._derive(*key)
+        if built is None:
+            built = cls._derive(*key)
+            _BUILT[key] = built
+            if len(_BUILT) > _BUILT_LIMIT:
+                _BUILT.pop(next(iter(_BUILT)))
+        return built
+
+    @classmethod
+    def _derive(
+        cls,
+        max_dof: int,
+        rate_hz: float,
+        false_alarm_budget: float,
+        admissible_error: float,
+        admissible_scale_error: float,
+        healthy_scale_error: float,
+        window_s: float,
+        isolation_margin: float | None,
+        noise_sigma: float,
+        min_w: float,
+    ) -> ThresholdSet:
+        """`build` without the memory: every threshold derived from the arguments."""
+        from scipy import stats
+
         rate = _positive("rate_hz", rate_hz)
         e1 = _positive("admissible_scale_error", admissible_scale_error)
         e0 = float(healthy_scale_error)
