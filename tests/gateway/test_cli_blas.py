@@ -1,4 +1,4 @@
-"""The CLI runs numpy's BLAS on one thread unless the user chose a thread count."""
+"""The CLI runs numpy's BLAS on one thread unless the user chose a count; --help loads no numpy."""
 
 from __future__ import annotations
 
@@ -77,3 +77,22 @@ def test_a_thread_count_set_by_the_user_is_left_alone() -> None:
     assert isinstance(env, dict)
     assert env["OPENBLAS_NUM_THREADS"] == "2" and env["OMP_NUM_THREADS"] is None
     assert report["threads"] in (2, -1)
+
+
+def test_help_loads_no_numpy() -> None:
+    probe = (
+        "import contextlib, io, sys\n"
+        "from gateway import cli\n"
+        "with contextlib.suppress(SystemExit), contextlib.redirect_stdout(io.StringIO()):\n"
+        "    cli.main(['--help'])\n"
+        "print('numpy' in sys.modules)\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", probe],
+        cwd=Path(__file__).resolve().parents[2],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
+    assert proc.stdout.strip() == "False"
