@@ -79,7 +79,10 @@ def register(sub: Any) -> None:
         "--watch", action="store_true", help="one line per report until interrupted"
     )
     status.add_argument(
-        "--every", type=int, metavar="N", help="with --watch: every N-th report (default 20: 10 a second at 200 Hz)"
+        "--every",
+        type=int,
+        metavar="N",
+        help="with --watch: every N-th report (default 20: 10 a second at 200 Hz)",
     )
     status.set_defaults(func=_status, label="status")
 
