@@ -1,0 +1,37 @@
+"""The cross-process tier: fixtures (from harness.py) and the logs of a failing test.
+
+See harness.py for what the tier runs and how its timeouts scale.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+# `pytest` run as a script (not `python -m pytest`) does not put the checkout on sys.path
+_ROOT = str(Path(__file__).resolve().parents[2])
+if _ROOT not in sys.path:
+    sys.path.insert(0, _ROOT)
+
+from tests.multiprocess.harness import (  # noqa: E402
+    PROCESSES_KEY,
+    bus_address,
+    monitor,
+    processes,
+    scale,
+)
+
+__all__ = ["bus_address", "monitor", "processes", "scale"]
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> Iterator[None]:
+    """A failing test's report carries the stdout and stderr of every process it started."""
+    outcome = yield
+    report = outcome.get_result()
+    procs = item.stash.get(PROCESSES_KEY, None)
+    if report.failed and procs is not None:
+        report.sections.append(("process logs", procs.logs()))

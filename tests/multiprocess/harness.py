@@ -1,0 +1,423 @@
+"""Helpers and fixtures of the cross-process tier (tests/multiprocess).
+
+The rig, the daemon, the operator CLI and a bus monitor, each in its own process.
+
+python-can's ``udp_multicast`` interface joins processes on one host without SocketCAN. Every
+test gets its own multicast group and UDP port (a socket bound to a port hears every group on
+that port, so the port is what keeps concurrent tests apart) and hop limit 0, so nothing
+leaves the host.
+
+Each process started here writes its stdout and stderr to files under the test's ``tmp_path``;
+when a test fails, those logs are added to its report.
+
+Timeouts are condition-based waits with generous deadlines, multiplied by a factor: the
+environment variable ``ACCELGW_TEST_TIMEOUT_SCALE`` when set (a number >= 1), else one measured
+once per session from how long a fixed piece of pure-Python work takes on this machine now,
+so that a loaded machine gives slow passes rather than failures.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import signal
+import statistics
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TypeVar
+
+import can
+import pytest
+
+from dbc import Codec, E2EChecker, E2EStatus
+from gateway.client import ControlClient, DaemonUnreachable
+
+T = TypeVar("T")
+
+#: The repository root: the processes import the code of this checkout.
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+#: Runs ``accelgw ARGS`` from this checkout whatever is installed.
+CLI_BOOTSTRAP = "from gateway.cli import main; import sys; sys.exit(main(sys.argv[1:]))"
+
+#: Seconds a fixed pure-Python workload takes on an idle development machine.
+_REFERENCE_WORK_S = 0.02
+_SCALE_LIMITS = (1.0, 20.0)
+
+_PORT_RANGE = (20000, 60000)
+_used_ports: set[int] = set()
+
+#: udp_multicast: SYNC rate of the daemon and sample rate of the rig's flight (one per SYNC).
+RATE_HZ = 200.0
+
+
+def _measure_scale() -> float:
+    raw = os.environ.get("ACCELGW_TEST_TIMEOUT_SCALE", "").strip()
+    if raw:
+        try:
+            value = float(raw)
+        except ValueError:
+            raise pytest.UsageError(
+                f"ACCELGW_TEST_TIMEOUT_SCALE: {raw!r} is not a number (a factor >= 1)"
+            ) from None
+        if not math.isfinite(value) or value < 1.0:
+            raise pytest.UsageError(f"ACCELGW_TEST_TIMEOUT_SCALE: {raw!r} must be finite and >= 1")
+        return value
+
+    def work() -> float:
+        start = time.perf_counter()
+        sum(i * i for i in range(300_000))
+        return time.perf_counter() - start
+
+    measured = statistics.median(work() for _ in range(5))
+    low, high = _SCALE_LIMITS
+    return min(high, max(low, measured / _REFERENCE_WORK_S))
+
+
+@pytest.fixture(scope="session")
+def scale() -> float:
+    """The factor every deadline of this tier is multiplied by."""
+    return _measure_scale()
+
+
+def wait_for(
+    condition: Callable[[], T | None], timeout: float, what: str, interval: float = 0.1
+) -> T:
+    """Poll ``condition`` until it returns a truthy value (returned) or ``timeout`` passes."""
+    deadline = time.monotonic() + timeout
+    while True:
+        value = condition()
+        if value:
+            return value
+        if time.monotonic() > deadline:
+            raise AssertionError(f"timed out after {timeout:.0f} s waiting for {what}")
+        time.sleep(interval)
+
+
+@dataclass
+class Process:
+    """One child process with its log files."""
+
+    name: str
+    popen: subprocess.Popen[bytes]
+    stdout: Path
+    stderr: Path
+
+    @property
+    def pid(self) -> int:
+        return self.popen.pid
+
+    def output(self) -> str:
+        return self.stdout.read_text(errors="replace")
+
+    def errors(self) -> str:
+        return self.stderr.read_text(errors="replace")
+
+    def alive(self) -> bool:
+        return self.popen.poll() is None
+
+    def wait(self, timeout: float) -> int:
+        return self.popen.wait(timeout)
+
+    def signal(self, signum: int) -> None:
+        if self.alive():
+            self.popen.send_signal(signum)
+
+
+@dataclass
+class Processes:
+    """Starts the tier's processes and cleans them up (SIGTERM, then SIGKILL)."""
+
+    directory: Path
+    scale: float
+    started: list[Process] = field(default_factory=list)
+    _count: int = 0
+
+    def environment(self, extra: dict[str, str] | None = None) -> dict[str, str]:
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(
+            [str(REPO_ROOT), *filter(None, [env.get("PYTHONPATH")])]
+        )
+        env.pop("NOTIFY_SOCKET", None)
+        env.pop("WATCHDOG_USEC", None)
+        env.pop("WATCHDOG_PID", None)
+        env.pop("ACCELGW_SOCKET", None)
+        env.update(extra or {})
+        return env
+
+    def start(self, name: str, args: Sequence[str], env: dict[str, str] | None = None) -> Process:
+        """``accelgw ARGS`` in a new process, its output in ``NAME-N.out`` / ``.err``."""
+        self._count += 1
+        stem = self.directory / f"{self._count:03d}-{name}"
+        out, err = stem.with_suffix(".out"), stem.with_suffix(".err")
+        with out.open("wb") as stdout, err.open("wb") as stderr:
+            popen = subprocess.Popen(
+                [sys.executable, "-c", CLI_BOOTSTRAP, *args],
+                cwd=REPO_ROOT,
+                env=self.environment(env),
+                stdin=subprocess.DEVNULL,
+                stdout=stdout,
+                stderr=stderr,
+            )
+        process = Process(name, popen, out, err)
+        self.started.append(process)
+        return process
+
+    def cli(self, *args: str, timeout: float = 60.0) -> tuple[int, str, str]:
+        """Run one operator command to its end: exit code, stdout, stderr."""
+        process = self.start(args[0], args)
+        try:
+            code = process.wait(timeout * self.scale)
+        except subprocess.TimeoutExpired:
+            process.popen.kill()
+            process.wait(30)
+            raise AssertionError(f"accelgw {' '.join(args)} did not finish") from None
+        return code, process.output(), process.errors()
+
+    def stop_all(self) -> None:
+        for process in self.started:
+            process.signal(signal.SIGTERM)
+        for process in self.started:
+            try:
+                process.wait(20 * self.scale)
+            except subprocess.TimeoutExpired:
+                process.popen.kill()
+                process.wait(30)
+
+    def logs(self) -> str:
+        parts = []
+        for process in self.started:
+            code = process.popen.returncode
+            # the daemon and the rig in full (their last lines), a CLI command's reply briefly
+            keep = 20000 if process.name in ("run", "simulate") else 600
+            parts.append(f"==== {process.name} (pid {process.pid}, exit {code}): {process.stdout}")
+            parts.append(process.output()[-keep:])
+            parts.append(f"---- stderr {process.stderr}")
+            parts.append(process.errors()[-keep:])
+        return "\n".join(parts)
+
+
+#: Where a test keeps its processes, for the report of a failure (conftest.py).
+PROCESSES_KEY = pytest.StashKey[Processes]()
+
+
+@pytest.fixture
+def processes(request: pytest.FixtureRequest, tmp_path: Path, scale: float) -> Iterator[Processes]:
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    procs = Processes(logs, scale)
+    request.node.stash[PROCESSES_KEY] = procs
+    try:
+        yield procs
+    finally:
+        procs.stop_all()
+
+
+@dataclass(frozen=True)
+class BusAddress:
+    """A udp_multicast group and port of one test's own."""
+
+    group: str
+    port: int
+
+    def rig_args(self) -> list[str]:
+        return ["--interface", "udp_multicast", "--channel", self.group, "--port", str(self.port)]
+
+
+@pytest.fixture
+def bus_address() -> BusAddress:
+    # not seeded: concurrent test runs on one host must not pick the same port
+    chooser = random.SystemRandom()
+    while True:
+        port = chooser.randint(*_PORT_RANGE)
+        if port not in _used_ports:
+            _used_ports.add(port)
+            break
+    group = f"239.{chooser.randint(1, 254)}.{chooser.randint(0, 255)}.{chooser.randint(1, 254)}"
+    return BusAddress(group, port)
+
+
+def daemon_config(
+    tmp: Path, bus: BusAddress, *, policy: str = "auto", fdir: str = "", extra: str = ""
+) -> Path:
+    """A configuration file for ``accelgw run`` on the test's bus, with its own state files."""
+    text = (
+        "[source]\n"
+        'interface = "udp_multicast"\n'
+        f'channel = "{bus.group}"\n'
+        f"multicast_port = {bus.port}\n"
+        "multicast_hop_limit = 0\n"
+        f"sync_rate_hz = {RATE_HZ}\n"
+        "ready_timeout_s = 120.0\n"
+        "[fdir]\n"
+        f"{fdir}"
+        "[writeback]\n"
+        f'policy = "{policy}"\n'
+        "min_interval_s = 0.0\n"
+        "[state]\n"
+        f'journal = "{tmp / "state" / "journal.jsonl"}"\n'
+        "[control]\n"
+        f'socket = "{tmp / "run" / "control.sock"}"\n'
+        "[service]\n"
+        "status_interval_s = 1.0\n"
+        f"{extra}"
+    )
+    path = tmp / "accelgw.toml"
+    path.write_text(text)
+    return path
+
+
+def socket_path(tmp: Path) -> Path:
+    return tmp / "run" / "control.sock"
+
+
+def journal_path(tmp: Path) -> Path:
+    return tmp / "state" / "journal.jsonl"
+
+
+def start_rig(
+    processes: Processes,
+    tmp: Path,
+    bus: BusAddress,
+    faults: Sequence[str] = (),
+    duration: float = 60.0,
+) -> Process:
+    """``accelgw simulate --loop`` on the test's bus; returns once it said it is ready."""
+    args = [
+        "simulate",
+        *bus.rig_args(),
+        "--hop-limit",
+        "0",
+        "--rate",
+        f"{RATE_HZ:g}",
+        "--duration",
+        f"{duration:g}",
+        "--nvm",
+        str(tmp / "nvm"),
+        "--loop",
+    ]
+    for fault in faults:
+        args += ["--fault", fault]
+    rig = processes.start("simulate", args)
+
+    def ready() -> bool:
+        assert rig.alive(), f"accelgw simulate exited with {rig.popen.returncode}"
+        return "ready:" in rig.output()
+
+    wait_for(ready, 60 * processes.scale, "the rig's ready line")
+    return rig
+
+
+def status(sock: Path, timeout: float = 5.0) -> dict[str, Any] | None:
+    """The daemon's status reply, or None while it does not answer."""
+    try:
+        return ControlClient(sock, timeout=timeout).request("status")
+    except DaemonUnreachable:
+        return None
+
+
+def start_daemon(
+    processes: Processes,
+    config: Path,
+    sock: Path,
+    env: dict[str, str] | None = None,
+    wait: bool = True,
+) -> Process:
+    """``accelgw run --config CONFIG``; with ``wait``, returns once its socket answers."""
+    daemon = processes.start("run", ["run", "--config", str(config)], env=env)
+    if wait:
+        wait_until_serving(daemon, sock, processes.scale)
+    return daemon
+
+
+def wait_until_serving(daemon: Process, sock: Path, scale: float) -> dict[str, Any]:
+    def serving() -> dict[str, Any] | None:
+        assert daemon.alive(), f"accelgw run exited with {daemon.popen.returncode}"
+        return status(sock) if sock.exists() else None
+
+    return wait_for(serving, 90 * scale, "the daemon's control socket", interval=0.05)
+
+
+def sensor(report: dict[str, Any], label: str) -> dict[str, Any]:
+    return next(s for s in report["sensors"] if s["label"] == label)
+
+
+def cli_json(processes: Processes, *args: str) -> dict[str, Any]:
+    code, out, err = processes.cli(*args, "--json")
+    assert code == 0, f"accelgw {' '.join(args)}: exit {code}: {err}"
+    reply: dict[str, Any] = json.loads(out)
+    return reply
+
+
+class FrameMonitor(can.Listener):
+    """The gateway's frames, as a bench tool would read them: decoded with the DBC, each
+    frame checked for CRC and alive counter (`dbc.E2EChecker`).
+
+    Attributes
+    ----------
+    health : list of (float, int, dict)
+        Receive time (monotonic), E2E counter and decoded signals of every usable Health frame.
+    scale_events : list of dict
+        Decoded ScaleFactorEvent frames.
+    checker : dbc.E2EChecker
+    """
+
+    def __init__(self, bus: BusAddress) -> None:
+        self.codec = Codec()
+        self.checker = E2EChecker(self.codec)
+        self.health_id = self.codec.frame_id("Health")
+        self.event_id = self.codec.frame_id("ScaleFactorEvent")
+        self.health: list[tuple[float, int, dict[str, Any]]] = []
+        self.scale_events: list[dict[str, Any]] = []
+        self.bad: list[str] = []
+        self._lock = threading.Lock()
+        self._bus = can.Bus(
+            interface="udp_multicast",
+            channel=bus.group,
+            port=bus.port,
+            hop_limit=0,
+            receive_own_messages=False,
+        )
+        self._notifier = can.Notifier(self._bus, [self], timeout=0.1)
+
+    def on_message_received(self, msg: can.Message) -> None:
+        verdict = self.checker.check(msg.arbitration_id, msg.data)
+        if verdict is None:
+            return
+        with self._lock:
+            if verdict.status in (E2EStatus.CORRUPTED, E2EStatus.REPEATED):
+                self.bad.append(f"{verdict.message}: {verdict.status.value}")
+                return
+            if msg.arbitration_id == self.health_id:
+                signals = dict(self.codec.decode(msg.arbitration_id, msg.data))
+                self.health.append((time.monotonic(), int(verdict.counter or 0), signals))
+            elif msg.arbitration_id == self.event_id:
+                self.scale_events.append(dict(self.codec.decode(msg.arbitration_id, msg.data)))
+
+    def snapshot(self) -> list[tuple[float, int, dict[str, Any]]]:
+        with self._lock:
+            return list(self.health)
+
+    def lost(self, message: str) -> int:
+        with self._lock:
+            return self.checker.lost_frames[message]
+
+    def close(self) -> None:
+        self._notifier.stop()
+        self._bus.shutdown()
+
+
+@pytest.fixture
+def monitor(bus_address: BusAddress) -> Iterator[FrameMonitor]:
+    frames = FrameMonitor(bus_address)
+    try:
+        yield frames
+    finally:
+        frames.close()
