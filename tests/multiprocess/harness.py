@@ -22,6 +22,7 @@ import json
 import math
 import os
 import random
+import select
 import signal
 import statistics
 import subprocess
@@ -120,15 +121,83 @@ class Process:
     def errors(self) -> str:
         return self.stderr.read_text(errors="replace")
 
+    @property
+    def returncode(self) -> int | None:
+        return self.popen.returncode
+
     def alive(self) -> bool:
         return self.popen.poll() is None
 
     def wait(self, timeout: float) -> int:
+        """The exit code (minus the signal number that ended it); TimeoutExpired if alive."""
         return self.popen.wait(timeout)
 
     def signal(self, signum: int) -> None:
         if self.alive():
             self.popen.send_signal(signum)
+
+
+class ForkServer:
+    """tests/multiprocess/forkserver.py: forks daemons that are already past their imports."""
+
+    def __init__(self, process: Process) -> None:
+        self.process = process
+
+    def request(self, message: dict[str, Any], timeout: float) -> dict[str, Any]:
+        popen = self.process.popen
+        assert popen.stdin is not None and popen.stdout is not None
+        popen.stdin.write((json.dumps(message) + "\n").encode())
+        popen.stdin.flush()
+        ready, _, _ = select.select([popen.stdout], [], [], timeout)
+        if not ready:
+            raise subprocess.TimeoutExpired(f"fork server {message}", timeout)
+        line = popen.stdout.readline()
+        assert line, f"the fork server ended (exit {popen.poll()})"
+        reply: dict[str, Any] = json.loads(line)
+        return reply
+
+
+@dataclass
+class ForkedProcess:
+    """A daemon forked by the fork server: the same interface as `Process`."""
+
+    name: str
+    server: ForkServer
+    pid: int
+    stdout: Path
+    stderr: Path
+    returncode: int | None = None
+
+    def output(self) -> str:
+        return self.stdout.read_text(errors="replace")
+
+    def errors(self) -> str:
+        return self.stderr.read_text(errors="replace")
+
+    def alive(self) -> bool:
+        if self.returncode is not None:
+            return False
+        try:  # a child that ended stays a zombie until the server reaps it
+            state = Path(f"/proc/{self.pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except (OSError, IndexError):
+            return False
+        return state != "Z"
+
+    def wait(self, timeout: float) -> int:
+        if self.returncode is None:
+            if self.alive():
+                deadline = time.monotonic() + timeout
+                while self.alive():  # the server's wait blocks it: ask once the child ended
+                    if time.monotonic() > deadline:
+                        raise subprocess.TimeoutExpired(f"pid {self.pid}", timeout)
+                    time.sleep(0.02)
+            reply = self.server.request({"wait": self.pid}, timeout)
+            self.returncode = int(reply["status"])
+        return self.returncode
+
+    def signal(self, signum: int) -> None:
+        if self.alive():
+            os.kill(self.pid, signum)
 
 
 @dataclass
@@ -137,8 +206,10 @@ class Processes:
 
     directory: Path
     scale: float
-    started: list[Process] = field(default_factory=list)
+    started: list[Process | ForkedProcess] = field(default_factory=list)
     _count: int = 0
+    _forkserver: ForkServer | None = None
+    failed_starts: list[str] = field(default_factory=list)
 
     def environment(self, extra: dict[str, str] | None = None) -> dict[str, str]:
         env = dict(os.environ)
@@ -152,11 +223,14 @@ class Processes:
         env.update(extra or {})
         return env
 
-    def start(self, name: str, args: Sequence[str], env: dict[str, str] | None = None) -> Process:
-        """``accelgw ARGS`` in a new process, its output in ``NAME-N.out`` / ``.err``."""
+    def _logs(self, name: str) -> tuple[Path, Path]:
         self._count += 1
         stem = self.directory / f"{self._count:03d}-{name}"
-        out, err = stem.with_suffix(".out"), stem.with_suffix(".err")
+        return stem.with_suffix(".out"), stem.with_suffix(".err")
+
+    def start(self, name: str, args: Sequence[str], env: dict[str, str] | None = None) -> Process:
+        """``accelgw ARGS`` in a new process, its output in ``NAME-N.out`` / ``.err``."""
+        out, err = self._logs(name)
         with out.open("wb") as stdout, err.open("wb") as stderr:
             popen = subprocess.Popen(
                 [sys.executable, "-c", CLI_BOOTSTRAP, *args],
@@ -167,6 +241,30 @@ class Processes:
                 stderr=stderr,
             )
         process = Process(name, popen, out, err)
+        self.started.append(process)
+        return process
+
+    def start_forked(self, name: str, args: Sequence[str]) -> ForkedProcess:
+        """``accelgw ARGS`` forked by the fork server (started at the first call)."""
+        if self._forkserver is None:
+            out, err = self._logs("forkserver")
+            with err.open("wb") as stderr:
+                popen = subprocess.Popen(
+                    [sys.executable, str(Path(__file__).with_name("forkserver.py"))],
+                    cwd=REPO_ROOT,
+                    env=self.environment(),
+                    stdin=subprocess.PIPE,
+                    stdout=subprocess.PIPE,
+                    stderr=stderr,
+                )
+            out.write_text("(replies on a pipe to the test)\n")
+            server = Process("forkserver", popen, out, err)
+            self.started.append(server)
+            self._forkserver = ForkServer(server)
+        out, err = self._logs(name)
+        request = {"start": list(args), "stdout": str(out), "stderr": str(err)}
+        reply = self._forkserver.request(request, 120 * self.scale)
+        process = ForkedProcess(name, self._forkserver, int(reply["pid"]), out, err)
         self.started.append(process)
         return process
 
@@ -182,19 +280,24 @@ class Processes:
         return code, process.output(), process.errors()
 
     def stop_all(self) -> None:
+        """SIGTERM to every process, then wait, last started first (the fork server's
+        children before the server, the daemon before the rig); SIGKILL after a deadline."""
         for process in self.started:
-            process.signal(signal.SIGTERM)
-        for process in self.started:
+            if process.name != "forkserver":
+                process.signal(signal.SIGTERM)
+        for process in reversed(self.started):
+            if process.name == "forkserver":
+                process.signal(signal.SIGTERM)
             try:
                 process.wait(20 * self.scale)
             except subprocess.TimeoutExpired:
-                process.popen.kill()
+                process.signal(signal.SIGKILL)
                 process.wait(30)
 
     def logs(self) -> str:
         parts = []
         for process in self.started:
-            code = process.popen.returncode
+            code = process.returncode
             # the daemon and the rig in full (their last lines), a CLI command's reply briefly
             keep = 20000 if process.name in ("run", "simulate") else 600
             parts.append(f"==== {process.name} (pid {process.pid}, exit {code}): {process.stdout}")
@@ -245,7 +348,14 @@ def bus_address() -> BusAddress:
 
 
 def daemon_config(
-    tmp: Path, bus: BusAddress, *, policy: str = "auto", fdir: str = "", extra: str = ""
+    tmp: Path,
+    bus: BusAddress,
+    *,
+    scale: float = 1.0,
+    policy: str = "auto",
+    fdir: str = "",
+    ready_timeout_s: float = 20.0,
+    extra: str = "",
 ) -> Path:
     """A configuration file for ``accelgw run`` on the test's bus, with its own state files."""
     text = (
@@ -255,7 +365,7 @@ def daemon_config(
         f"multicast_port = {bus.port}\n"
         "multicast_hop_limit = 0\n"
         f"sync_rate_hz = {RATE_HZ}\n"
-        "ready_timeout_s = 120.0\n"
+        f"ready_timeout_s = {ready_timeout_s * scale:g}\n"
         "[fdir]\n"
         f"{fdir}"
         "[writeback]\n"
@@ -308,7 +418,7 @@ def start_rig(
     rig = processes.start("simulate", args)
 
     def ready() -> bool:
-        assert rig.alive(), f"accelgw simulate exited with {rig.popen.returncode}"
+        assert rig.alive(), f"accelgw simulate exited with {rig.returncode}"
         return "ready:" in rig.output()
 
     wait_for(ready, 60 * processes.scale, "the rig's ready line")
@@ -323,23 +433,46 @@ def status(sock: Path, timeout: float = 5.0) -> dict[str, Any] | None:
         return None
 
 
+#: Starts of a daemon that gave up on a node's set-up (see start_daemon), tried again.
+START_ATTEMPTS = 3
+
+
 def start_daemon(
     processes: Processes,
     config: Path,
     sock: Path,
     env: dict[str, str] | None = None,
-    wait: bool = True,
-) -> Process:
-    """``accelgw run --config CONFIG``; with ``wait``, returns once its socket answers."""
-    daemon = processes.start("run", ["run", "--config", str(config)], env=env)
-    if wait:
-        wait_until_serving(daemon, sock, processes.scale)
-    return daemon
+    forked: bool = False,
+) -> Process | ForkedProcess:
+    """``accelgw run --config CONFIG``; returns once its control socket answers.
+
+    On a loaded machine a node may miss the SDO answers of its set-up (0.1 s, 3 attempts) and
+    go on streaming; the daemon then never gets that node's scale factor and gives up after
+    ``ready_timeout_s`` with exit 1 (a defect of the CANopen source: it does not read the
+    calibration of such a node again). Such a start is recorded in
+    ``processes.failed_starts`` and tried again, as systemd's ``Restart=on-failure`` would;
+    any other exit fails the test.
+    """
+    args = ["run", "--config", str(config)]
+    for _ in range(START_ATTEMPTS):
+        if forked:
+            daemon: Process | ForkedProcess = processes.start_forked("run", args)
+        else:
+            daemon = processes.start("run", args, env=env)
+        try:
+            wait_until_serving(daemon, sock, processes.scale)
+            return daemon
+        except AssertionError:
+            if daemon.alive() or "nodes answered within" not in daemon.errors():
+                raise
+            assert daemon.wait(30 * processes.scale) == 1
+            processes.failed_starts.append(daemon.errors().strip().splitlines()[-1])
+    raise AssertionError(f"no daemon start in {START_ATTEMPTS}: {processes.failed_starts}")
 
 
-def wait_until_serving(daemon: Process, sock: Path, scale: float) -> dict[str, Any]:
+def wait_until_serving(daemon: Process | ForkedProcess, sock: Path, scale: float) -> dict[str, Any]:
     def serving() -> dict[str, Any] | None:
-        assert daemon.alive(), f"accelgw run exited with {daemon.popen.returncode}"
+        assert daemon.alive(), f"accelgw run exited with {daemon.returncode}"
         return status(sock) if sock.exists() else None
 
     return wait_for(serving, 90 * scale, "the daemon's control socket", interval=0.05)

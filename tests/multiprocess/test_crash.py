@@ -1,7 +1,9 @@
 """Crash safety: ``kill -9`` of ``accelgw run`` at random moments around scale-factor writes.
 
 One rig runs throughout (``accelgw simulate --loop``: its nodes keep what was stored in their
-non-volatile memory). Each round starts the daemon, waits until its control socket answers,
+non-volatile memory). Each round starts the daemon (forked by forkserver.py, which did the
+daemon's 3-6 s of imports once, so that 50 rounds fit in about 3 minutes; each daemon is still
+a process of its own running ``accelgw run``), waits until its control socket answers,
 checks what the restart left (journal, device, pipeline), then fires operator writes of S2
 (``scale-set``, the request ``accelgw scale set S2 VALUE`` sends) back to back from a
 background thread and kills the daemon with SIGKILL after a seeded random delay, so that the
@@ -32,6 +34,7 @@ from gateway.journal import read_journal
 from gateway.writeback import same_scale
 from tests.multiprocess.harness import (
     BusAddress,
+    ForkedProcess,
     Process,
     Processes,
     daemon_config,
@@ -43,10 +46,8 @@ from tests.multiprocess.harness import (
 
 pytestmark = [pytest.mark.multiprocess, pytest.mark.slow]
 
-#: Kills of the daemon. The acceptance of issue 11 asks for at least 50, but a daemon start
-#: takes 5-8 s on a loaded 2-core machine (most of it importing scipy), so 20 is what fits the
-#: tier's budget of ~3 minutes there; ACCELGW_TEST_KILLS=50 runs the full count.
-KILLS = 20
+#: Kills of the daemon (the acceptance of issue 11: at least 50); ACCELGW_TEST_KILLS changes it.
+KILLS = 50
 SEED = 1411
 #: The kill comes this long (uniform, seconds) after the first write of the round was sent.
 MAX_KILL_DELAY_S = 0.4
@@ -166,7 +167,7 @@ def test_kill_9_around_scale_factor_writes(
     start_rig(processes, tmp_path, bus_address)
     sock = socket_path(tmp_path)
     # manual: only the operator's writes reach the devices (no recalibration of its own)
-    config = daemon_config(tmp_path, bus_address, policy="manual")
+    config = daemon_config(tmp_path, bus_address, scale=processes.scale, policy="manual")
     journal = journal_path(tmp_path)
     requested: set[float] = set()
     settled_at_start = 0
@@ -174,11 +175,11 @@ def test_kill_9_around_scale_factor_writes(
     stored = 0
     started = time.monotonic()
 
-    def restart() -> Process:
+    def restart() -> Process | ForkedProcess:
         nonlocal settled_at_start, disagreements
         before = read_journal(journal).records if journal.exists() else []
         before_seq = before[-1]["seq"] if before else 0
-        daemon = start_daemon(processes, config, sock)
+        daemon = start_daemon(processes, config, sock, forked=True)
         scale_get = ControlClient(sock).request("scale-get", sensor="S2")
         settled, disagreement = _check_restart(
             journal, before_seq, _accepted(before, S2), scale_get
@@ -211,7 +212,8 @@ def test_kill_9_around_scale_factor_writes(
     elapsed = time.monotonic() - started
     summary = (
         f"{kills} kills in {elapsed:.0f} s: {stored} writes stored and answered, "
-        f"{settled_at_start} intents settled at a restart, {disagreements} disagreements reported"
+        f"{settled_at_start} intents settled at a restart, {disagreements} disagreements "
+        f"reported; {len(processes.failed_starts)} starts retried {processes.failed_starts}"
     )
     assert stored > 0 and settled_at_start > 0, summary
     print(summary)

@@ -52,7 +52,7 @@ def test_scripted_flight_and_every_operator_command(
     scale = processes.scale
     start_rig(processes, tmp_path, bus_address, faults=("scale:S1:6:0.005", "stuck:z':10"))
     sock = socket_path(tmp_path)
-    daemon = start_daemon(processes, daemon_config(tmp_path, bus_address), sock)
+    daemon = start_daemon(processes, daemon_config(tmp_path, bus_address, scale=scale), sock)
 
     def recalibrated() -> dict[str, object] | None:
         report = status(sock)

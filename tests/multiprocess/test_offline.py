@@ -31,9 +31,10 @@ Y_INDEX = 2  # layout order of seed-9: x x' y ...
 def test_a_silent_node_goes_offline_and_comes_back(
     tmp_path: Path, processes: Processes, bus_address: BusAddress, monitor: FrameMonitor
 ) -> None:
+    scale = processes.scale
     start_rig(processes, tmp_path, bus_address, faults=("silent:y:6:12",))
     sock = socket_path(tmp_path)
-    start_daemon(processes, daemon_config(tmp_path, bus_address), sock)
+    start_daemon(processes, daemon_config(tmp_path, bus_address, scale=scale), sock)
     opt = ("--socket", str(sock))
     seen: list[str] = []
 
@@ -42,7 +43,7 @@ def test_a_silent_node_goes_offline_and_comes_back(
         seen.append(f"{report['t']}: {sensor(report, 'y')['status']}")
         return sensor(report, "y")["status"] == wanted
 
-    timeout = 120 * processes.scale
+    timeout = 120 * scale
     wait_for(lambda: y_is("OFFLINE"), timeout, "y OFFLINE", interval=0.2)
     report = cli_json(processes, "status", *opt)
     assert sensor(report, "y")["channel_state"] == "offline", seen

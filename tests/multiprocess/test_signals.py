@@ -9,6 +9,7 @@ from __future__ import annotations
 import itertools
 import signal
 import socket
+import struct
 import threading
 import time
 from collections.abc import Iterator
@@ -64,7 +65,7 @@ def test_sighup_reloads_threshold_and_policy_without_a_missed_cycle(
     scale = processes.scale
     start_rig(processes, tmp_path, bus_address)
     sock = socket_path(tmp_path)
-    config = daemon_config(tmp_path, bus_address)
+    config = daemon_config(tmp_path, bus_address, scale=scale)
     daemon = start_daemon(processes, config, sock)
     report = status(sock)
     assert report is not None and report["policy"] == "auto"
@@ -74,7 +75,7 @@ def test_sighup_reloads_threshold_and_policy_without_a_missed_cycle(
     c0 = r0["counters"]["cycles"]
     t1, r1 = _cycles_after(sock, c0 + WINDOW_CYCLES, 60 * scale)
     c1 = r1["counters"]["cycles"]
-    daemon_config(tmp_path, bus_address, policy="manual", fdir="confirm_samples = 7\n")
+    daemon_config(tmp_path, bus_address, scale=scale, policy="manual", fdir="confirm_samples = 7\n")
     daemon.signal(signal.SIGHUP)
     t2, r2 = _cycles_after(sock, c1 + WINDOW_CYCLES, 60 * scale)
     c2 = r2["counters"]["cycles"]
@@ -102,7 +103,7 @@ def test_sigterm_stops_cleanly(
     scale = processes.scale
     start_rig(processes, tmp_path, bus_address)
     sock = socket_path(tmp_path)
-    daemon = start_daemon(processes, daemon_config(tmp_path, bus_address), sock)
+    daemon = start_daemon(processes, daemon_config(tmp_path, bus_address, scale=scale), sock)
     code, _, err = processes.cli("exclude", "x", "--socket", str(sock))  # a journal record
     assert code == 0, err
     wait_for(monitor.snapshot, 30 * scale, "Health frames")
@@ -123,12 +124,15 @@ def test_sigterm_stops_cleanly(
 
 
 class _NotifySink:
-    """A fake service manager: the datagrams sent to NOTIFY_SOCKET, in order."""
+    """A fake service manager: the datagrams sent to NOTIFY_SOCKET, in order, with the pid
+    of their sender (the kernel's credentials, as systemd reads them)."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self.messages: list[str] = []
+        self.messages: list[tuple[int, str]] = []
+        self.pid: int | None = None  # only this sender's messages count, once known
         self._socket = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self._socket.setsockopt(socket.SOL_SOCKET, socket.SO_PASSCRED, 1)
         self._socket.bind(str(path))
         self._socket.settimeout(0.1)
         self._running = True
@@ -138,12 +142,22 @@ class _NotifySink:
     def _listen(self) -> None:  # as systemd does: read as they come
         while self._running:
             try:
-                self.messages.append(self._socket.recv(4096).decode())
+                data, ancillary, _, _ = self._socket.recvmsg(4096, socket.CMSG_SPACE(12))
             except TimeoutError:
                 continue
+            pid = -1
+            for level, kind, payload in ancillary:
+                if level == socket.SOL_SOCKET and kind == socket.SCM_CREDENTIALS:
+                    pid = struct.unpack("=iII", payload[:12])[0]
+            self.messages.append((pid, data.decode()))
 
     def firsts(self) -> list[str]:
-        return [m.splitlines()[0].split("=")[0] for m in list(self.messages)]
+        """The first field name of each message (READY, STATUS, ...) from ``pid``."""
+        return [
+            text.splitlines()[0].split("=")[0]
+            for pid, text in list(self.messages)
+            if self.pid is None or pid == self.pid
+        ]
 
     def close(self) -> None:
         self._running = False
@@ -167,7 +181,10 @@ def test_the_notify_socket_hears_ready_status_watchdog_reloading_stopping_in_ord
     start_rig(processes, tmp_path, bus_address)
     sock = socket_path(tmp_path)
     env = {"NOTIFY_SOCKET": str(notify_sink.path), "WATCHDOG_USEC": "3000000"}
-    daemon = start_daemon(processes, daemon_config(tmp_path, bus_address), sock, env=env)
+    daemon = start_daemon(
+        processes, daemon_config(tmp_path, bus_address, scale=scale), sock, env=env
+    )
+    notify_sink.pid = daemon.pid  # not those of a start that gave up (see start_daemon)
     wait_for(
         lambda: {"READY", "STATUS", "WATCHDOG"} <= set(notify_sink.firsts()),
         60 * scale,
