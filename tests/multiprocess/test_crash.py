@@ -44,7 +44,8 @@ from tests.multiprocess.harness import (
     start_rig,
 )
 
-pytestmark = [pytest.mark.multiprocess, pytest.mark.slow]
+# pytest-timeout's 300 s would cut 50 rounds short on a slow machine; the waits scale instead
+pytestmark = [pytest.mark.multiprocess, pytest.mark.slow, pytest.mark.timeout(1200)]
 
 #: Kills of the daemon (the acceptance of issue 11: at least 50); ACCELGW_TEST_KILLS changes it.
 KILLS = 50

@@ -192,11 +192,13 @@ def test_the_notify_socket_hears_ready_status_watchdog_reloading_stopping_in_ord
     )
     daemon.signal(signal.SIGHUP)
     wait_for(lambda: notify_sink.firsts().count("READY") >= 2, 60 * scale, "READY after reload")
-    wait_for(  # the cycle goes on after the reload (WATCHDOG_USEC/3 = 1 s between pings)
-        lambda: "WATCHDOG" in notify_sink.firsts()[notify_sink.firsts().index("RELOADING") :],
-        30 * scale,
-        "WATCHDOG after the reload",
-    )
+
+    def watchdog_after_reloading() -> bool:
+        firsts = notify_sink.firsts()
+        return "RELOADING" in firsts and "WATCHDOG" in firsts[firsts.index("RELOADING") :]
+
+    # the cycle goes on after the reload (WATCHDOG_USEC / 3 = 1 s between pings)
+    wait_for(watchdog_after_reloading, 30 * scale, "RELOADING, then WATCHDOG")
     daemon.signal(signal.SIGTERM)
     assert daemon.wait(60 * scale) == 0
     wait_for(lambda: "STOPPING" in notify_sink.firsts(), 10 * scale, "STOPPING")
