@@ -8,6 +8,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -28,9 +29,11 @@ __all__ = ["bus_address", "monitor", "processes", "scale"]
 
 
 @pytest.hookimpl(hookwrapper=True)
-def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]) -> Iterator[None]:
+def pytest_runtest_makereport(
+    item: pytest.Item, call: pytest.CallInfo[None]
+) -> Iterator[None]:  # a hookwrapper: what it yields is given the outcome back
     """A failing test's report carries the stdout and stderr of every process it started."""
-    outcome = yield
+    outcome: Any = yield
     report = outcome.get_result()
     procs = item.stash.get(PROCESSES_KEY, None)
     if report.failed and procs is not None:

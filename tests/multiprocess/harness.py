@@ -496,7 +496,8 @@ class FrameMonitor(can.Listener):
     Attributes
     ----------
     health : list of (float, int, dict)
-        Receive time (monotonic), E2E counter and decoded signals of every usable Health frame.
+        Receive time (the kernel's, in `time.time` seconds), E2E counter and decoded signals of
+        every usable Health frame.
     scale_events : list of dict
         Decoded ScaleFactorEvent frames.
     checker : dbc.E2EChecker
@@ -530,7 +531,7 @@ class FrameMonitor(can.Listener):
                 return
             if msg.arbitration_id == self.health_id:
                 signals = dict(self.codec.decode(msg.arbitration_id, msg.data))
-                self.health.append((time.monotonic(), int(verdict.counter or 0), signals))
+                self.health.append((msg.timestamp, int(verdict.counter or 0), signals))
             elif msg.arbitration_id == self.event_id:
                 self.scale_events.append(dict(self.codec.decode(msg.arbitration_id, msg.data)))
 

@@ -29,7 +29,8 @@ from typing import Any
 
 import pytest
 
-from gateway.client import ControlClient, ControlRefused, DaemonUnreachable
+from gateway.client import ControlClient, DaemonUnreachable
+from gateway.control import ControlRefused
 from gateway.journal import read_journal
 from gateway.writeback import same_scale
 from tests.multiprocess.harness import (

@@ -41,7 +41,7 @@ def test_a_silent_node_goes_offline_and_comes_back(
     def y_is(wanted: str) -> bool:
         report = cli_json(processes, "status", *opt)
         seen.append(f"{report['t']}: {sensor(report, 'y')['status']}")
-        return sensor(report, "y")["status"] == wanted
+        return bool(sensor(report, "y")["status"] == wanted)
 
     timeout = 120 * scale
     wait_for(lambda: y_is("OFFLINE"), timeout, "y OFFLINE", interval=0.2)
