@@ -500,6 +500,8 @@ class FrameMonitor(can.Listener):
         every usable Health frame.
     scale_events : list of dict
         Decoded ScaleFactorEvent frames.
+    force_x : list of float
+        ForceX (m/s^2) of every usable SpecificForceX frame that says Valid.
     checker : dbc.E2EChecker
     """
 
@@ -508,6 +510,8 @@ class FrameMonitor(can.Listener):
         self.checker = E2EChecker(self.codec)
         self.health_id = self.codec.frame_id("Health")
         self.event_id = self.codec.frame_id("ScaleFactorEvent")
+        self.force_x_id = self.codec.frame_id("SpecificForceX")
+        self.force_x: list[float] = []
         self.health: list[tuple[float, int, dict[str, Any]]] = []
         self.scale_events: list[dict[str, Any]] = []
         self.bad: list[str] = []
@@ -534,6 +538,11 @@ class FrameMonitor(can.Listener):
                 self.health.append((msg.timestamp, int(verdict.counter or 0), signals))
             elif msg.arbitration_id == self.event_id:
                 self.scale_events.append(dict(self.codec.decode(msg.arbitration_id, msg.data)))
+            elif msg.arbitration_id == self.force_x_id:
+                force = self.codec.decode(msg.arbitration_id, msg.data)
+                value = force["ForceX"]  # a named value (INVALID, ABOVE_MAX, ...) is no force
+                if str(force["Valid"]) == "VALID" and isinstance(value, int | float):
+                    self.force_x.append(float(value))
 
     def snapshot(self) -> list[tuple[float, int, dict[str, Any]]]:
         with self._lock:

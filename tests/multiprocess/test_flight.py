@@ -10,13 +10,16 @@ from __future__ import annotations
 
 import json
 import signal
+import statistics
 import struct
 from pathlib import Path
 
 import pytest
 
+from fdir.profile import GRAVITY
 from gateway.journal import read_journal
 from tests.multiprocess.harness import (
+    RATE_HZ,
     BusAddress,
     FrameMonitor,
     Processes,
@@ -77,6 +80,9 @@ def test_scripted_flight_and_every_operator_command(
     assert "FAILED" in s1_codes or "CALIBRATING" in s1_codes
     reasons = [(int(e["Sensor"]), str(e["Reason"])) for e in monitor.scale_events]
     assert (S1_INDEX, "RECALIBRATED") in reasons
+    # the published force: the flight's 2 g burn along +x (from 2 s to 54 s of 60)
+    burn = monitor.force_x[-int(5 * RATE_HZ) :]
+    assert len(burn) > RATE_HZ and statistics.median(burn) == pytest.approx(2 * GRAVITY, abs=0.05)
 
     opt = ("--socket", str(sock))
     # every command, each its own process, with its exit code
