@@ -574,6 +574,8 @@ class CanopenSource(Lifecycle):
         self._hb_state: list[int] = [-1] * n
         self._hb_lost: list[bool] = [False] * n
         self._restart_asked: list[float] = [0.0] * n
+        # when a calibration read was last asked for a node whose set-up failed (or None)
+        self._calibration_asked: list[float] = [0.0] * n
         # LATE event sent and not yet offline_after_misses answers on time in a row since
         self._late_reported: list[bool] = [False] * n
         self._on_time: list[int] = [0] * n
@@ -847,12 +849,25 @@ class CanopenSource(Lifecycle):
             self._emit(EventKind.LATE, channel, late_news)
         if back_online:
             self._emit(EventKind.ONLINE, channel, "answering again")
+        self._want_calibration(channel, arrival)
         self._finish(closed)
+
+    def _want_calibration(self, channel: int, now: float) -> None:
+        """A node that answers but whose calibration was never read (its set-up SDO failed,
+        e.g. on a stalled machine): ask the worker to read it, at most once a second."""
+        if (
+            self.calibrations[channel] is None
+            and self.config.read_calibration
+            and now - self._calibration_asked[channel] > 1.0
+        ):
+            self._calibration_asked[channel] = now
+            self._queue_job(channel, True)
 
     def _on_heartbeat(self, channel: int, data: bytearray, arrival: float) -> None:
         if len(data) != 1:
             self._counts.heartbeat_errors[channel] += 1
             return
+        self._want_calibration(channel, arrival)
         state = data[0] & 0x7F
         now = arrival
         self._last_heartbeat[channel] = now

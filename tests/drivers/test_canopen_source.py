@@ -485,3 +485,27 @@ def test_node_silent_mid_run_then_back(channel: str, until: Callable[..., bool])
     assert after.received[7] > during.received[7]
     assert (after.late[7], after.duplicate[7], after.malformed[7]) == (0, 0, 0)
     assert rec.samples[-1].present == (True,) * 9
+
+
+def test_a_node_whose_set_up_failed_is_read_once_it_answers(
+    channel: str, until: Callable[..., bool]
+) -> None:
+    """Its set-up SDO refused (or lost on a stalled machine), a node starts OFFLINE without a
+    calibration; once it answers again its calibration is read and it is started."""
+    config = SourceConfig(sdo_timeout_s=0.5, deadline_s=0.05)
+    recorder = Recorder()
+    with SimulatedRig.on_virtual_bus(channel, value) as rig:
+        rig[2].refuse(P.IDX_HEARTBEAT_TIME, 0, 0x08000020)  # data cannot be stored
+        bus = can.Bus(
+            interface="virtual", channel=channel, receive_own_messages=False, ignore_config=True
+        )
+        with CanopenSource(
+            bus, config, on_sample=recorder, on_event=recorder, own_bus=True
+        ) as source:
+            assert "set-up failed" in recorder.events(EventKind.OFFLINE, 2)[0].detail
+            assert until(lambda: source.calibrations[2] is not None, timeout=30.0)
+            assert until(lambda: recorder.events(EventKind.ONLINE, 2), timeout=30.0)
+            assert until(
+                lambda: bool(recorder.samples) and recorder.samples[-1].present[2], timeout=30.0
+            )
+    assert recorder.events(EventKind.CALIBRATION, 2)

@@ -209,7 +209,6 @@ class Processes:
     started: list[Process | ForkedProcess] = field(default_factory=list)
     _count: int = 0
     _forkserver: ForkServer | None = None
-    failed_starts: list[str] = field(default_factory=list)
 
     def environment(self, extra: dict[str, str] | None = None) -> dict[str, str]:
         env = dict(os.environ)
@@ -434,7 +433,6 @@ def status(sock: Path, timeout: float = 5.0) -> dict[str, Any] | None:
 
 
 #: Starts of a daemon that gave up on a node's set-up (see start_daemon), tried again.
-START_ATTEMPTS = 3
 
 
 def start_daemon(
@@ -446,28 +444,16 @@ def start_daemon(
 ) -> Process | ForkedProcess:
     """``accelgw run --config CONFIG``; returns once its control socket answers.
 
-    On a loaded machine a node may miss the SDO answers of its set-up (0.1 s, 3 attempts) and
-    go on streaming; the daemon then never gets that node's scale factor and gives up after
-    ``ready_timeout_s`` with exit 1 (a defect of the CANopen source: it does not read the
-    calibration of such a node again). Such a start is recorded in
-    ``processes.failed_starts`` and tried again, as systemd's ``Restart=on-failure`` would;
-    any other exit fails the test.
+    A node that misses the SDO answers of its set-up on a loaded machine is read again by the
+    CANopen source once it answers (heartbeat or TPDO), so one start is enough.
     """
     args = ["run", "--config", str(config)]
-    for _ in range(START_ATTEMPTS):
-        if forked:
-            daemon: Process | ForkedProcess = processes.start_forked("run", args)
-        else:
-            daemon = processes.start("run", args, env=env)
-        try:
-            wait_until_serving(daemon, sock, processes.scale)
-            return daemon
-        except AssertionError:
-            if daemon.alive() or "nodes answered within" not in daemon.errors():
-                raise
-            assert daemon.wait(30 * processes.scale) == 1
-            processes.failed_starts.append(daemon.errors().strip().splitlines()[-1])
-    raise AssertionError(f"no daemon start in {START_ATTEMPTS}: {processes.failed_starts}")
+    if forked:
+        daemon: Process | ForkedProcess = processes.start_forked("run", args)
+    else:
+        daemon = processes.start("run", args, env=env)
+    wait_until_serving(daemon, sock, processes.scale)
+    return daemon
 
 
 def wait_until_serving(daemon: Process | ForkedProcess, sock: Path, scale: float) -> dict[str, Any]:

@@ -215,7 +215,7 @@ def test_kill_9_around_scale_factor_writes(
     summary = (
         f"{kills} kills in {elapsed:.0f} s: {stored} writes stored and answered, "
         f"{settled_at_start} intents settled at a restart, {disagreements} disagreements "
-        f"reported; {len(processes.failed_starts)} starts retried {processes.failed_starts}"
+        "reported"
     )
     assert stored > 0 and settled_at_start > 0, summary
     print(summary)
