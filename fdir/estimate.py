@@ -1,6 +1,6 @@
 """What the Pipeline returns: `Estimate` (one sample), `RunResult` (columns), `Event`.
 
-Health model (ARCHITECTURE.md). Per sensor:
+Health model (docs/fdir-runtime.md). Per sensor:
 
 - ``OK``: in service;
 - ``SUSPECT``: a test blamed it, not yet confirmed (still in service, but left out of the

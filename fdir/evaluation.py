@@ -13,7 +13,7 @@ names (Python's ``hash`` differs between processes), so one cell's flights do no
 which other cells run.
 
 Scoring uses the per-sample health states the pipeline reports (the health model of
-ARCHITECTURE.md), so every method is judged by the same rule whatever events it emits:
+docs/fdir-runtime.md), so every method is judged by the same rule whatever events it emits:
 
 - *detected* at the first sample at or after the fault's onset where some sensor is no longer
   OK (SUSPECT or worse, or OFFLINE) or the module mode is not NOMINAL;
