@@ -574,7 +574,9 @@ class CanopenSource(Lifecycle):
         self._hb_state: list[int] = [-1] * n
         self._hb_lost: list[bool] = [False] * n
         self._restart_asked: list[float] = [0.0] * n
-        # when a calibration read was last asked for a node whose set-up failed (or None)
+        # nodes whose set-up failed before their calibration was read, and when a read was
+        # last asked for them
+        self._uncalibrated: list[bool] = [False] * n
         self._calibration_asked: list[float] = [0.0] * n
         # LATE event sent and not yet offline_after_misses answers on time in a row since
         self._late_reported: list[bool] = [False] * n
@@ -752,6 +754,9 @@ class CanopenSource(Lifecycle):
             if cfg.require_all_nodes:
                 raise
             logger.warning("node %d: set-up failed, starting OFFLINE: %s", node_id, error)
+            self._uncalibrated[channel] = (
+                cfg.read_calibration and self.calibrations[channel] is None
+            )
             self._state[channel] = ChannelState.OFFLINE
             self._emit(EventKind.OFFLINE, channel, f"set-up failed: {error}")
             return
@@ -777,6 +782,7 @@ class CanopenSource(Lifecycle):
     def _read_calibration(self, channel: int) -> None:
         calibration = self.store.read(channel)
         self.calibrations[channel] = calibration
+        self._uncalibrated[channel] = False
         self._emit(EventKind.CALIBRATION, channel, "", calibration)
 
     def _nmt(self, command: int, node_id: int) -> None:
@@ -855,11 +861,7 @@ class CanopenSource(Lifecycle):
     def _want_calibration(self, channel: int, now: float) -> None:
         """A node that answers but whose calibration was never read (its set-up SDO failed,
         e.g. on a stalled machine): ask the worker to read it, at most once a second."""
-        if (
-            self.calibrations[channel] is None
-            and self.config.read_calibration
-            and now - self._calibration_asked[channel] > 1.0
-        ):
+        if self._uncalibrated[channel] and now - self._calibration_asked[channel] > 1.0:
             self._calibration_asked[channel] = now
             self._queue_job(channel, True)
 

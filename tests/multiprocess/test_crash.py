@@ -19,6 +19,7 @@ definite results (nothing applied twice), and every stored result holds its inte
 
 from __future__ import annotations
 
+import json
 import os
 import random
 import signal
@@ -43,6 +44,7 @@ from tests.multiprocess.harness import (
     socket_path,
     start_daemon,
     start_rig,
+    wait_for,
 )
 
 # pytest-timeout's 300 s would cut 50 rounds short on a slow machine; the waits scale instead
@@ -130,7 +132,7 @@ def _check_restart(
     assert len(reconcile) == 1, reconcile
     record = reconcile[0]
     s2 = scale_get["sensors"][0]
-    assert s2["label"] == "S2" and s2["agree"] is True, s2
+    assert s2["label"] == "S2" and s2["agree"] is True, json.dumps(s2)
     assert same_scale(s2["device"], s2["pipeline"]), s2
     assert record["action"] in ("agree", "recorded", "adopted"), record
     disagreement = record["agree"] is False
@@ -182,7 +184,15 @@ def test_kill_9_around_scale_factor_writes(
         before = read_journal(journal).records if journal.exists() else []
         before_seq = before[-1]["seq"] if before else 0
         daemon = start_daemon(processes, config, sock, forked=True)
-        scale_get = ControlClient(sock).request("scale-get", sensor="S2")
+        client = ControlClient(sock)
+
+        def device_read() -> dict[str, Any] | None:
+            # an SDO read may time out while the rig process stalls (the reply says so, with
+            # the error): ask again; what matters is what the device holds once it answers
+            reply = client.request("scale-get", sensor="S2")
+            return reply if reply["sensors"][0]["device"] is not None else None
+
+        scale_get = wait_for(device_read, 30 * processes.scale, "an SDO read of S2's K")
         settled, disagreement = _check_restart(
             journal, before_seq, _accepted(before, S2), scale_get
         )
