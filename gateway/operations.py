@@ -158,24 +158,22 @@ class Operations:
         return reply
 
     def exclude(self, request: Mapping[str, Any], caller: Caller) -> dict[str, Any]:
-        j = self._sensor(request.get("sensor"))
-        service = self.service
-        who = _who(caller)
-        service.call(
-            lambda: _pipeline(service).exclude(j, _now(service), f"operator uid {caller.uid}")
-        )
-        self._journal("exclude", j, who)
-        return {"label": service.array.labels[j], "status": "EXCLUDED"}
+        return self._set_in_service(request, caller, "exclude")
 
     def include(self, request: Mapping[str, Any], caller: Caller) -> dict[str, Any]:
+        return self._set_in_service(request, caller, "include")
+
+    def _set_in_service(
+        self, request: Mapping[str, Any], caller: Caller, kind: str
+    ) -> dict[str, Any]:
+        """An operator's exclude or include: the pipeline now, the journal for restarts."""
         j = self._sensor(request.get("sensor"))
         service = self.service
-        who = _who(caller)
-        service.call(
-            lambda: _pipeline(service).include(j, _now(service), f"operator uid {caller.uid}")
-        )
-        self._journal("include", j, who)
-        return {"label": service.array.labels[j], "status": "OK"}
+        pipe = _pipeline(service)
+        act = pipe.exclude if kind == "exclude" else pipe.include
+        service.call(lambda: act(j, _now(service), f"operator uid {caller.uid}"))
+        self._journal(kind, j, _who(caller))
+        return {"label": service.array.labels[j], "status": pipe.status[j]}
 
     def reset_faults(self, request: Mapping[str, Any], caller: Caller) -> dict[str, Any]:
         """Return FAILED and EXCLUDED sensors to service (one, or all but operator exclusions)."""

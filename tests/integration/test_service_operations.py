@@ -17,32 +17,15 @@ import pytest
 
 from dbc import SCALE_EVENT, Codec
 from gateway import cli
-from gateway.config import GatewayConfig
 from gateway.service import GatewayService
 from gateway.simulate import RigSimulation, SimulationConfig
 from gateway.systemd import SystemdNotifier
+from tests.integration.helpers import RATE_HZ, service_config
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
 
-RATE_HZ = 200.0
-SPEED = 2.0
 S1 = 6
 ABORT_READ_ONLY = 0x06010002  # CiA 301: attempt to write a read-only object
-
-
-def _config(tmp: Path, channel: str) -> GatewayConfig:
-    return GatewayConfig().replace(
-        source={
-            "interface": "virtual",
-            "channel": channel,
-            "sync_rate_hz": RATE_HZ * SPEED,
-            "deadline_s": 0.125,
-            "ready_timeout_s": 60.0,
-        },
-        writeback={"policy": "auto", "min_interval_s": 0.0},
-        state={"journal": str(tmp / "journal.jsonl")},
-        control={"socket": str(tmp / "control.sock")},
-    )
 
 
 def _rig(tmp: Path, channel: str, faults: tuple[str, ...]) -> RigSimulation:
@@ -72,7 +55,7 @@ def _cycle_until(service: GatewayService, done: Callable[[], bool], timeout: flo
 def running(tmp_path: Path) -> Iterator[tuple[GatewayService, str]]:
     channel = "test-operations"
     with _rig(tmp_path, channel, ()):
-        config = _config(tmp_path, channel)
+        config = service_config(tmp_path, channel)
         service = GatewayService(config, sample_rate_hz=RATE_HZ)
         with service:
             assert _cycle_until(service, lambda: service.counters.cycles > 100, 60.0)
@@ -162,7 +145,7 @@ def test_a_refused_device_write_is_not_believed(tmp_path: Path) -> None:
         rig.rig[S1].refuse(0x2100, 0, ABORT_READ_ONLY)
         notifier = can.Notifier(bus, [events], timeout=0.05)
         try:
-            service = GatewayService(_config(tmp_path, channel), sample_rate_hz=RATE_HZ)
+            service = GatewayService(service_config(tmp_path, channel), sample_rate_hz=RATE_HZ)
             with service:
                 assert _cycle_until(service, lambda: service.counters.writes_failed > 0, 120.0)
                 assert service.pipeline is not None
@@ -200,7 +183,7 @@ def test_systemd_hears_ready_status_watchdog_reloading_stopping_in_order(
     listener.start()
     monkeypatch.setenv("WATCHDOG_USEC", "300000")
     monkeypatch.delenv("WATCHDOG_PID", raising=False)
-    config = _config(tmp_path, channel)
+    config = service_config(tmp_path, channel)
     seqs: list[int] = []
     with _rig(tmp_path, channel, ()):
         service = GatewayService(
