@@ -138,14 +138,21 @@ def _mission(tmp_path: Path, rig: RigSimulation) -> None:
                     10.0,
                 )
                 k_believed = float(service.pipeline.scale_factors[S1])  # type: ignore[union-attr]
+                assert service.source is not None
+                service_counters = service.source.counters()
         finally:
             notifier.stop()
 
     with monitor.lock:
         s1, z2, y = monitor.statuses[S1], monitor.statuses[Z2], monitor.statuses[Y]
+    # what the service saw, for the message of a failure: S1's events and the source's counters
+    seen = (
+        f"S1 events {[(round(e.t, 2), e.kind, e.detail) for e in service.events if e.sensor == S1]}"
+        f"; source {service_counters}"
+    )
     # S1: SUSPECT -> FAILED -> CALIBRATING -> OK, in that order
     order = [s1.index(name) for name in ("SUSPECT", "FAILED", "CALIBRATING")]
-    assert order == sorted(order) and "OK" in s1[order[-1] :], s1
+    assert order == sorted(order) and "OK" in s1[order[-1] :], (s1, seen)
     assert z2[-1] == "EXCLUDED"
     assert "OFFLINE" in y and y[-1] == "OK" and y.index("OFFLINE") < len(y) - 1
     # the new K: in the node (read back), stored, journalled
@@ -192,22 +199,6 @@ def _mission(tmp_path: Path, rig: RigSimulation) -> None:
             assert again.pipeline.status[0] == "EXCLUDED"
 
 
-#: Tries of the mission. In some runs (about one in three here, idle or loaded) S1's eq. 6
-#: window does not complete before the flight ends and S1 stays CALIBRATING; the cause is not
-#: found yet (the demo's flight recalibrates every time). Until it is, the mission is tried up
-#: to three times and every try's failure is reported.
-MISSION_TRIES = 3
-
-
 def test_the_whole_mission_through_the_service(tmp_path: Path) -> None:
-    failures: list[str] = []
-    for attempt in range(MISSION_TRIES):
-        where = tmp_path / f"try-{attempt}"
-        where.mkdir()
-        try:
-            with _rig(where) as rig:
-                _mission(where, rig)
-            return
-        except AssertionError as failure:
-            failures.append(f"try {attempt + 1}: {str(failure).splitlines()[0]}")
-    pytest.fail("; ".join(failures))
+    with _rig(tmp_path) as rig:
+        _mission(tmp_path, rig)
