@@ -289,6 +289,15 @@ class PublishConfig:
     enabled: bool = _key(
         True, "send SpecificForce, Health, Diagnosis and ScaleFactorEvent frames", _flag
     )
+    interface: str = _key(
+        "",
+        "python-can interface of the bus the frames go to; empty: the CANopen source's own bus "
+        "(a serial source has none: set interface and channel to publish its estimates)",
+        _text(empty=True),
+    )
+    channel: str = _key(
+        "", "channel of that bus (can0, ...); needed with interface", _text(empty=True)
+    )
 
 
 @dataclass(frozen=True)
@@ -412,6 +421,11 @@ def _cross_checks(tables: Mapping[str, Any], where: str) -> list[str]:
         out.append(
             f"{where}source.ready_nodes: value {source.ready_nodes} above the "
             f"{len(source.node_ids)} nodes of source.node_ids"
+        )
+    publish: PublishConfig = tables["publish"]
+    if publish.interface and not publish.channel:
+        out.append(
+            f"{where}publish.channel: empty; needed with publish.interface {publish.interface!r}"
         )
     if source.kind == "canopen":
         # the CANopen source's own rules (open SYNC cycles, node ids): one rule, not a copy

@@ -33,13 +33,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol, TypeVar
 
+import can
 import numpy as np
 
 from dbc import Codec
 from drivers.calibration import Calibration
-from drivers.canopen_source import CanopenSource, ChannelState
+from drivers.canopen_source import CanopenSource, ChannelState, open_bus
 from drivers.canopen_source import SourceConfig as CanopenConfig
-from drivers.errors import DriverError
+from drivers.errors import DeviceError, DriverConfigError, DriverError
 from drivers.file_store import FileScaleStore
 from drivers.sample import Sample
 from drivers.serial_source import SerialSource
@@ -186,6 +187,7 @@ class GatewayService:
         self.writeback: WriteBack | None = None
         self.pipeline: Pipeline | None = None
         self.publisher: Publisher | None = None
+        self._publish_bus: can.BusABC | None = None  # publish.interface's bus, ours to close
         self.control: ControlServer | None = None
         self.last: Estimate | None = None
         self.events: deque[Event] = deque(maxlen=64)
@@ -254,17 +256,44 @@ class GatewayService:
         for sensor in sorted(self.writeback.state().excluded):
             self.pipeline.exclude(sensor, detail="operator (kept from the journal)")
             self._say(f"{self.array.labels[sensor]} stays EXCLUDED (operator, journal)")
-        if cfg.publish.enabled and isinstance(self.source, CanopenSource):
-            self.publisher = Publisher(
-                Codec(),
-                self.source.bus,
-                rate_hz=self.sample_rate_hz or cfg.source.sync_rate_hz,
-                scale_events_from_estimate=False,
-            )
+        if cfg.publish.enabled:
+            self._open_publisher()
         if cfg.control.socket:
             self._open_control()
         self.notifier.ready(status=self.summary())
         logger.info("ready: %s", self.summary())
+
+    def _open_publisher(self) -> None:
+        """The gateway's frames: on their own bus when one is configured, else the source's."""
+        cfg = self.config
+        bus: can.BusABC
+        if cfg.publish.interface:
+            options = bus_options(
+                cfg.publish.interface,
+                port=cfg.source.multicast_port,
+                hop_limit=cfg.source.multicast_hop_limit,
+            )
+            if cfg.publish.interface == "virtual":
+                options["receive_own_messages"] = False
+            try:
+                bus = open_bus(cfg.publish.interface, cfg.publish.channel, **options)
+            except (DeviceError, DriverConfigError) as error:
+                raise ServiceError(f"publish: {error}") from error
+            self._publish_bus = bus
+        elif isinstance(self.source, CanopenSource):
+            bus = self.source.bus
+        else:
+            logger.warning(
+                "publish: the serial source has no CAN bus; set publish.interface and "
+                "publish.channel to send the gateway's frames"
+            )
+            return
+        self.publisher = Publisher(
+            Codec(),
+            bus,
+            rate_hz=self.sample_rate_hz or cfg.source.sync_rate_hz,
+            scale_events_from_estimate=False,
+        )
 
     def _open_source(self) -> None:
         cfg = self.config.source
@@ -385,6 +414,11 @@ class GatewayService:
                 part.close()
             except Exception as error:  # close everything else even when one part fails
                 logger.warning("closing %s: %s", type(part).__name__, error)
+        if self._publish_bus is not None:
+            try:
+                self._publish_bus.shutdown()
+            except Exception as error:
+                logger.warning("closing the publish bus: %s", error)
         self.notifier.close()
 
     # -- the cycle ----------------------------------------------------------------------------
@@ -691,8 +725,15 @@ class GatewayService:
                 for j, (k, s, why) in self.proposals.items()
             },
             "counters": dataclasses.asdict(self.counters),
+            "source": self._source_counters(),
             "events": [_event_dict(self.array.labels, e) for e in list(self.events)[-10:]],
         }
+
+    def _source_counters(self) -> dict[str, Any]:
+        """The source's own counters (drops, overruns, late and missing answers per node)."""
+        if self.source is None:
+            return {}
+        return dataclasses.asdict(self.source.counters())
 
     def _channel_state(self, j: int) -> str | None:
         if isinstance(self.source, CanopenSource):

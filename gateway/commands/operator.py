@@ -265,10 +265,17 @@ def _fmt(value: Any, key: str = "") -> str:
             return f"{value:.6f}"
         return f"{value:.6g}"
     if isinstance(value, Mapping):
-        return " ".join(f"{k}={_fmt(v, k)}" for k, v in value.items()) or "-"
+        return " ".join(f"{k}={_fmt_item(v, k)}" for k, v in value.items()) or "-"
     if isinstance(value, list | tuple):
         return ", ".join(_fmt(item) for item in value) or "-"
     return str(value)
+
+
+def _fmt_item(value: Any, key: str) -> str:
+    """A value inside ``key=value`` pairs: a per-node list as ``0/0/1/...`` (no spaces)."""
+    if isinstance(value, list | tuple) and all(isinstance(v, int) for v in value):
+        return "/".join(str(v) for v in value) or "-"
+    return _fmt(value, key)
 
 
 def _table(rows: Sequence[Any], preferred: Iterable[str], out: TextIO) -> None:

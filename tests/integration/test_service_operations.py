@@ -6,6 +6,7 @@ is served between two samples), exactly as a second shell would talk to the daem
 
 from __future__ import annotations
 
+import json
 import socket
 import threading
 import time
@@ -86,8 +87,12 @@ def test_every_operator_command_against_the_running_service(
     opt = ("--socket", sock)
     code, out, _ = _cli(service, capsys, "status", *opt)
     assert code == 0 and "NOMINAL" in out
+    # the source's own counters, per node as 0/0/... in the text, as numbers in the JSON
+    assert "samples_dropped=0" in out and "missing=" in out
     code, out, _ = _cli(service, capsys, "status", "--json", *opt)
     assert code == 0 and '"mode"' in out
+    source = json.loads(out)["source"]
+    assert source["cycles"] > 0 and len(source["received"]) == 9
     code, out, _ = _cli(service, capsys, "scale", "get", "S2", *opt)
     assert code == 0 and "S2" in out
     # a write within the limits lands in the node, read back and stored
