@@ -28,16 +28,17 @@ import logging
 import math
 import os
 import struct
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping, Sequence
 from importlib import resources
 from typing import Any
 
 import cantools
 from cantools.database.errors import Error as CantoolsError
 
-from dbc.e2e import frame_crc
+from dbc.e2e import FrameCrc, frame_crc
 from dbc.errors import (
     DatabaseError,
+    DbcError,
     DecodeError,
     DecodeValueError,
     EncodeError,
@@ -84,6 +85,7 @@ CLASSIC_CAN_MAX_LENGTH = 8
 
 #: Largest finite float32 (an IEEE single signal cannot carry a larger finite value).
 _FLOAT32_MAX = 3.4028234663852886e38
+_FLOAT_MAX = 1.7976931348623157e308
 
 #: A decoded or to-be-encoded signal value: a number or a value-table name.
 SignalValue = int | float | str
@@ -202,6 +204,16 @@ class _SignalSpec:
             )
         return (code & self.mask) << self.start
 
+    def fast_limits(self) -> tuple[float, float]:
+        """The limits a number may take on the short path: cantools' tolerance, never inf/NaN."""
+        low = -math.inf if self.minimum is None else self.minimum - self.slack
+        high = math.inf if self.maximum is None else self.maximum + self.slack
+        bound = _FLOAT32_MAX if self.float32 else _FLOAT_MAX
+        return max(low, -bound), min(high, bound)
+
+    def _slow_field(self, value: SignalValue) -> int:
+        return self.bits(self.checked(value))
+
     def check_decoded(self, frame: str, raw: int | float) -> None:
         """Refuse a decoded raw value that `checked` would refuse to encode.
 
@@ -302,6 +314,120 @@ class _SignalSpec:
         return float(number) if self.is_float else number
 
 
+def _packing_source(specs: Sequence[_SignalSpec], length: int, protected: bool) -> str:
+    """The text of one message's packing function (see `Packer`).
+
+    Each signal gets a short path for the values the publisher gives (an int of an integer
+    signal, a float within the limits, a name of the value table) with its constants written
+    in, and falls back to ``SLOW[i]`` (`_SignalSpec.bits` of `_SignalSpec.checked`) for
+    every other value, which gives the same bits or the same refusal.
+    """
+    n = len(specs)
+    names = ", ".join(f"v{i}" for i in range(n))
+    lines = [
+        "def pack(values):",
+        f"    if len(values) != {n}:",
+        "        raise COUNT(values)",
+        f"    {names}, = values" if n else "    pass",
+        "    w = 0",
+    ]
+    for i, sp in enumerate(specs):
+        v = f"v{i}"
+        low, high = sp.fast_limits()
+        start, mask = sp.start, sp.mask
+        raw_low, raw_high = sp.raw_range
+        name_path = [
+            f"    elif {v}.__class__ is str:",
+            f"        b = TABLE[{i}].get({v})",
+            f"        w |= b if b is not None else SLOW[{i}]({v})",
+        ]
+        if sp.float_format:
+            lines += [
+                f"    if {v}.__class__ is float and {low!r} <= {v} <= {high!r}:",
+                f"        w |= int.from_bytes(PACK[{i}](TO_RAW[{i}]({v})), 'little') << {start}",
+            ]
+        elif sp.integral:
+            offset = int(sp.offset)
+            lo, hi = max(low, raw_low + offset), min(high, raw_high + offset)
+            lines += [
+                f"    if {v}.__class__ is int and {lo!r} <= {v} <= {hi!r}:",
+                f"        w |= (({v} - {offset}) & {mask}) << {start}",
+                *(name_path if sp.table else []),
+            ]
+        else:
+            lines += [
+                f"    if {v}.__class__ is float and {low!r} <= {v} <= {high!r}:",
+                f"        c = int(TO_RAW[{i}]({v}))",
+                f"        w |= (c & {mask}) << {start} if {raw_low} <= c <= {raw_high} "
+                f"else SLOW[{i}]({v})",
+                *(name_path if sp.table else []),
+            ]
+        lines += ["    else:", f"        w |= SLOW[{i}]({v})"]
+    if protected:
+        lines += [
+            f"    payload = bytearray(w.to_bytes({length}, 'little'))",
+            "    payload[0] = CRC(payload)",
+            "    return bytes(payload)",
+        ]
+    else:
+        lines.append(f"    return w.to_bytes({length}, 'little')")
+    return "\n".join(lines) + "\n"
+
+
+class Packer:
+    """One message's payload from its signals' values, in a fixed order (`Codec.packer`).
+
+    ``packer(values)`` equals ``codec.encode(name, dict(zip(packer.signals, values)))``, byte
+    for byte, refusals included, without building a dictionary per frame: the publisher packs
+    every frame it sends this way. The packing function is written out once per message with
+    each signal's bit position, mask and limits as constants (`_packing_source`), the way
+    `collections.namedtuple` and `dataclasses` write theirs: a loop over per-signal closures
+    costs about three times as much per frame.
+
+    Attributes
+    ----------
+    name : str
+        The message.
+    signals : tuple of str
+        The order of the values: the message's signals as the DBC lists them, without the CRC
+        of an E2E-protected message (computed here).
+    source : str
+        The text of the packing function (for reading and debugging).
+    """
+
+    __slots__ = ("_pack", "name", "signals", "source")
+
+    def __init__(self, message: Any, specs: Sequence[_SignalSpec], protected: bool) -> None:
+        self.name: str = message.name
+        self.signals: tuple[str, ...] = tuple(sp.name for sp in specs)
+        self.source = _packing_source(specs, int(message.length), protected)
+        namespace: dict[str, Any] = {
+            "COUNT": self._count_error,
+            "SLOW": tuple(sp._slow_field for sp in specs),
+            "TABLE": tuple(
+                {name: (code & sp.mask) << sp.start for name, code in sp.table.items()}
+                for sp in specs
+            ),
+            "TO_RAW": tuple(sp.conversion.numeric_scaled_to_raw for sp in specs),
+            "PACK": tuple(
+                struct.Struct(sp.float_format).pack if sp.float_format else None for sp in specs
+            ),
+            "CRC": FrameCrc(message.frame_id, message.is_extended_frame) if protected else None,
+        }
+        exec(compile(self.source, f"<packer {self.name}>", "exec"), namespace)
+        self._pack: Callable[[Sequence[SignalValue]], bytes] = namespace["pack"]
+
+    def _count_error(self, values: Sequence[SignalValue]) -> EncodeError:
+        return EncodeError(
+            f"{self.name}: {len(values)} values, expected {len(self.signals)} "
+            f"({', '.join(self.signals)})"
+        )
+
+    def __call__(self, values: Sequence[SignalValue]) -> bytes:
+        """The payload of ``values`` (one per signal of `signals`, in that order)."""
+        return self._pack(values)
+
+
 class Codec:
     """The gateway's CAN database with strict encoding and checked decoding.
 
@@ -349,6 +475,7 @@ class Codec:
         # per message: the checks of the signals a caller gives, and their names
         self._encoding: dict[str, tuple[tuple[_SignalSpec, ...], frozenset[str]]] = {}
         self._packed: set[str] = set()  # messages `encode` packs itself (`_SignalSpec.bits`)
+        self._packers: dict[str, Packer] = {}
         for message in database.messages:
             if any(sig.name == CRC_SIGNAL for sig in message.signals):
                 self._check_e2e_layout(message)
@@ -376,6 +503,9 @@ class Codec:
                 sp.packable for sp in self._spec(message.name)[1]
             ):
                 self._packed.add(message.name)
+                self._packers[message.name] = Packer(
+                    message, given, message.name in self._protected
+                )
         logger.debug("loaded %d messages from %s", len(self._by_name), self.source)
 
     def _check_e2e_layout(self, message: Any) -> None:
@@ -512,16 +642,11 @@ class Codec:
                 f"{name}: no signal(s) {', '.join(map(repr, unknown))} "
                 f"(signals: {', '.join(expected)})"
             )
-        if name in self._packed:
+        packer = self._packers.get(name)
+        if packer is not None:
             # the payload assembled from each signal's place, precomputed from the DBC: the
             # same bytes as cantools' encode, at a fraction of its cost per frame
-            word = 0
-            for sp in specs:
-                word |= sp.bits(sp.checked(values[sp.name]))
-            payload = bytearray(word.to_bytes(message.length, "little"))
-            if protected:
-                payload[0] = frame_crc(message.frame_id, payload, message.is_extended_frame)
-            return bytes(payload)
+            return packer([values[sp.name] for sp in specs])
         data: dict[str, int | float | str] = {sp.name: sp.checked(values[sp.name]) for sp in specs}
         if protected:
             data[CRC_SIGNAL] = 0
@@ -537,6 +662,23 @@ class Codec:
         if protected:
             payload[0] = frame_crc(message.frame_id, payload, message.is_extended_frame)
         return bytes(payload)
+
+    def packer(self, name: str) -> Packer:
+        """The `Packer` of a message: its payload from a sequence of values (no dictionary).
+
+        Raises
+        ------
+        UnknownMessageError
+            No such message.
+        DbcError
+            A message the codec leaves to cantools (multiplexed, big-endian or odd-sized
+            float signals): use `encode`.
+        """
+        self.message(name)
+        packer = self._packers.get(name)
+        if packer is None:
+            raise DbcError(f"{name}: not packed by the codec (use encode)")
+        return packer
 
     def _spec(self, name: str) -> tuple[Any, tuple[_SignalSpec, ...]]:
         """The message and the encoding checks of its signals (built once per message)."""

@@ -39,6 +39,7 @@ __all__ = [
     "E2ECheck",
     "E2EChecker",
     "E2EStatus",
+    "FrameCrc",
     "crc8",
     "crc8h2f",
     "data_id",
@@ -105,6 +106,30 @@ def data_id(frame_id: int, is_extended: bool = False) -> bytes:
 def frame_crc(frame_id: int, payload: bytes | bytearray, is_extended: bool = False) -> int:
     """The CRC byte a protected frame carries in byte 0: over the data ID and bytes 1..7."""
     return crc8h2f(data_id(frame_id, is_extended) + bytes(payload[1:]))
+
+
+class FrameCrc:
+    """`frame_crc` of one frame ID, its data ID's part of the register computed once.
+
+    ``FrameCrc(frame_id)(payload) == frame_crc(frame_id, payload)`` for every payload; the
+    publisher calls it on every frame it sends.
+    """
+
+    __slots__ = ("_state",)
+
+    def __init__(self, frame_id: int, is_extended: bool = False) -> None:
+        crc = _H2F_INIT
+        for byte in data_id(frame_id, is_extended):
+            crc = _H2F_TABLE[crc ^ byte]
+        self._state = crc
+
+    def __call__(self, payload: bytes | bytearray) -> int:
+        """The CRC byte over the data ID and bytes 1..7 of ``payload``."""
+        crc = self._state
+        table = _H2F_TABLE
+        for byte in payload[1:]:
+            crc = table[crc ^ byte]
+        return crc ^ _H2F_XOROUT
 
 
 class E2EStatus(enum.Enum):

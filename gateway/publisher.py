@@ -198,7 +198,7 @@ class DeltaVelocityIntegrator:
 class _Cycle(NamedTuple):
     """The values of one sample's frames and the state after it (committed by `frames`)."""
 
-    values: list[tuple[str, dict[str, SignalValue]]]
+    rows: list[tuple[str, list[SignalValue]]]  # per frame: message, values in DBC order
     carry: list[float]  # delta-velocity remainder per axis, in steps
     events: int  # ScaleFactorEvent frames among the values
     integrated: bool  # the sample's force entered the delta-velocity
@@ -295,8 +295,10 @@ class Publisher:
             dv = codec.signal(FORCE_AXES[0], "DeltaVelocityX")
             dv_high = self._limits[FORCE_AXES[0], "DeltaVelocityX"][1]
             force_high = self._limits[FORCE_AXES[0], "ForceX"][1]
+            self._packers = {name: codec.packer(name) for name in names}
         except DbcError as error:
             raise PublishError(f"codec: {error}") from error
+        self._place_signals()
         dv_step = float(dv.scale)
         self._dv_step = dv_step
         self._integrator = DeltaVelocityIntegrator(
@@ -320,6 +322,56 @@ class Publisher:
         self.out_of_range = 0
         self.not_integrated = 0
         self._failing = 0  # consecutive failed sends
+
+    def _place_signals(self) -> None:
+        """Where each value goes in its frame's row (the DBC's signal order), found once."""
+
+        def places(message: str) -> dict[str, int]:
+            return {name: k for k, name in enumerate(self._packers[message].signals)}
+
+        def at(where: dict[str, int], message: str, signal: str) -> int:
+            if signal not in where:
+                raise PublishError(f"codec: {message} in {self.codec.source} lacks {signal}")
+            return where[signal]
+
+        self._axis_places: list[tuple[int, int, int, int]] = []
+        for message, axis in zip(FORCE_AXES, _AXES, strict=True):
+            where = places(message)
+            self._axis_places.append(
+                tuple(  # type: ignore[arg-type]
+                    at(where, message, signal)
+                    for signal in ("Counter", "Valid", f"Force{axis}", f"DeltaVelocity{axis}")
+                )
+            )
+        where = places(HEALTH)
+        self._health_len = len(where)
+        self._status_places = [at(where, HEALTH, f"Status{k}") for k in range(self.capacity)]
+        self._health_places = tuple(
+            at(where, HEALTH, signal)
+            for signal in ("Counter", "Mode", "FaultTolerance", "Detectable", "InEstimate")
+        )
+        self._flag_places = [
+            (name, at(where, HEALTH, signal)) for name, signal in FLAG_SIGNALS.items()
+        ]
+        covered = {*self._status_places, *self._health_places, *(k for _, k in self._flag_places)}
+        lacking = [name for name, k in where.items() if k not in covered]
+        if lacking:  # a signal this module does not fill would fail every cycle
+            raise PublishError(
+                f"codec: {HEALTH} in {self.codec.source} has signal(s) {', '.join(lacking)} "
+                "that the publisher does not fill"
+            )
+        self._force_limits = [
+            self._limits[message, f"Force{axis}"]
+            for message, axis in zip(FORCE_AXES, _AXES, strict=True)
+        ]
+        self._diagnosis_order = self._packers[DIAGNOSIS].signals
+        filled = {"Counter", "Suspect", "Statistic", "Threshold", "SuspectEvidence"}
+        if set(self._diagnosis_order) != filled:
+            raise PublishError(
+                f"codec: {DIAGNOSIS} in {self.codec.source} has signals "
+                f"{', '.join(self._diagnosis_order)}; the publisher fills "
+                f"{', '.join(sorted(filled))}"
+            )
 
     @property
     def counter(self) -> int:
@@ -355,7 +407,10 @@ class Publisher:
             More sensors than the Health frame holds, arrays of the wrong shape, a sensor index
             outside the layout.
         """
-        return self._cycle(estimate).values
+        return [
+            (name, dict(zip(self._packers[name].signals, row, strict=True)))
+            for name, row in self._cycle(estimate).rows
+        ]
 
     def _cycle(self, estimate: Estimate) -> _Cycle:
         """One sample's values and what committing it changes (`frames` commits)."""
@@ -376,14 +431,22 @@ class Publisher:
         # axes are numbers within range.
         # plain floats from here: numpy's per-call overhead dominates on three values
         force_list: list[float] = sf.tolist()
-        forces = [
-            self._bounded(axis_message, f"Force{axis}", v, _INVALID)
-            for axis_message, axis, v in zip(FORCE_AXES, _AXES, force_list, strict=True)
-        ]
-        numbers_only = all(not isinstance(f, str) for f in forces)
-        valid = bool(estimate.valid) and numbers_only
+        forces: list[SignalValue] = []
+        numbers_only = True
+        for (low, high), value in zip(self._force_limits, force_list, strict=True):
+            if low <= value <= high:
+                forces.append(value)
+                continue
+            numbers_only = False
+            if value != value:  # NaN
+                forces.append(_INVALID)
+            else:
+                self.out_of_range += 1
+                forces.append(_ABOVE if value > high else _BELOW)
+        estimate_valid = bool(estimate.valid)
+        valid = estimate_valid and numbers_only
         # delta-velocity: only a valid, finite estimate is integrated
-        integrate = bool(estimate.valid) and all(math.isfinite(v) for v in force_list)
+        integrate = estimate_valid and (numbers_only or all(math.isfinite(v) for v in force_list))
         carry = self._integrator.carry
         dv: list[SignalValue] = [_INVALID] * 3
         if integrate:
@@ -394,34 +457,39 @@ class Publisher:
                     dv[k] = _ABOVE if force_list[k] > 0 else _BELOW
                 else:
                     dv[k] = code * self._dv_step
-        out: list[tuple[str, dict[str, SignalValue]]] = []
-        for k, (axis_message, axis) in enumerate(zip(FORCE_AXES, _AXES, strict=True)):
-            out.append(
-                (
-                    axis_message,
-                    {
-                        "Counter": counter,
-                        "Valid": int(valid),
-                        f"Force{axis}": forces[k],
-                        f"DeltaVelocity{axis}": dv[k],
-                    },
-                )
-            )
+        out: list[tuple[str, list[SignalValue]]] = []
+        valid_code = int(valid)
+        for k, axis_message in enumerate(FORCE_AXES):
+            row: list[SignalValue] = [0, 0, 0, 0]
+            at_counter, at_valid, at_force, at_dv = self._axis_places[k]
+            row[at_counter] = counter
+            row[at_valid] = valid_code
+            row[at_force] = forces[k]
+            row[at_dv] = dv[k]
+            out.append((axis_message, row))
 
-        health: dict[str, SignalValue] = {"Counter": counter}
-        for k in range(self.capacity):
-            health[f"Status{k}"] = estimate.status[k] if k < n else _NOT_FITTED
-        health["Mode"] = estimate.mode
-        health["FaultTolerance"] = int(estimate.fault_tolerance)
-        health["Detectable"] = int(estimate.detectable)
+        health: list[SignalValue] = [0] * self._health_len
+        statuses = estimate.status
+        for k, place in enumerate(self._status_places):
+            health[place] = statuses[k] if k < n else _NOT_FITTED
+        at_counter, at_mode, at_tolerance, at_detectable, at_used = self._health_places
+        health[at_counter] = counter
+        health[at_mode] = estimate.mode
+        health[at_tolerance] = int(estimate.fault_tolerance)
+        health[at_detectable] = int(estimate.detectable)
         # InEstimate = sum over used k of 2^k
-        health["InEstimate"] = sum(1 << k for k, inside in enumerate(used.tolist()) if inside)
-        flags = set(estimate.flags)
-        for name, signal in FLAG_SIGNALS.items():
-            health[signal] = int(name in flags)
-        unknown = flags - set(FLAG_SIGNALS)
-        if unknown:
-            logger.debug("flags without a Health bit: %s", ", ".join(sorted(unknown)))
+        in_estimate = 0
+        for k, inside in enumerate(used.tolist()):
+            if inside:
+                in_estimate |= 1 << k
+        health[at_used] = in_estimate
+        flags = estimate.flags
+        if flags:
+            for name, place in self._flag_places:
+                health[place] = int(name in flags)
+            unknown = set(flags) - set(FLAG_SIGNALS)
+            if unknown:
+                logger.debug("flags without a Health bit: %s", ", ".join(sorted(unknown)))
 
         stat = float(estimate.statistic)
         if math.isfinite(stat) and abs(stat) > _FLOAT32_MAX:
@@ -429,7 +497,7 @@ class Publisher:
         ev = [0.0 if math.isnan(x) else x for x in evidence.tolist()]
         largest = max(ev, default=0.0)
         top = ev.index(largest) if largest > 0.0 else -1
-        diagnosis: dict[str, SignalValue] = {
+        by_name: dict[str, SignalValue] = {
             "Counter": counter,
             "Suspect": top if top >= 0 else _NONE,
             "Statistic": stat,
@@ -438,6 +506,7 @@ class Publisher:
                 self._bounded(DIAGNOSIS, "SuspectEvidence", float(ev[top])) if top >= 0 else 0.0
             ),
         }
+        diagnosis = [by_name[signal] for signal in self._diagnosis_order]
         out += [(HEALTH, health), (DIAGNOSIS, diagnosis)]
         events = 0
         for event in estimate.events:
@@ -452,14 +521,15 @@ class Publisher:
             conf = float(event.confidence)
             # Uncertainty = 1 - confidence; a confidence above 1 means nothing
             uncertainty = 1.0 - conf if math.isfinite(conf) and conf <= 1.0 else math.nan
-            out += self._event_values(
+            for name, values in self._event_values(
                 (self._event_counter + events) % self._event_modulus,
                 int(event.sensor),
                 float(event.old),
                 float(event.new),
                 event_reason(event),
                 uncertainty,
-            )
+            ):
+                out.append((name, [values[signal] for signal in self._packers[name].signals]))
             events += 1
         return _Cycle(out, carry, events, integrate)
 
@@ -524,7 +594,8 @@ class Publisher:
         """
         try:
             cycle = self._cycle(estimate)
-            payloads = [(name, self.codec.encode(name, v)) for name, v in cycle.values]
+            packers = self._packers
+            payloads = [(name, packers[name](row)) for name, row in cycle.rows]
         except DbcError as error:
             raise PublishError(f"t={estimate.t!r}: {error}") from error
         self.not_integrated += int(not cycle.integrated)

@@ -10,5 +10,6 @@ TARGETS: dict[str, str] = {
     "drivers": "gateway.bench.drivers",
     "gateway": "gateway.bench.gateway",
     "pipeline": "gateway.bench.pipeline",
+    "publisher": "gateway.bench.publisher",
     "selfcal": "gateway.bench.selfcal",
 }

@@ -516,6 +516,18 @@ def test_a_database_without_the_reserved_names_is_refused(tmp_path: Path) -> Non
         Publisher(Codec(path))
 
 
+def test_a_health_signal_the_publisher_does_not_fill_is_refused_at_start(tmp_path: Path) -> None:
+    # a DBC that grew a Health signal: refused once, by name, not an EncodeError every cycle
+    text = resources.files("dbc").joinpath("accelgw.dbc").read_text(encoding="utf-8")
+    line = ' SG_ FlagCommonMode : 60|1@1+ (1,0) [0|1] "" Vector__XXX\n'
+    assert line in text
+    grown = text.replace(line, line + ' SG_ FlagNew : 61|1@1+ (1,0) [0|1] "" Vector__XXX\n')
+    path = tmp_path / "grown.dbc"
+    path.write_text(grown, encoding="utf-8")
+    with pytest.raises(PublishError, match=r"Health in .* has signal\(s\) FlagNew that the"):
+        Publisher(Codec(path))
+
+
 def test_frames_of_a_real_pipeline(codec: Codec, plain: Any) -> None:
     array = SensorArray.preset("seed-9")
     flight = Scenario(array, seed=3, duration=1.0)
