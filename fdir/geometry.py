@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from fdir import presets
 from fdir.errors import GeometryError
 
 FloatArray = npt.NDArray[np.float64]
@@ -106,10 +107,18 @@ class SensorArray:
 
     @classmethod
     def preset(cls, name: str) -> SensorArray:
-        """One of the named layouts (``seed-4`` ... ``opt-9``; docs/analysis.md, "Layouts")."""
-        from fdir.presets import preset_array
+        """One of the named layouts (``seed-4`` ... ``opt-9``; docs/analysis.md, "Layouts").
 
-        return preset_array(name)
+        Raises
+        ------
+        UnknownPresetError
+            For a name that is not in fdir.presets.PRESET_NAMES.
+        """
+        if name in presets.SEED_LAYOUTS:
+            labels = presets.SEED_LAYOUTS[name]
+            return cls(labels, np.array([presets.direction(lb) for lb in labels]), name=name)
+        labels, vectors = presets.optimised_layout(name)
+        return cls.from_vectors(labels, vectors, name=name)
 
     @classmethod
     def from_vectors(

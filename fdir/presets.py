@@ -1,4 +1,7 @@
-"""The direction catalogue and the named layouts (docs/analysis.md, "Layouts").
+"""The direction catalogue and the named layouts as data (docs/analysis.md, "Layouts").
+
+Tables and directions only: `fdir.geometry.SensorArray.preset` builds the array from them, so
+this module depends on nothing but fdir.errors and geometry may read it.
 
 The document's Figure 1 (the catalogue of spare axes) is lost; docs/synthesis.md ("The catalogue")
 states the one used. ``S4``/``S5``
@@ -13,9 +16,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import numpy.typing as npt
 
 from fdir.errors import UnknownPresetError
-from fdir.geometry import SensorArray
 
 _R2 = 1.0 / math.sqrt(2.0)
 _R3 = 1.0 / math.sqrt(3.0)
@@ -57,7 +60,7 @@ OPTIMISED_MODES: dict[str, str] = {
 #: in free mode, the n - 3 axes added to x, y, z in primaries mode. Made by ``accelgw
 #: synthesize N`` (fdir.synthesis.optimise_layout with its default settings: 32 starts, seed
 #: 20261212, isolate min((n-3)//2, 2) additive faults with subset margin 0.1, precision
-#: within 4% of its bound), rounded to 6 decimals; ``preset_array`` renormalises them.
+#: within 4% of its bound), rounded to 6 decimals; ``SensorArray.preset`` renormalises them.
 OPTIMISED_AXES: dict[str, list[tuple[float, float, float]]] = {
     "opt-4": [
         (1.000000, 0.000000, 0.000000),
@@ -144,11 +147,15 @@ def direction(label: str) -> tuple[float, float, float]:
     raise UnknownPresetError(f"direction {label!r}: not in the catalogue ({', '.join(CATALOGUE)})")
 
 
-def preset_array(name: str) -> SensorArray:
-    """The SensorArray of a named preset."""
-    if name in SEED_LAYOUTS:
-        labels = SEED_LAYOUTS[name]
-        return SensorArray(labels, np.array([direction(lb) for lb in labels]), name=name)
+def optimised_layout(name: str) -> tuple[list[str], npt.NDArray[np.float64]]:
+    """Labels and recorded axis vectors (not yet renormalised) of an ``opt-N`` preset.
+
+    Raises
+    ------
+    UnknownPresetError
+        When ``name`` is no preset, a seed preset (their directions are in SEED_LAYOUTS), or
+        an ``opt-N`` whose axes are not recorded.
+    """
     if name.startswith("opt-") and name in PRESET_NAMES:
         recorded = OPTIMISED_AXES.get(name)
         if recorded is None:
@@ -156,7 +163,10 @@ def preset_array(name: str) -> SensorArray:
         optimised = np.array(recorded, dtype=np.float64)
         names = [f"A{i + 1}" for i in range(len(recorded))]
         if OPTIMISED_MODES[name] == "free":
-            return SensorArray.from_vectors(names, optimised, name=name)
-        axes = np.vstack([np.eye(3), optimised])
-        return SensorArray.from_vectors(["x", "y", "z", *names], axes, name=name)
+            return names, optimised
+        return ["x", "y", "z", *names], np.vstack([np.eye(3), optimised])
+    if name in SEED_LAYOUTS:
+        raise UnknownPresetError(
+            f"preset {name!r}: not an optimised preset (opt-N); its labels are in SEED_LAYOUTS"
+        )
     raise UnknownPresetError(f"preset {name!r}: unknown; choose one of {', '.join(PRESET_NAMES)}")

@@ -46,7 +46,7 @@ from drivers.serial_source import SerialSource
 from fdir import Pipeline, SensorArray
 from fdir.errors import FdirError
 from fdir.estimate import Estimate, Event
-from fdir.presets import PRESET_NAMES, preset_array
+from fdir.presets import PRESET_NAMES
 from fdir.selfcal import SelfCalibration
 from gateway.config import GatewayConfig
 from gateway.control import ControlRefused, ControlServer, ControlUsage
@@ -138,7 +138,7 @@ def load_layout(config: GatewayConfig) -> SensorArray:
         raise ServiceError(
             f"layout.preset: value {config.layout.preset!r} is not one of {', '.join(PRESET_NAMES)}"
         )
-    return preset_array(config.layout.preset)
+    return SensorArray.preset(config.layout.preset)
 
 
 class GatewayService:

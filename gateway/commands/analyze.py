@@ -36,7 +36,7 @@ from fdir.claims import (
 )
 from fdir.errors import GeometryError, UnknownPresetError
 from fdir.geometry import SensorArray
-from fdir.presets import PRESET_NAMES, preset_array
+from fdir.presets import PRESET_NAMES
 from gateway.cli import UsageError
 from gateway.terminal import printable
 
@@ -187,7 +187,7 @@ def read_layout_file(path: str) -> str:
 def load_layout(spec: str) -> SensorArray:
     """A preset by name, or a layout from a JSON file."""
     if spec in PRESET_NAMES:
-        return preset_array(spec)
+        return SensorArray.preset(spec)
     if not (os.path.exists(spec) or spec.endswith(".json")):
         raise UsageError(
             f"layout {spec!r}: neither a preset ({', '.join(PRESET_NAMES)}) nor a layout file"
@@ -199,7 +199,7 @@ def _default_layouts(command: str) -> list[SensorArray]:
     out = []
     for name in PRESET_NAMES:
         try:
-            out.append(preset_array(name))
+            out.append(SensorArray.preset(name))
         except UnknownPresetError as error:
             print(f"accelgw {command}: note: skipping {name}: {error}", file=sys.stderr)
     return out

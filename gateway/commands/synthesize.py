@@ -20,7 +20,8 @@ from typing import Any
 import numpy as np
 
 from fdir.errors import UnknownPresetError
-from fdir.presets import SEED_LAYOUTS, preset_array
+from fdir.geometry import SensorArray
+from fdir.presets import SEED_LAYOUTS
 from fdir.synthesis import (
     AXIS_MODES,
     MAX_ENUMERATED_SENSORS,
@@ -308,7 +309,7 @@ def _optimised(n: int, settings: OptimisationSettings) -> dict[str, Any]:
         "analysis": _figures_json(variant_figures(result.H)),
     }
     try:
-        recorded = preset_array(name).H
+        recorded = SensorArray.preset(name).H
     except UnknownPresetError:
         out["recorded"] = None
         return out

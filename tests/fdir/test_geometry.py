@@ -9,7 +9,7 @@ import pytest
 
 from fdir.errors import GeometryError, UnknownPresetError
 from fdir.geometry import SensorArray, matrix_rank
-from fdir.presets import CATALOGUE, PRESET_NAMES, SEED_LAYOUTS, direction, preset_array
+from fdir.presets import CATALOGUE, PRESET_NAMES, SEED_LAYOUTS, direction
 
 SEEDS_WITHOUT_OPT = [name for name in SEED_LAYOUTS if name != "seed-5"]
 
@@ -105,7 +105,7 @@ def test_catalogue_is_unit_and_angles_match_fdir_md() -> None:
 
 def test_unknown_preset_and_direction() -> None:
     with pytest.raises(UnknownPresetError, match="'nine': unknown"):
-        preset_array("nine")
+        SensorArray.preset("nine")
     with pytest.raises(UnknownPresetError, match="not in the catalogue"):
         direction("Q")
     assert "seed-9" in PRESET_NAMES

@@ -19,7 +19,7 @@ from fdir.presets import (
     PRESET_NAMES,
     SEED5_SKEW_AXES,
     SEED_LAYOUTS,
-    preset_array,
+    optimised_layout,
 )
 
 
@@ -72,7 +72,7 @@ def test_opt_presets_recorded_for_every_n() -> None:
         assert len(axes) == (n if mode == "free" else n - 3)
         for axis in axes:
             assert abs(float(np.linalg.norm(axis)) - 1.0) < 2e-6  # 6-decimal rounding
-        array = preset_array(name)
+        array = SensorArray.preset(name)
         assert array.n == n
         if mode == "free":
             # labels A1..An; the rotation gauge: A1 on +x, A2 in the xy plane
@@ -84,27 +84,27 @@ def test_opt_presets_recorded_for_every_n() -> None:
 
 @pytest.mark.parametrize(("name", "isolable"), [("opt-7", 2), ("opt-8", 2), ("opt-9", 2)])
 def test_opt_7_to_9_isolate_any_two_additive_faults(name: str, isolable: int) -> None:
-    h = preset_array(name).H
+    h = SensorArray.preset(name).H
     assert _every_subset_spans(h, h.shape[0] - 4)
     assert _isolable(h) >= isolable
 
 
 @pytest.mark.parametrize("name", ["opt-5", "opt-6"])
 def test_opt_5_and_6_isolate_any_one_additive_fault(name: str) -> None:
-    h = preset_array(name).H
+    h = SensorArray.preset(name).H
     assert _every_subset_spans(h, h.shape[0] - 2)
 
 
 @pytest.mark.parametrize("n", [5, 6, 7, 8, 9])
 def test_opt_precision_within_five_percent_of_optimum(n: int) -> None:
-    assert 9.0 / n - 1e-9 <= _precision(preset_array(f"opt-{n}").H) <= 1.05 * 9.0 / n
+    assert 9.0 / n - 1e-9 <= _precision(SensorArray.preset(f"opt-{n}").H) <= 1.05 * 9.0 / n
 
 
 def test_opt_4_is_a_regular_tetrahedron() -> None:
     # four sensors detect one additive fault and isolate none; the best precision is
     # 9/4 (H^T H = (4/3) I) and the best worst-case parity weight min w_jj is
     # trace(W)/4 = 1/4: the four axes of a regular tetrahedron (|cos| = 1/3 for every pair)
-    h = preset_array("opt-4").H
+    h = SensorArray.preset("opt-4").H
     assert _precision(h) == pytest.approx(9.0 / 4.0, abs=1e-5)
     gram = h @ h.T
     assert np.allclose(np.abs(gram[np.triu_indices(4, 1)]), 1.0 / 3.0, atol=1e-5)
@@ -116,8 +116,10 @@ def test_opt_5_and_opt_6_reach_the_angle_bounds() -> None:
     # the parity space of five sensors is a plane: five fault lines in a plane are at most
     # 180/5 = 36 deg apart; that of six is 3-D, where six lines are at most acos(1/sqrt 5)
     # = 63.43 deg apart (the six diagonals of the icosahedron)
-    assert _isolation_angles_deg(preset_array("opt-5").H).min() == pytest.approx(36.0, abs=1e-3)
-    six = _isolation_angles_deg(preset_array("opt-6").H)
+    assert _isolation_angles_deg(SensorArray.preset("opt-5").H).min() == pytest.approx(
+        36.0, abs=1e-3
+    )
+    six = _isolation_angles_deg(SensorArray.preset("opt-6").H)
     assert six.min() == pytest.approx(np.degrees(np.arccos(1 / np.sqrt(5))), abs=1e-3)
 
 
@@ -125,7 +127,7 @@ def test_opt_5_and_opt_6_reach_the_angle_bounds() -> None:
 def test_opt_angles_below_the_welch_bound(n: int) -> None:
     # n unit vectors in R^d (d = n - 3) have max |cos| >= sqrt((n - d) / (d (n - 1)))
     bound = np.degrees(np.arccos(np.sqrt(3.0 / ((n - 3) * (n - 1)))))
-    smallest = _isolation_angles_deg(preset_array(f"opt-{n}").H).min()
+    smallest = _isolation_angles_deg(SensorArray.preset(f"opt-{n}").H).min()
     assert 55.0 < smallest <= bound
 
 
@@ -144,12 +146,12 @@ def test_seed_5_precision_bound_with_orthogonal_primaries() -> None:
     assert traces.min() >= 2.0 - 1e-12
     orthogonal = np.vstack([np.eye(3), [[0.6, 0.8, 0.0], [0.0, 0.0, 1.0]]])
     assert _precision(orthogonal) == pytest.approx(2.0)
-    assert 2.0 <= _precision(preset_array("seed-5").H) <= 1.04 * 2.0 + 1e-5
-    assert _precision(preset_array("opt-5").H) < 2.0
+    assert 2.0 <= _precision(SensorArray.preset("seed-5").H) <= 1.04 * 2.0 + 1e-5
+    assert _precision(SensorArray.preset("opt-5").H) < 2.0
 
 
 def test_seed_5_is_x_y_z_and_the_recorded_s4_s5() -> None:
-    seed5 = preset_array("seed-5")
+    seed5 = SensorArray.preset("seed-5")
     assert seed5.labels == tuple(SEED_LAYOUTS["seed-5"])
     assert np.allclose(seed5.H[:3], np.eye(3))
     s45 = np.array(SEED5_SKEW_AXES)
@@ -161,4 +163,13 @@ def test_seed_5_is_x_y_z_and_the_recorded_s4_s5() -> None:
 
 def test_unknown_preset_names_the_choices() -> None:
     with pytest.raises(UnknownPresetError, match=r"preset 'opt-3'.*seed-9"):
-        preset_array("opt-3")
+        SensorArray.preset("opt-3")
+
+
+def test_optimised_layout_is_data_for_opt_presets_only() -> None:
+    labels, vectors = optimised_layout("opt-4")
+    assert labels == ["A1", "A2", "A3", "A4"]
+    assert np.array_equal(vectors, np.array(OPTIMISED_AXES["opt-4"]))
+    # seed presets are built from SEED_LAYOUTS and the catalogue, not from recorded vectors
+    with pytest.raises(UnknownPresetError, match=r"'seed-9': not an optimised preset"):
+        optimised_layout("seed-9")

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from fdir.errors import ConfigurationError
-from fdir.presets import SEED_LAYOUTS, preset_array
+from fdir.geometry import SensorArray
+from fdir.presets import SEED_LAYOUTS
 from fdir.relations import minimal_relations
 from fdir.synthesis import (
     AXIS_MODES,
@@ -310,7 +311,7 @@ def test_figures_agree_with_parity_module() -> None:
     from fdir import parity
 
     for n in range(5, 10):
-        h = preset_array(f"opt-{n}").H
+        h = SensorArray.preset(f"opt-{n}").H
         f = layout_figures(h)
         assert f.min_isolation_angle_deg == pytest.approx(parity.min_isolation_angle_deg(h))
         assert f.precision_index == pytest.approx(parity.precision_index(h))
@@ -357,7 +358,7 @@ def _assert_reproduces(n: int, mode: str, preset: str) -> None:
     raw vectors are never compared)."""
     result = optimise_layout(n, OptimisationSettings(mode=mode))
     assert result.mode == mode
-    recorded = layout_figures(preset_array(preset).H)
+    recorded = layout_figures(SensorArray.preset(preset).H)
     got = result.figures
     assert got.isolation_target == recorded.isolation_target == default_isolation(n)
     assert abs(got.min_isolation_angle_deg - recorded.min_isolation_angle_deg) <= ANGLE_TOL_DEG
@@ -394,7 +395,7 @@ def test_free_axes_beat_kept_primaries_for_six() -> None:
     # primaries-mode layouts are free-mode layouts too, so the free optimum is at least as
     # good; for six sensors it is strictly better (63.4 deg against 49.9 deg)
     kept = optimise_layout(6, OptimisationSettings(mode=MODE_PRIMARIES)).figures
-    free = layout_figures(preset_array("opt-6").H)
+    free = layout_figures(SensorArray.preset("opt-6").H)
     assert free.min_isolation_angle_deg > kept.min_isolation_angle_deg + 5.0
     assert free.precision_index < kept.precision_index
 

@@ -11,7 +11,8 @@ import pytest
 
 from fdir.analysis import JSON_KEYS
 from fdir.errors import UnknownPresetError
-from fdir.presets import PRESET_NAMES, preset_array
+from fdir.geometry import SensorArray
+from fdir.presets import PRESET_NAMES
 from gateway.cli import main
 
 
@@ -19,7 +20,7 @@ def available_presets() -> list[str]:
     out = []
     for name in PRESET_NAMES:
         try:
-            preset_array(name)
+            SensorArray.preset(name)
         except UnknownPresetError:
             continue
         out.append(name)

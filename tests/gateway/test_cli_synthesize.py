@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from fdir.presets import preset_array
+from fdir.geometry import SensorArray
 from fdir.synthesis import layout_figures
 from gateway.cli import main
 
@@ -52,7 +52,7 @@ def test_json_optimised_layout_reproduces_preset(capsys: pytest.CaptureFixture[s
     assert opt["mode"] == opt["default_mode"] == "free"
     assert opt["recorded"]["reproduced"] is True and opt["recorded"]["default_settings"] is True
     assert opt["recorded"]["preset"] == "opt-6"
-    recorded = layout_figures(preset_array("opt-6").H)
+    recorded = layout_figures(SensorArray.preset("opt-6").H)
     assert opt["figures"]["min_isolation_angle_deg"] == pytest.approx(
         recorded.min_isolation_angle_deg, abs=0.05
     )
