@@ -18,7 +18,6 @@ a faulty sensor violates every relation it enters (generic magnitudes, no cancel
 
 from __future__ import annotations
 
-import dataclasses
 import itertools
 import logging
 from collections.abc import Iterable, Sequence
@@ -29,7 +28,6 @@ import numpy as np
 import numpy.typing as npt
 
 from fdir import parity, theory
-from fdir.claims import Claim, evaluate_claims
 from fdir.errors import ConfigurationError
 from fdir.geometry import FloatArray, SensorArray, matrix_rank
 from fdir.relations import (
@@ -61,7 +59,6 @@ JSON_KEYS: tuple[str, ...] = (
     "precision_index",
     "min_isolation_angle_deg",
     "mdb_sigma",
-    "claims",
 )
 
 #: False-alarm probabilities of the minimum detectable bias, as the report names them.
@@ -117,8 +114,6 @@ class LayoutAnalysis:
     mdb_sigma : dict
         Minimum detectable bias / sigma per P_FA key of MDB_P_FA (None without parity space
         or with a sensor that no relation covers).
-    claims : tuple of fdir.claims.Claim
-        The document's claims beside the computed values.
     """
 
     array: SensorArray
@@ -138,7 +133,6 @@ class LayoutAnalysis:
     precision_index: float
     min_isolation_angle_deg: float
     mdb_sigma: dict[str, float | None]
-    claims: tuple[Claim, ...] = ()
 
     @property
     def name(self) -> str:
@@ -312,7 +306,8 @@ def minimum_detectable_biases(h: npt.ArrayLike) -> dict[str, float | None]:
 
 
 def analyze(array: SensorArray) -> LayoutAnalysis:
-    """Every quantity of docs/analysis.md for one layout, with the claims.
+    """Every quantity of docs/analysis.md for one layout (fdir.claims sets the document's
+    claims beside them).
 
     Parameters
     ----------
@@ -358,7 +353,6 @@ def analyze(array: SensorArray) -> LayoutAnalysis:
         min_isolation_angle_deg=parity.min_isolation_angle_deg(h) if n > 3 else 0.0,
         mdb_sigma=minimum_detectable_biases(h),
     )
-    result = dataclasses.replace(result, claims=tuple(evaluate_claims(result)))
     logger.debug("analyze: %s n=%d", array.name, n)
     return result
 
@@ -394,6 +388,5 @@ def to_json(analysis: LayoutAnalysis) -> dict[str, Any]:
         "precision_index": a.precision_index,
         "min_isolation_angle_deg": a.min_isolation_angle_deg,
         "mdb_sigma": dict(a.mdb_sigma),
-        "claims": [c.to_json() for c in a.claims],
     }
     return obj

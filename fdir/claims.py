@@ -11,19 +11,18 @@ The dissertation summary (see MISSION.md) states, for its own layouts:
   failure and from 0.22 to 0.29 for two.
 
 Each claim is checked under each fault model it can be read in (MODELS); the verdict is
-"agree" when the computed value reaches the document's.
+"agree" when the computed value reaches the document's. The claims sit above the analysis:
+this module reads a `fdir.analysis.LayoutAnalysis`, and the analysis knows nothing of them.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
+from fdir.analysis import LayoutAnalysis
 from fdir.presets import SEED_LAYOUTS
-
-if TYPE_CHECKING:  # pragma: no cover
-    from fdir.analysis import LayoutAnalysis
 
 MODEL_GEOMETRY = "geometry"
 MODEL_ADDITIVE = "additive"

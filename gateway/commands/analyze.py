@@ -22,7 +22,8 @@ import textwrap
 from collections.abc import Sequence
 from typing import Any
 
-from fdir.analysis import LayoutAnalysis, analyze, to_json
+from fdir import analysis
+from fdir.analysis import LayoutAnalysis, analyze
 from fdir.claims import (
     AGREE,
     DISAGREE,
@@ -32,6 +33,7 @@ from fdir.claims import (
     MODEL_TABLE,
     MODELS,
     Claim,
+    evaluate_claims,
     k_range_claims,
 )
 from fdir.errors import GeometryError, UnknownPresetError
@@ -41,6 +43,9 @@ from gateway.cli import UsageError
 from gateway.terminal import printable
 
 logger = logging.getLogger(__name__)
+
+#: Keys of one layout in ``--json``: the analysis (fdir.analysis.to_json), then the claims.
+JSON_KEYS: tuple[str, ...] = (*analysis.JSON_KEYS, "claims")
 
 #: Keys a layout file may hold.
 LAYOUT_FILE_KEYS: tuple[str, ...] = ("name", "labels", "vectors", "angles", "scale_factors")
@@ -319,7 +324,8 @@ def render(analyses: Sequence[LayoutAnalysis], show_relations: bool = False) -> 
                 lines.append(f"    {rel.kind:<10}{text:<46}|c| = {rel.noise_gain:.3f}")
     lines += ["", "The document's claims beside the computed values (verdict per fault model):"]
     for a in analyses:
-        lines += ["", *render_claims(f"{printable(a.name)} (n = {a.n})", a.claims)]
+        title = f"{printable(a.name)} (n = {a.n})"
+        lines += ["", *render_claims(title, evaluate_claims(a))]
     ranges = k_range_claims(analyses)
     if ranges:
         lines += ["", *render_claims("k ranges over the document's layouts", ranges)]
@@ -331,13 +337,19 @@ def render(analyses: Sequence[LayoutAnalysis], show_relations: bool = False) -> 
     return "\n".join(lines)
 
 
+def layout_json(a: LayoutAnalysis) -> dict[str, Any]:
+    """One layout of ``--json``: the analysis with the document's claims joined (JSON_KEYS)."""
+    claims = [c.to_json() for c in evaluate_claims(a)]
+    return {**analysis.to_json(a), "claims": claims}
+
+
 def run(args: argparse.Namespace) -> int:
     command = getattr(args, "command", None) or "analyze"
     specs: list[str] = list(getattr(args, "layouts", []) or [])
     arrays = [load_layout(s) for s in specs] if specs else _default_layouts(command)
     analyses = [analyze(a) for a in arrays]
     if getattr(args, "json", False):
-        print(json.dumps([to_json(a) for a in analyses], indent=2))
+        print(json.dumps([layout_json(a) for a in analyses], indent=2))
     else:
         print(render(analyses, show_relations=bool(getattr(args, "relations", False))))
     return 0

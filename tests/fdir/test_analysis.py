@@ -23,6 +23,7 @@ from fdir.claims import (
     MODEL_ADDITIVE,
     MODEL_SCALE,
     MODEL_TABLE,
+    evaluate_claims,
     k_range_claims,
 )
 from fdir.errors import ConfigurationError
@@ -402,7 +403,7 @@ def test_precision_index_and_angle_hand_values() -> None:
 
 
 def test_claims_of_seed_9() -> None:
-    claims = analyze(SensorArray.preset("seed-9")).claims
+    claims = evaluate_claims(analyze(SensorArray.preset("seed-9")))
     diag = {c.model: c for c in claims if c.topic == "diagnosis"}
     assert diag[MODEL_ADDITIVE].verdict == DISAGREE and diag[MODEL_ADDITIVE].computed == 1
     assert diag[MODEL_TABLE].verdict == AGREE and diag[MODEL_TABLE].computed == 2
@@ -416,16 +417,16 @@ def test_claims_of_seed_9() -> None:
 
 
 def test_claims_of_seed_4_and_structural() -> None:
-    claims = analyze(SensorArray.preset("seed-4")).claims
+    claims = evaluate_claims(analyze(SensorArray.preset("seed-4")))
     diag = {c.model: c.verdict for c in claims if c.topic == "diagnosis"}
     assert diag == {MODEL_ADDITIVE: DISAGREE, MODEL_TABLE: DISAGREE, MODEL_SCALE: AGREE}
-    s9 = analyze(SensorArray.preset("structural-9")).claims
+    s9 = evaluate_claims(analyze(SensorArray.preset("structural-9")))
     assert {c.topic for c in s9} == {"diagnosis", "fault tolerance"}
     assert all(c.verdict == AGREE for c in s9)
     big = SensorArray.from_vectors(
         [f"s{i}" for i in range(10)], np.random.default_rng(1).normal(size=(10, 3))
     )
-    assert analyze(big).claims == ()
+    assert evaluate_claims(analyze(big)) == []
 
 
 def test_k_ranges() -> None:
@@ -444,7 +445,7 @@ def test_json_has_exactly_the_documented_keys() -> None:
         "directions", "redundancy", "spare", "bases", "detectable_faults", "isolable_faults",
         "table_isolable_faults", "scale_factor_detectable_faults", "scale_factor_isolable_faults",
         "scale_factor_ambiguity", "fault_tolerance", "precision_index",
-        "min_isolation_angle_deg", "mdb_sigma", "claims",
+        "min_isolation_angle_deg", "mdb_sigma",
     )  # fmt: skip
     for name in ("seed-4", "structural-9"):
         obj = to_json(analyze(SensorArray.preset(name)))

@@ -9,11 +9,11 @@ from pathlib import Path
 
 import pytest
 
-from fdir.analysis import JSON_KEYS
 from fdir.errors import UnknownPresetError
 from fdir.geometry import SensorArray
 from fdir.presets import PRESET_NAMES
 from gateway.cli import main
+from gateway.commands.analyze import JSON_KEYS
 
 
 def available_presets() -> list[str]:
