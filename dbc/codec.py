@@ -35,7 +35,7 @@ from typing import Any
 import cantools
 from cantools.database.errors import Error as CantoolsError
 
-from dbc.e2e import frame_crc
+from dbc.crc import frame_crc
 from dbc.errors import (
     DatabaseError,
     DecodeError,
@@ -481,7 +481,7 @@ class Codec:
         values : mapping of str to int, float or str
             Every signal of the message: a physical value, or a name of its value table;
             except ``CRC`` in an E2E-protected message, which the codec computes
-            (`dbc.e2e.frame_crc`) and which must not be given. ``Counter`` is the sender's.
+            (`dbc.crc.frame_crc`) and which must not be given. ``Counter`` is the sender's.
 
         Returns
         -------

@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dbc import Codec, DatabaseError, E2EChecker, E2EStatus, crc8h2f, frame_crc
-from dbc.e2e import CRC8H2F_CHECK, crc8
+from dbc.crc import CRC8H2F_CHECK, crc8
 
 CODEC = Codec()
 
