@@ -1,7 +1,9 @@
 """The control requests of the operators, carried out on a running `GatewayService`.
 
 Each request arrives on a control-socket thread (`gateway.control.ControlServer`); whatever
-touches the pipeline is run in the cycle thread through `GatewayService.call`. Device writes
+touches the pipeline is run in the cycle thread through `GatewayService.call`. `Operations`
+sees the service only through `ControlledService` (what a request may read or call), so the
+service imports this module and not the other way round. Device writes
 go through the service's write-back (journal, limits, read-back), never around it. Every
 write request names its caller in the journal. The replies are documented in docs/control.md.
 """
@@ -14,27 +16,69 @@ import pwd
 import time
 from collections.abc import Callable, Mapping
 from concurrent.futures import Future
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol, TypeVar
 
 from drivers.errors import DriverError
+from fdir import Pipeline, SensorArray
 from fdir.errors import FdirError
+from fdir.estimate import Estimate
 from gateway.control import Caller, ControlRefused, ControlUsage
-from gateway.writeback import WriteOutcome
+from gateway.writeback import ScaleStore, WriteBack, WriteOutcome
 
-if TYPE_CHECKING:
-    from gateway.service import GatewayService
+__all__ = ["DEFAULT_WINDOW_S", "MAX_WINDOW_S", "ControlledService", "Operations"]
 
-__all__ = ["DEFAULT_WINDOW_S", "MAX_WINDOW_S", "Operations"]
+T = TypeVar("T")
 
 #: The longest calibration window an operator may open, and the one opened by default, s.
 MAX_WINDOW_S = 600.0
 DEFAULT_WINDOW_S = 30.0
 
 
+class ControlledService(Protocol):
+    """What the operators' requests read or call on the running service (`GatewayService`)."""
+
+    @property
+    def array(self) -> SensorArray: ...
+
+    @property
+    def pipeline(self) -> Pipeline | None: ...
+
+    @property
+    def writeback(self) -> WriteBack | None: ...
+
+    @property
+    def store(self) -> ScaleStore | None: ...
+
+    @property
+    def last(self) -> Estimate | None: ...
+
+    def call(self, fn: Callable[[], T], timeout: float = ...) -> T:
+        """Run ``fn`` in the cycle thread and return its result."""
+        ...
+
+    def report(self) -> dict[str, Any]:
+        """The status reply (cycle thread)."""
+        ...
+
+    def write_scale(
+        self, sensor: int, value: float, *, forced: bool, reason: str, caller: Mapping[str, Any]
+    ) -> WriteOutcome:
+        """An operator's write of one scale factor, blocking."""
+        ...
+
+    def expect_write(self, sensor: int, caller: Mapping[str, Any]) -> Future[WriteOutcome]:
+        """The next recalibration of ``sensor`` is this caller's (cycle thread)."""
+        ...
+
+    def sensor_index(self, given: Any) -> int:
+        """A sensor named by label or index; ControlUsage otherwise."""
+        ...
+
+
 class Operations:
     """The handler a `ControlServer` calls: ``handle(command, request, caller) -> reply``."""
 
-    def __init__(self, service: GatewayService) -> None:
+    def __init__(self, service: ControlledService) -> None:
         self.service = service
         self._table: dict[str, Callable[[Mapping[str, Any], Caller], dict[str, Any]]] = {
             "status": self.status,
@@ -236,12 +280,12 @@ class Operations:
         return reply
 
 
-def _pipeline(service: GatewayService) -> Any:
+def _pipeline(service: ControlledService) -> Any:
     assert service.pipeline is not None
     return service.pipeline
 
 
-def _apply(service: GatewayService, j: int, who: Mapping[str, Any]) -> Future[WriteOutcome]:
+def _apply(service: ControlledService, j: int, who: Mapping[str, Any]) -> Future[WriteOutcome]:
     """Cycle thread: adopt the window's K; the recalibrated event goes to the write-back."""
     future = service.expect_write(j, who)
     # its "recalibrated" event comes out with the next sample, and the cycle hands it to the
@@ -250,12 +294,12 @@ def _apply(service: GatewayService, j: int, who: Mapping[str, Any]) -> Future[Wr
     return future
 
 
-def _close_window(service: GatewayService, j: int) -> None:
+def _close_window(service: ControlledService, j: int) -> None:
     with contextlib.suppress(FdirError):  # applied already, or never opened
         _pipeline(service).close_calibration(j)
 
 
-def _now(service: GatewayService) -> float:
+def _now(service: ControlledService) -> float:
     return service.last.t if service.last is not None else math.nan
 
 

@@ -48,10 +48,11 @@ from fdir.errors import FdirError
 from fdir.estimate import Estimate, Event
 from fdir.presets import PRESET_NAMES
 from fdir.selfcal import SelfCalibration
-from gateway.config import GatewayConfig
+from gateway.config import ConfigError, GatewayConfig, load_config
 from gateway.control import ControlRefused, ControlServer, ControlUsage
 from gateway.journal import Journal
 from gateway.logsetup import set_level
+from gateway.operations import Operations
 from gateway.publisher import Publisher
 from gateway.simulate import bus_options
 from gateway.systemd import SystemdNotifier, watchdog_interval_s
@@ -353,8 +354,6 @@ class GatewayService:
             raise ServiceError(f"fdir: {error}") from error
 
     def _open_control(self) -> None:
-        from gateway.operations import Operations
-
         c = self.config.control
         path = Path(c.socket)
         try:
@@ -584,8 +583,6 @@ class GatewayService:
         self._reload_path = path
 
     def _reload(self) -> None:
-        from gateway.config import ConfigError, load_config
-
         path, self._reload_path = self._reload_path, None
         assert path is not None and self.writeback is not None
         self.notifier.reloading()
