@@ -1,117 +1,74 @@
-"""What the Pipeline returns: `Estimate` (one sample), `RunResult` (columns), `Event`.
+"""What the Pipeline returns: `Estimate` (one sample) and `RunResult` (columns).
 
-Health model (docs/fdir-runtime.md). Per sensor:
-
-- ``OK``: in service;
-- ``SUSPECT``: a test blamed it, not yet confirmed (still in service, but left out of the
-  estimate of every sample in which it is blamed);
-- ``FAILED``: isolated and confirmed; out of the estimate, its output reconstructed;
-- ``CALIBRATING``: a recovery component is collecting excitation for a new scale factor;
-- ``EXCLUDED``: failed and not recoverable (stuck, dead, noisy, bias, intermittent), or
-  excluded by an operator;
-- ``OFFLINE``: no data.
-
-Module: ``NOMINAL`` (all in service), ``DEGRADED`` (faults isolated and handled),
-``UNISOLATED`` (a fault is detected, its culprit unknown: the estimate is not valid), ``LOST``
-(the sensors in service no longer span 3-D).
+The statuses, modes, flags and `Event` they carry are defined in `fdir.health` (the health
+model) and importable from here as well; `Estimate.calibration` is a
+`fdir.recovery.CalibrationStatus`.
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
 
 from fdir.geometry import FloatArray
+from fdir.health import (
+    CALIBRATING,
+    DEGRADED,
+    EVENT_KINDS,
+    EXCLUDED,
+    FAILED,
+    FLAG_ABSENT,
+    FLAG_BAD_VALUE,
+    FLAG_COMMON_MODE,
+    FLAG_NAMES,
+    FLAG_TIME_NAN,
+    FLAG_TIME_ORDER,
+    LOST,
+    MODE_NAMES,
+    NOMINAL,
+    OFFLINE,
+    OK,
+    STATUS_NAMES,
+    SUSPECT,
+    UNISOLATED,
+    Event,
+    flag_names,
+)
+from fdir.recovery import CalibrationStatus
 
-if TYPE_CHECKING:
-    from fdir.selfcal import CalibrationStatus
+#: The health names this module has always offered, re-exported from fdir.health.
+__all__ = [
+    "CALIBRATING",
+    "DEGRADED",
+    "EVENT_KINDS",
+    "EXCLUDED",
+    "FAILED",
+    "FLAG_ABSENT",
+    "FLAG_BAD_VALUE",
+    "FLAG_COMMON_MODE",
+    "FLAG_NAMES",
+    "FLAG_TIME_NAN",
+    "FLAG_TIME_ORDER",
+    "LOST",
+    "MODE_NAMES",
+    "NOMINAL",
+    "OFFLINE",
+    "OK",
+    "STATUS_NAMES",
+    "SUSPECT",
+    "UNISOLATED",
+    "BoolArray",
+    "Estimate",
+    "Event",
+    "Int8Array",
+    "RunResult",
+    "flag_names",
+]
 
 BoolArray = npt.NDArray[np.bool_]
 Int8Array = npt.NDArray[np.int8]
-
-#: Sensor status names; a status code is an index into this tuple.
-STATUS_NAMES: tuple[str, ...] = ("OK", "SUSPECT", "FAILED", "CALIBRATING", "EXCLUDED", "OFFLINE")
-OK, SUSPECT, FAILED, CALIBRATING, EXCLUDED, OFFLINE = range(6)
-
-#: Module mode names; a mode code is an index into this tuple.
-MODE_NAMES: tuple[str, ...] = ("NOMINAL", "DEGRADED", "UNISOLATED", "LOST")
-NOMINAL, DEGRADED, UNISOLATED, LOST = range(4)
-
-#: Event kinds, in the order a sensor usually meets them.
-EVENT_KINDS: tuple[str, ...] = (
-    "detected",  # module: a fault detected without a culprit (UNISOLATED begins)
-    "isolated",  # sensor: OK -> SUSPECT
-    "confirmed",  # sensor: SUSPECT -> FAILED
-    "cleared",  # sensor: SUSPECT -> OK; module (sensor -1): the unisolated alarm ended
-    "classified",  # sensor: the fault type of a FAILED sensor became clearer
-    "calibrating",  # sensor: FAILED -> CALIBRATING
-    "recalibrated",  # sensor: -> OK with a new scale factor (old, new, confidence)
-    "restored",  # sensor: -> FAILED "scale", the device holds another factor (old, new)
-    "excluded",  # sensor: -> EXCLUDED
-    "included",  # sensor: an operator returned it to service
-    "offline",  # sensor: -> OFFLINE (no data)
-    "online",  # sensor: OFFLINE -> OK (data again)
-    "mode",  # module: the mode changed (detail = new mode)
-    "proposed",  # sensor: continuous calibration proposes a scale factor (old, new, confidence)
-    "observability",  # sensor: its scale factor became observable or not (detail = why)
-    "rejected",  # module: a sample was rejected (detail = why)
-    "common-mode",  # module: every channel absent, rejected or repeating at once (begins/ends)
-)
-
-#: Sample flags (bits of `RunResult.flags`; names in `Estimate.flags`).
-FLAG_NAMES: tuple[str, ...] = (
-    "time-not-increasing",
-    "time-not-finite",
-    "bad-value",
-    "absent",
-    "common-mode",  # no channel delivered a fresh value: a bus or acquisition fault, held
-)
-FLAG_TIME_ORDER, FLAG_TIME_NAN, FLAG_BAD_VALUE, FLAG_ABSENT, FLAG_COMMON_MODE = (1, 2, 4, 8, 16)
-
-
-def flag_names(bits: int) -> tuple[str, ...]:
-    """Names of the flags set in ``bits``."""
-    return tuple(name for k, name in enumerate(FLAG_NAMES) if bits >> k & 1)
-
-
-@dataclass(frozen=True, slots=True)
-class Event:
-    """One health event.
-
-    Attributes
-    ----------
-    kind : str
-        One of EVENT_KINDS.
-    sensor : int
-        Sensor index, -1 for module-level events.
-    t : float
-        Time of the sample that caused it, s.
-    fault : str
-        Fault type where known ("scale", "bias", "stuck", "dead", "noisy", "intermittent",
-        "unknown"); empty otherwise.
-    size : float
-        Estimated fault size (relative for "scale", m/s^2 otherwise); NaN when unknown.
-    old, new : float
-        "recalibrated": the scale factor before and after.
-    confidence : float
-        "recalibrated": the recovery component's confidence (e.g. 1 - relative standard error).
-    detail : str
-        Free text ("mode": the new mode; "rejected": the reason).
-    """
-
-    kind: str
-    sensor: int
-    t: float
-    fault: str = ""
-    size: float = math.nan
-    old: float = math.nan
-    new: float = math.nan
-    confidence: float = math.nan
-    detail: str = ""
 
 
 @dataclass(frozen=True, slots=True)
@@ -154,7 +111,7 @@ class Estimate:
     rejected : ndarray of bool, shape (n,)
         Values rejected in this sample (present but NaN, infinite or beyond full scale).
     calibration : CalibrationStatus or None
-        The self-calibration's state (`fdir.selfcal.CalibrationStatus`: the continuous
+        The self-calibration's state (`fdir.recovery.CalibrationStatus`: the continuous
         calibration's estimate, per-sensor observability, the eq. 6 fits in progress) when the
         Pipeline has that recovery component; None otherwise.
     """

@@ -46,8 +46,7 @@ from __future__ import annotations
 import logging
 import math
 from collections import deque
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -79,9 +78,11 @@ from fdir.estimate import (
     flag_names,
 )
 from fdir.geometry import FloatArray, SensorArray
+from fdir.health import SCALE_KIND, ModuleMode
 from fdir.methods import DEFAULT_METHOD, method_class
 from fdir.methods.base import Block, DiagnosisMethod, MethodContext, Sample, Verdict
 from fdir.reconstruction import GeometryTable, SubsetGeometry
+from fdir.recovery import Recovery, RecoveryAction, SelfCalResult, StepRecord
 from fdir.thresholds import ThresholdSet
 
 logger = logging.getLogger(__name__)
@@ -92,153 +93,8 @@ IntArray = npt.NDArray[np.int64]
 #: Standard gravity (full-scale default is quoted in g).
 _G = 9.80665
 
-#: Fault types that a recalibration can repair.
-SCALE_KIND = "scale"
 #: Fault types of a FAILED sensor that more evidence may still change.
 _RECLASSIFIABLE = ("unknown", SCALE_KIND, "bias", "sign")
-
-
-@dataclass(frozen=True)
-class RecoveryAction:
-    """What a `Recovery` component asks the Pipeline to do with one sensor.
-
-    Attributes
-    ----------
-    kind : str
-        "calibrating" (FAILED -> CALIBRATING), "recalibrated" (FAILED or CALIBRATING -> OK
-        with ``scale_factor``), "failed" (CALIBRATING -> FAILED, calibration abandoned) or
-        "excluded" (-> EXCLUDED).
-    sensor : int
-    scale_factor : float
-        The new Kh for "recalibrated" (raw units per m/s^2).
-    confidence : float
-        Reported with the "recalibrated" event.
-    detail : str
-        Free text carried into the event.
-    """
-
-    kind: str
-    sensor: int
-    scale_factor: float = math.nan
-    confidence: float = math.nan
-    detail: str = ""
-
-
-class StepRecord:
-    """What a `Recovery` component sees after each sample (reused: copy what you keep).
-
-    Attributes (n sensors)
-    ----------
-    t : float
-    m : (n,) measurements ``raw / Kh`` (NaN where not usable)
-    raw : (n,) raw outputs as received
-    usable : (n,) bool, the value was present and plausible
-    healthy : (n,) bool, in service (OK or SUSPECT)
-    a_hat : (3,) the estimate (from the sensors in ``used``)
-    used : (n,) bool
-    parity : (r,) whitened parity vector of the sensors in service
-    present : (n,) bool, the sensor delivered a value in this sample
-    status : (n,) int8 status codes (`fdir.estimate.STATUS_NAMES`)
-    fault_types : tuple of str, per sensor ("" when healthy)
-    scale_factors : (n,) current Kh
-    H : (n, 3) the layout's axes
-    sigma : (n,) noise sigma of m
-    """
-
-    __slots__ = (
-        "H",
-        "a_hat",
-        "fault_types",
-        "healthy",
-        "m",
-        "parity",
-        "present",
-        "raw",
-        "scale_factors",
-        "sigma",
-        "status",
-        "t",
-        "usable",
-        "used",
-    )
-
-    def __init__(self, h: FloatArray, sigma: FloatArray) -> None:
-        n = h.shape[0]
-        self.t = math.nan
-        self.m: FloatArray = np.zeros(n)
-        self.raw: FloatArray = np.zeros(n)
-        self.usable: BoolArray = np.zeros(n, dtype=bool)
-        self.healthy: BoolArray = np.zeros(n, dtype=bool)
-        self.a_hat: FloatArray = np.zeros(3)
-        self.used: BoolArray = np.zeros(n, dtype=bool)
-        self.parity: FloatArray = np.zeros(0)
-        self.present: BoolArray = np.zeros(n, dtype=bool)
-        self.status: npt.NDArray[np.int8] = np.zeros(n, dtype=np.int8)
-        self.fault_types: tuple[str, ...] = ("",) * n
-        self.scale_factors: FloatArray = np.ones(n)
-        self.H = h
-        self.sigma = sigma
-
-
-class Recovery:
-    """Base class of a recovery component (the seam for in-flight self-calibration).
-
-    The Pipeline calls `attach` once, then, after every sample for which `wants_samples` is
-    true, `observe` with a `StepRecord`; the returned actions are applied at once, in order
-    (`RecoveryAction`). Recalibration should be attempted only for sensors whose
-    ``fault_types`` entry is "scale". During `Pipeline.run`, samples a recovery component
-    wants are processed one by one (the fast vectorised path is used only while it wants
-    none).
-    """
-
-    def attach(self, pipeline: Pipeline) -> None:
-        """Called once by the Pipeline it is given to."""
-
-    def reset(self) -> None:
-        """Forget everything learnt; called by `Pipeline.reset` (after `attach`)."""
-
-    def wants_samples(self) -> bool:
-        """True while the component needs to see samples (e.g. a sensor is FAILED)."""
-        return False
-
-    def observe(self, record: StepRecord) -> Sequence[RecoveryAction]:
-        """Look at one processed sample; return actions (usually none)."""
-        return ()
-
-    #: True when the component wants `track` / `track_block` on every sample (continuous
-    #: calibration); they never force the per-sample path.
-    tracks: bool = False
-
-    def track(self, t: float, m: FloatArray, in_set: BoolArray, gate: bool) -> None:
-        """Every accepted sample: ``m = raw / Kh`` (n,), the OK sensors in use, and whether
-        nothing is being isolated (``gate``)."""
-
-    def track_block(self, t: FloatArray, m: FloatArray, in_set: BoolArray) -> None:
-        """A quiet block of the vectorised path: t (N,), m (N, n), one set in use."""
-
-    def scale_factor_restored(self, sensor: int, value: float) -> None:
-        """`Pipeline.restore_scale_factor` set the sensor's Kh to ``value`` (now FAILED,
-        "scale"): forget what was learnt with the previous belief."""
-
-    def calibration_status(self) -> Any:
-        """What `Estimate.calibration` carries (None by default)."""
-        return None
-
-    def open_window(self, sensor: int, t: float) -> Any:
-        """Open a manual calibration window (see `Pipeline.open_calibration`)."""
-        raise ConfigurationError("calibration: this recovery component has no manual windows")
-
-    def window_report(self, sensor: int) -> Any:
-        """The open window's fit (see `Pipeline.calibration_report`)."""
-        raise ConfigurationError("calibration: this recovery component has no manual windows")
-
-    def apply_window(self, sensor: int, force: bool, t: float) -> Event:
-        """Adopt the window's result (see `Pipeline.apply_calibration`)."""
-        raise ConfigurationError("calibration: this recovery component has no manual windows")
-
-    def close_window(self, sensor: int) -> None:
-        """Close a manual window (see `Pipeline.close_calibration`)."""
-        raise ConfigurationError("calibration: this recovery component has no manual windows")
 
 
 class _Falses(dict[int, BoolArray]):
@@ -695,11 +551,11 @@ class Pipeline:
             )
         return self.recovery
 
-    def open_calibration(self, sensor: int, t: float = math.nan) -> Any:
+    def open_calibration(self, sensor: int, t: float = math.nan) -> object:
         """Open a manual calibration window for a sensor now; nothing changes until applied."""
         return self._calibration().open_window(self._index(sensor), t)
 
-    def calibration_report(self, sensor: int) -> Any:
+    def calibration_report(self, sensor: int) -> SelfCalResult:
         """The window's estimate, its confidence and whether it would be accepted."""
         return self._calibration().window_report(self._index(sensor))
 
@@ -1086,7 +942,7 @@ class Pipeline:
             None if rc is None else rc.calibration_status(),
         )
 
-    def _mode_now(self, geo: SubsetGeometry) -> int:
+    def _mode_now(self, geo: SubsetGeometry) -> ModuleMode:
         if not geo.spans or not self._hgeo.spans:
             return LOST
         if self._unisolated:

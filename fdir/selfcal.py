@@ -41,12 +41,19 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from fdir.arraycal import ArrayCalConfig, ArrayCalEstimate, ArrayCalibrator, ScaleFactorProposal
+from fdir.arraycal import ArrayCalConfig, ArrayCalibrator, ScaleFactorProposal
 from fdir.errors import ConfigurationError, FdirError
-from fdir.estimate import CALIBRATING, FAILED, SUSPECT, Event
 from fdir.geometry import FloatArray
+from fdir.health import CALIBRATING, FAILED, SCALE_KIND, SUSPECT, Event
 from fdir.observability import ObservabilityConfig, ObservabilityReport
-from fdir.pipeline import SCALE_KIND, Pipeline, Recovery, RecoveryAction, StepRecord
+from fdir.recovery import (
+    CalibrationStatus,
+    PipelineView,
+    Recovery,
+    RecoveryAction,
+    SelfCalResult,
+    StepRecord,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -161,59 +168,6 @@ class SelfCalConfig:
     def max_rel_std(self) -> float:
         """Largest accepted relative standard error of the new scale factor."""
         return self.std_fraction * self.admissible_error
-
-
-@dataclass(frozen=True)
-class SelfCalResult:
-    """The state of one eq. 6 fit.
-
-    Attributes
-    ----------
-    sensor : int
-        Index of the sensor.
-    model : str
-        The fit: "scale" (``f = K u``) or "scale+bias" (``f = K u + b``).
-    k_old : float
-        The scale factor believed when the window opened (``Kh_j``).
-    k : float
-        The fitted scale factor (NaN while nothing could be fitted).
-    bias : float
-        The fitted bias in m/s^2 (0 when no bias term is fitted).
-    std_error : float
-        Standard error of ``k`` (raw units per m/s^2); for the plain fit it includes the leak
-        of an offset of ``assumed_bias``.
-    rel_change : float
-        ``k / k_old - 1``.
-    rel_std : float
-        ``std_error / k``: the confidence reported with a recalibration.
-    samples : int
-        Samples in the window.
-    excitation : float
-        ``sum u^2 dt`` (centred with a bias term, noise removed), (m/s^2)^2 s.
-    excitation_rms : float
-        RMS of ``u`` on the same basis, m/s^2.
-    noise_ratio : float
-        RMS of the corrected residuals over the expected healthy RMS.
-    accepted : bool
-        True when every acceptance test passes.
-    reason : str
-        Why it is refused (empty when accepted).
-    """
-
-    sensor: int
-    model: str
-    k_old: float
-    k: float
-    bias: float
-    std_error: float
-    rel_change: float
-    rel_std: float
-    samples: int
-    excitation: float
-    excitation_rms: float
-    noise_ratio: float
-    accepted: bool
-    reason: str
 
 
 def reference_row(
@@ -592,36 +546,6 @@ class CalibrationWindow:
 # -- the Pipeline's self-calibration component ---------------------------------------------------
 
 
-@dataclass(frozen=True)
-class CalibrationStatus:
-    """What the self-calibration knows, attached to every `Estimate` (``calibration``).
-
-    Attributes
-    ----------
-    t : float
-        Time of the last update, s.
-    array : ArrayCalEstimate or None
-        The continuous calibration's estimate (None when it is off).
-    observability : ObservabilityReport or None
-        Which sensors' scale factors the recent data determine, and why not.
-    fits : tuple of SelfCalResult
-        The eq. 6 fits in progress (automatic for CALIBRATING sensors, and manual windows),
-        as of their last check.
-    """
-
-    t: float
-    array: ArrayCalEstimate | None
-    observability: ObservabilityReport | None
-    fits: tuple[SelfCalResult, ...] = ()
-
-    def fit(self, sensor: int) -> SelfCalResult | None:
-        """The fit in progress for a sensor, if any."""
-        for res in self.fits:
-            if res.sensor == sensor:
-                return res
-        return None
-
-
 class SelfCalibration(Recovery):
     """Self-calibration for the Pipeline: eq. 6 for FAILED scale-factor sensors, continuous
     calibration of the whole array, the observability monitor and manual windows.
@@ -684,7 +608,7 @@ class SelfCalibration(Recovery):
         self._obs_t = -math.inf
         self._obs_dirty = False
         self.tracks = continuous
-        self.pipeline: Pipeline | None = None
+        self.pipeline: PipelineView | None = None
         self.array_cal: ArrayCalibrator | None = None
         self._auto: dict[int, SelfCalibrator] = {}
         # per fit: [sum u g m (n,), sum u^2] -> the reference's weights on the others' errors
@@ -720,7 +644,7 @@ class SelfCalibration(Recovery):
         if self.pipeline is not None:
             self.attach(self.pipeline)
 
-    def attach(self, pipeline: Pipeline) -> None:
+    def attach(self, pipeline: PipelineView) -> None:
         """Bind to the Pipeline (called once by it)."""
         self.pipeline = pipeline
         self._full_scale = pipeline.full_scale
@@ -740,7 +664,7 @@ class SelfCalibration(Recovery):
         """The status attached to every `Estimate` (``calibration``)."""
         return self.status
 
-    def _pipe(self) -> Pipeline:
+    def _pipe(self) -> PipelineView:
         if self.pipeline is None:
             raise ConfigurationError("self-calibration: not attached to a Pipeline")
         return self.pipeline

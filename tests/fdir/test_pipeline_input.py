@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 
 from fdir import Pipeline, SensorArray
 from fdir.errors import ConfigurationError, FdirError
-from fdir.pipeline import Recovery
+from fdir.recovery import Recovery
 
 ARRAY = SensorArray.preset("seed-9")
 H = ARRAY.H

@@ -10,8 +10,8 @@ import pytest
 
 from fdir import Estimate, Pipeline, RunResult, Scenario, SensorArray
 from fdir.estimate import MODE_NAMES, STATUS_NAMES
-from fdir.pipeline import Recovery, RecoveryAction, StepRecord
 from fdir.profile import FlightProfile, Segment
+from fdir.recovery import Recovery, RecoveryAction, StepRecord
 from fdir.scenario import Fault
 
 ARRAY = SensorArray.preset("seed-9")
