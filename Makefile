@@ -23,7 +23,7 @@ lint: install
 	$(BIN)/ruff format --check .
 
 typecheck: install
-	$(BIN)/mypy fdir drivers dbc gateway
+	$(BIN)/mypy fdir drivers dbc gateway evaluation
 
 unit: install
 	$(BIN)/python -m pytest -q --ignore=tests/vcan

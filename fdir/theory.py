@@ -20,7 +20,7 @@ For a scale-factor error ``e`` on sensor j the windowed GLR (docs/fdir-runtime.m
 freedom when healthy and non-central with ``lambda = e^2 w_jj sum_t u_j^2 / sigma^2`` under the
 fault (``u_j = h_j . a``, the true input of sensor j).
 
-The evaluation campaign draws these curves beside the empirical ones (fdir.evaluation).
+The evaluation campaign draws these curves beside the empirical ones (evaluation.runner).
 """
 
 from __future__ import annotations

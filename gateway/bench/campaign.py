@@ -3,21 +3,16 @@
 ``accelgw bench fdir [--quick] [--layouts ...] [--faults ...] [--sizes ...] [--methods ...]
 [--trials N] [--seed S] [--jobs J] [--json FILE] [--report DIR]``
 
-Three experiments, every one seeded (fdir.evaluation has the pure core):
+The campaign itself (its three experiments, trials, scoring and statistics) is the
+`evaluation` package; this module is its command line: it validates the arguments into an
+`evaluation.campaign.Plan`, runs the units of work in a process pool with a progress bar,
+measures the wall-clock cost and writes the summary, the JSON and the report.
 
-- ``limit``: the per-sample chi-square test of ``glt`` against its theoretical detection
-  curve (fdir.theory): single-sample biases of known size during a coast, counted where the
-  pipeline's statistic exceeds its threshold;
-- ``fa``: fault-free flights of the standard profile and error model (docs/fdir-runtime.md)
-  at the false-alarm experiment's budget, every method: false alarms per hour;
-- ``faults``: layouts x fault types x sizes x methods, N seeded flights each (the same flights
-  for every method), scored against the ground truth.
-
-Work runs in a process pool; every unit of work is seeded by its own key, results are sorted
-into a fixed order, and the JSON is written with sorted keys, so ``--jobs 4`` gives the same
-bytes as ``--jobs 1``. Wall-clock figures (the per-sample cost of every method and layout, the
-campaign's duration) are the one exception: they live in the JSON's top-level ``"timing"``
-section only, which ``--no-timing`` leaves out and the determinism test ignores.
+Every unit of work is seeded by its own key, results are sorted into a fixed order, and the
+JSON is written with sorted keys, so ``--jobs 4`` gives the same bytes as ``--jobs 1``.
+Wall-clock figures (the per-sample cost of every method and layout, the campaign's duration)
+are the one exception: they live in the JSON's top-level ``"timing"`` section only, which
+``--no-timing`` leaves out and the determinism test ignores.
 """
 
 from __future__ import annotations
@@ -30,104 +25,39 @@ import math
 import os
 import sys
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from typing import Any, TextIO
 
 import numpy as np
 
-from fdir.errors import ConfigurationError, UnknownPresetError
-from fdir.evaluation import (
-    DEFAULT_METHODS,
-    FAULT_KINDS,
-    PEER_METHODS,
-    PROJECT_METHOD,
-    RECOVERY_CLASS,
-    RECOVERY_METHODS,
-    SIZE_UNITS,
-    CampaignConfig,
-    LimitResult,
-    TrialResult,
-    TrialRunner,
-    exercise_profile,
-    recovery_factory,
-    summarise,
+from evaluation.campaign import (
+    DEFAULT_SIZES,
+    EXPERIMENTS,
+    LIMIT_SIZES,
+    SIZELESS,
+    Plan,
+    Unit,
+    build_document,
+    plan_units,
+    run_unit,
+    sort_results,
 )
+from evaluation.runner import LimitResult, TrialRunner
+from evaluation.scoring import TrialResult
+from evaluation.trials import DEFAULT_METHODS, FAULT_KINDS, CampaignConfig, exercise_profile
+from fdir.errors import ConfigurationError, UnknownPresetError
 from fdir.geometry import SensorArray
+from fdir.methods import load_methods
+from fdir.pipeline import Pipeline
 from fdir.presets import PRESET_NAMES
+from fdir.scenario import ErrorModel, Scenario
+from gateway.bench import report
 from gateway.bench.output import check_output_directory, check_output_file
 from gateway.cli import UsageError
 
 logger = logging.getLogger(__name__)
-
-#: Fault sizes of the full campaign (units: fdir.evaluation.SIZE_UNITS).
-DEFAULT_SIZES: dict[str, tuple[float, ...]] = {
-    "none": (0.0,),
-    "bias": (5.0, 10.0, 20.0),
-    "scale": (1.0, 2.0, 4.0),
-    "ramp": (2.0,),
-    "stuck": (0.0,),
-    "dead": (0.0,),
-    "noise": (5.0,),
-    "spike": (20.0,),
-    "sign": (0.0,),
-    "bias2": (10.0,),
-    "scale2": (2.0,),
-}
-#: Kinds that take no size.
-SIZELESS = frozenset({"none", "stuck", "dead", "sign"})
-#: Bias sizes (sigma) of the statistical-limit experiment.
-LIMIT_SIZES: tuple[float, ...] = (0.0, 4.0, 6.0, 8.0, 10.0, 12.0, 16.0)
-#: The acceptance cell: scale-factor faults of at least twice the admissible error on seed-9.
-ACCEPT_LAYOUT = "seed-9"
-ACCEPT_SIZES: tuple[float, ...] = (2.0, 4.0)
-EXPERIMENTS: tuple[str, ...] = ("limit", "fa", "faults")
-
-
-@dataclass(frozen=True)
-class Plan:
-    """What a campaign runs (recorded in the JSON's ``config``)."""
-
-    layouts: tuple[str, ...]
-    faults: tuple[str, ...]
-    sizes: dict[str, tuple[float, ...]]
-    methods: tuple[str, ...]
-    trials: int
-    accept_trials: int
-    seed: int
-    limit_layouts: tuple[str, ...]
-    limit_sizes: tuple[float, ...]
-    fa_layouts: tuple[str, ...]
-    fa_flights: int
-    experiments: tuple[str, ...]
-    cfg: CampaignConfig
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "layouts": list(self.layouts),
-            "faults": list(self.faults),
-            "sizes": {k: list(v) for k, v in self.sizes.items()},
-            "size_units": {k: SIZE_UNITS[k] for k in self.faults},
-            "methods": list(self.methods),
-            "trials": self.trials,
-            "accept_trials": self.accept_trials,
-            "seed": self.seed,
-            "limit_layouts": list(self.limit_layouts),
-            "limit_sizes": list(self.limit_sizes),
-            "fa_layouts": list(self.fa_layouts),
-            "fa_flights": self.fa_flights,
-            "experiments": list(self.experiments),
-            "campaign": self.cfg.to_dict(),
-            "recovery": ".".join(RECOVERY_CLASS) if recovery_factory() is not None else None,
-            "recovery_methods": sorted(RECOVERY_METHODS),
-        }
-
-
-# -- units of work ------------------------------------------------------------------------
-
-#: ("limit", layout, size) | ("fa", layout, trial) | ("fault", layout, fault, size, trial)
-Unit = tuple[Any, ...]
 
 _RUNNER: TrialRunner | None = None
 _METHODS: tuple[str, ...] = ()
@@ -135,52 +65,16 @@ _METHODS: tuple[str, ...] = ()
 
 def _init_worker(cfg: CampaignConfig, methods: tuple[str, ...]) -> None:
     global _RUNNER, _METHODS
-    _load_methods()
+    load_methods()
     _RUNNER = TrialRunner(cfg)
     _METHODS = methods
-
-
-def _load_methods() -> None:
-    from fdir.methods import load_methods
-
-    load_methods()
-    # the peer baselines register themselves on import
-    import fdir.methods.ardupilot
-    import fdir.methods.px4  # noqa: F401
 
 
 def _run_unit(unit: Unit, seed: int) -> tuple[Unit, list[dict[str, Any]]]:
     runner = _RUNNER
     if runner is None:  # pragma: no cover - the pool initialiser always sets it
         raise RuntimeError("worker not initialised")
-    kind = unit[0]
-    if kind == "limit":
-        _k, layout, size = unit
-        return unit, [runner.limit_cell(layout, size, seed).to_dict()]
-    if kind == "fa":
-        _k, layout, trial = unit
-        return unit, [r.to_dict() for r in runner.fa_trial(layout, trial, seed, _METHODS)]
-    _k, layout, fault, size, trial = unit
-    results = runner.fault_trials(layout, fault, size, trial, seed, _METHODS)
-    return unit, [r.to_dict() for r in results]
-
-
-def plan_units(plan: Plan) -> list[Unit]:
-    """Every unit of work, in the order they are submitted (heavy layouts together)."""
-    units: list[Unit] = []
-    if "limit" in plan.experiments:
-        units += [("limit", lay, s) for lay in plan.limit_layouts for s in plan.limit_sizes]
-    if "fa" in plan.experiments:
-        units += [("fa", lay, k) for lay in plan.fa_layouts for k in range(plan.fa_flights)]
-    if "faults" in plan.experiments:
-        for lay in plan.layouts:
-            for fault in plan.faults:
-                for size in plan.sizes[fault]:
-                    n = plan.trials
-                    if lay == ACCEPT_LAYOUT and fault == "scale" and size >= ACCEPT_SIZES[0]:
-                        n = max(n, plan.accept_trials)
-                    units += [("fault", lay, fault, size, k) for k in range(n)]
-    return units
+    return run_unit(runner, unit, seed, _METHODS)
 
 
 class Progress:
@@ -241,214 +135,7 @@ def execute(
             for fut in as_completed(futures):
                 raw.append(fut.result())
                 bar.advance()
-    limits: list[LimitResult] = []
-    fa: list[TrialResult] = []
-    trials: list[TrialResult] = []
-    for unit, rows in raw:
-        if unit[0] == "limit":
-            limits += [LimitResult(**r) for r in rows]
-        elif unit[0] == "fa":
-            fa += [TrialResult(**r) for r in rows]
-        else:
-            trials += [TrialResult(**r) for r in rows]
-    order = {name: i for i, name in enumerate(plan.methods)}
-    lay_order = {
-        name: i
-        for i, name in enumerate(_unique(plan.layouts + plan.limit_layouts + plan.fa_layouts))
-    }
-    fault_order = {name: i for i, name in enumerate(FAULT_KINDS)}
-    limits.sort(key=lambda r: (lay_order[r.layout], r.size))
-    fa.sort(key=lambda r: (lay_order[r.layout], order[r.method], r.trial))
-    trials.sort(
-        key=lambda r: (lay_order[r.layout], fault_order[r.fault], r.size, order[r.method], r.trial)
-    )
-    return limits, fa, trials
-
-
-def _unique(items: Iterable[str]) -> tuple[str, ...]:
-    seen: dict[str, None] = {}
-    for x in items:
-        seen.setdefault(x, None)
-    return tuple(seen)
-
-
-# -- results --------------------------------------------------------------------------------
-
-
-def _fa_table(fa: Sequence[TrialResult], plan: Plan) -> list[dict[str, Any]]:
-    out = []
-    for s in summarise(fa):
-        out.append(
-            {
-                "layout": s.layout,
-                "method": s.method,
-                "budget_per_hour": plan.cfg.fa_budget,
-                "flights": s.trials,
-                "hours": s.flight_hours,
-                "false_alarms": s.false_alarms,
-                "per_hour": s.false_alarms_per_hour,
-                "per_hour_upper95": s.false_alarms_per_hour_upper,
-                "ratio_to_budget": s.false_alarms_per_hour / plan.cfg.fa_budget,
-                "suspects_per_hour": s.suspects_per_hour,
-            }
-        )
-    return out
-
-
-def _paired(
-    trials: Sequence[TrialResult], a: str, b: str
-) -> dict[tuple[str, str, float], tuple[int, int, int]]:
-    """Per cell: (trials, a correct and b not, b correct and a not)."""
-    by: dict[tuple[str, str, float, int], dict[str, bool]] = {}
-    for r in trials:
-        if not r.faulty:
-            continue
-        by.setdefault((r.layout, r.fault, r.size, r.trial), {})[r.method] = r.outcome == "correct"
-    out: dict[tuple[str, str, float], tuple[int, int, int]] = {}
-    for (lay, fault, size, _k), res in by.items():
-        if a not in res or b not in res:
-            continue
-        n, ab, ba = out.get((lay, fault, size), (0, 0, 0))
-        out[(lay, fault, size)] = (
-            n + 1,
-            ab + int(res[a] and not res[b]),
-            ba + int(res[b] and not res[a]),
-        )
-    return out
-
-
-def _sign_test_p(wins: int, losses: int) -> float:
-    """Two-sided exact sign test p-value of ``wins`` against ``losses`` (ties dropped)."""
-    n = wins + losses
-    if n == 0:
-        return 1.0
-    k = min(wins, losses)
-    tail = math.fsum(math.comb(n, i) for i in range(k + 1)) / 2.0**n
-    return min(1.0, 2.0 * tail)
-
-
-def comparisons(trials: Sequence[TrialResult], plan: Plan) -> list[dict[str, Any]]:
-    """The default method against each peer, per cell, paired on the same flights."""
-    out: list[dict[str, Any]] = []
-    if PROJECT_METHOD not in plan.methods:
-        return out
-    for peer in PEER_METHODS:
-        if peer not in plan.methods:
-            continue
-        for (lay, fault, size), (n, ours, theirs) in sorted(
-            _paired(trials, PROJECT_METHOD, peer).items(),
-            key=lambda kv: (plan.layouts.index(kv[0][0]), FAULT_KINDS.index(kv[0][1]), kv[0][2]),
-        ):
-            p = _sign_test_p(ours, theirs)
-            out.append(
-                {
-                    "layout": lay,
-                    "fault": fault,
-                    "size": size,
-                    "peer": peer,
-                    "trials": n,
-                    "default_only_correct": ours,
-                    "peer_only_correct": theirs,
-                    "peer_better": theirs > ours,
-                    "sign_test_p": p,
-                    "peer_significantly_better": theirs > ours and p < 0.05,
-                }
-            )
-    return out
-
-
-def acceptance(
-    limits: Sequence[LimitResult],
-    fa_rows: Sequence[dict[str, Any]],
-    cells: Sequence[dict[str, Any]],
-    comps: Sequence[dict[str, Any]],
-    plan: Plan,
-) -> dict[str, Any]:
-    """The acceptance points of the evaluation issue, each with its numbers and verdict."""
-    out: dict[str, Any] = {}
-    if limits:
-        worst = max(limits, key=lambda r: abs(r.diff))
-        out["limit_within_3pp"] = {
-            "holds": all(abs(r.diff) <= 0.03 for r in limits),
-            "worst_layout": worst.layout,
-            "worst_size": worst.size,
-            "worst_diff_pp": 100.0 * worst.diff,
-            "cells": len(limits),
-        }
-    if fa_rows:
-        budget = plan.cfg.fa_budget
-        per_method: dict[str, dict[str, float]] = {}
-        for m in plan.methods:
-            rows = [r for r in fa_rows if r["method"] == m]
-            hours = math.fsum(r["hours"] for r in rows)
-            count = sum(r["false_alarms"] for r in rows)
-            per_method[m] = {
-                "hours": hours,
-                "false_alarms": count,
-                "per_hour": count / hours if hours else 0.0,
-                "holds": (count / hours if hours else 0.0) <= 1.5 * budget,
-            }
-        hours_default = per_method.get(PROJECT_METHOD, {}).get("hours", 0.0)
-        out["false_alarms_le_1p5_budget"] = {
-            "budget_per_hour": budget,
-            "per_method": per_method,
-            "holds_for_default": per_method.get(PROJECT_METHOD, {}).get("holds", False),
-            # fewer than 30 alarms expected at the budget: Poisson noise decides the verdict
-            "conclusive": hours_default * budget >= 30.0,
-        }
-    acc = [
-        c
-        for c in cells
-        if c["layout"] == ACCEPT_LAYOUT
-        and c["fault"] == "scale"
-        and c["size"] >= ACCEPT_SIZES[0]
-        and c["method"] == PROJECT_METHOD
-    ]
-    if acc:
-        n = sum(c["trials"] for c in acc)
-        k = sum(c["counts"].get("correct", 0) for c in acc)
-        out["seed9_scale_ge_2x_correct_ge_99pct"] = {
-            "trials": n,
-            "correct": k,
-            "p_correct": k / n if n else 0.0,
-            "holds": n > 0 and k / n >= 0.99,
-        }
-    if comps:
-        wins = [c for c in comps if c["peer_better"]]
-        out["default_never_worse_than_peers"] = {
-            # strict: no cell where a peer has more trials that only it isolated correctly
-            "holds": not wins,
-            "holds_at_5pct_significance": not any(c["peer_significantly_better"] for c in comps),
-            "cells_compared": len(comps),
-            "cells_where_a_peer_wins": len(wins),
-            "cells_where_a_peer_wins_significantly": sum(
-                1 for c in comps if c["peer_significantly_better"]
-            ),
-        }
-    return out
-
-
-def build_document(
-    plan: Plan,
-    limits: Sequence[LimitResult],
-    fa: Sequence[TrialResult],
-    trials: Sequence[TrialResult],
-) -> dict[str, Any]:
-    """The JSON document without wall-clock data (identical bytes for identical input)."""
-    cells = [c.to_dict() for c in summarise(trials)]
-    fa_rows = _fa_table(fa, plan)
-    comps = comparisons(trials, plan)
-    return {
-        "benchmark": "accelgw bench fdir",
-        "format": 1,
-        "config": plan.to_dict(),
-        "limit": [r.to_dict() for r in limits],
-        "false_alarms": fa_rows,
-        "cells": cells,
-        "comparisons": comps,
-        "acceptance": acceptance(limits, fa_rows, cells, comps, plan),
-        "trials": [r.to_dict() for r in trials],
-    }
+    return sort_results(plan, raw)
 
 
 def dumps(doc: dict[str, Any]) -> str:
@@ -475,10 +162,7 @@ def measure_cost(
     layouts: Sequence[str], methods: Sequence[str], cfg: CampaignConfig, samples: int, seed: int
 ) -> list[dict[str, Any]]:
     """Median ``Pipeline.step`` cost and ``Pipeline.run`` cost per sample, microseconds."""
-    from fdir.pipeline import Pipeline
-    from fdir.scenario import ErrorModel, Scenario
-
-    _load_methods()
+    load_methods()
     out = []
     for layout in layouts:
         runner = TrialRunner(cfg)
@@ -620,9 +304,6 @@ def available_layouts() -> tuple[str, ...]:
 
 def make_plan(args: argparse.Namespace) -> Plan:
     """Validate the arguments into a Plan (UsageError names the field, value and limit)."""
-    from fdir.methods import load_methods
-
-    _load_methods()
     methods_known = tuple(sorted(load_methods()))
     layouts_known = available_layouts()
     quick = bool(args.quick)
@@ -721,8 +402,6 @@ def run(args: argparse.Namespace, stdout: TextIO | None = None) -> int:
             "date": datetime.date.today().isoformat(),
             "cost": cost,
         }
-    from gateway.bench import report
-
     text = report.markdown(doc, command=command_line(args))
     out.write(report.summary(doc))
     if json_path is not None:

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from fdir.evaluation import PEER_METHODS, PROJECT_METHOD, SIZE_UNITS
+from evaluation.trials import PEER_METHODS, PROJECT_METHOD, SIZE_UNITS
 from gateway.cli import UsageError
 
 #: Line styles of the methods, in the configured order.
@@ -89,11 +89,28 @@ def _cells(doc: dict[str, Any]) -> dict[tuple[str, str, float, str], dict[str, A
 
 
 def markdown(doc: dict[str, Any], command: str) -> str:
-    """The campaign as a Markdown report (tables; the plots are referenced by file name)."""
+    """The campaign as a Markdown report (tables; the plots are referenced by file name).
+
+    One function per section, each returning its lines (none when the campaign has no data
+    for it), in the order they appear.
+    """
+    out = _header_section(doc, command)
+    for section in (
+        _acceptance_section,
+        _limit_section,
+        _false_alarm_section,
+        _fault_trial_section,
+        _peer_section,
+        _cost_section,
+    ):
+        out += section(doc)
+    return "\n".join(out)
+
+
+def _header_section(doc: dict[str, Any], command: str) -> list[str]:
+    """Title, command, when and where it ran, the campaign's settings."""
     cfg = doc["config"]
     camp = cfg["campaign"]
-    methods: list[str] = cfg["methods"]
-    layouts: list[str] = cfg["layouts"]
     out: list[str] = ["# FDIR evaluation campaign", ""]
     out += [f"Command: `{command}`", ""]
     timing = doc.get("timing")
@@ -109,255 +126,318 @@ def markdown(doc: dict[str, Any], command: str) -> str:
         f"{camp['fa_budget']:g}/h in the false-alarm experiment.",
         "",
     ]
+    return out
+
+
+def _acceptance_section(doc: dict[str, Any]) -> list[str]:
+    """Each acceptance point with its verdict and numbers."""
     acc = doc.get("acceptance", {})
-    if acc:
-        out += ["## Acceptance", ""]
-        rows = []
-        for name, item in acc.items():
-            holds = item.get("holds", item.get("holds_for_default"))
-            detail = ", ".join(
-                f"{k} {_fmt(v)}"
-                for k, v in item.items()
-                if not isinstance(v, dict) and k != "holds"
-            )
-            rows.append([name, "holds" if holds else "**does not hold**", detail])
-        out += _table(["point", "verdict", "numbers"], rows)
-
-    if doc.get("limit"):
-        out += [
-            "## The statistical limit: glt per-sample detection against theory",
-            "",
-            "Single-sample biases of the given size (noise sigmas), cycling over the sensors, "
-            "during a coast; empirical = share of them where the pipeline's chi-square "
-            "statistic exceeded its threshold; theory = the non-central chi-square "
-            "(fdir.theory) at the same threshold. Tolerance: 3 percentage points "
-            "(halfwidth = 4 binomial standard errors, for scale).",
-            "",
-            "![limit](limit.png)",
-            "",
-        ]
-        rows = [
-            [
-                r["layout"],
-                _fmt(r["size"]),
-                str(r["spikes"]),
-                _pct(r["empirical"]),
-                _pct(r["theory"]),
-                f"{100 * r['diff']:+.2f}",
-                f"{100 * r['halfwidth']:.2f}",
-                "yes" if abs(r["diff"]) <= 0.03 else "**no**",
-            ]
-            for r in doc["limit"]
-        ]
-        out += _table(
-            [
-                "layout",
-                "bias (sigma)",
-                "spikes",
-                "empirical %",
-                "theory %",
-                "diff pp",
-                "4 s.e. pp",
-                "within 3 pp",
-            ],
-            rows,
+    if not acc:
+        return []
+    out: list[str] = []
+    out += ["## Acceptance", ""]
+    rows = []
+    for name, item in acc.items():
+        holds = item.get("holds", item.get("holds_for_default"))
+        detail = ", ".join(
+            f"{k} {_fmt(v)}" for k, v in item.items() if not isinstance(v, dict) and k != "holds"
         )
+        rows.append([name, "holds" if holds else "**does not hold**", detail])
+    out += _table(["point", "verdict", "numbers"], rows)
 
-    if doc.get("false_alarms"):
-        out += [
-            "## False alarms on fault-free flights",
-            "",
-            "The standard profile and error model (docs/fdir-runtime.md, scenario generator), "
-            f"{camp['fa_flight_s']:g} s flights, "
-            f"every method's thresholds set for {camp['fa_budget']:g} false alarms per hour. "
-            "A false alarm: a healthy sensor confirmed failed (or excluded), or the module "
-            "declaring an unisolated fault. 'upper' is an approximate 95 % Poisson bound.",
-            "",
-            "![false alarms](false_alarms.png)",
-            "",
-        ]
-        rows = [
-            [
-                r["layout"],
-                r["method"],
-                _fmt(r["hours"]),
-                str(r["false_alarms"]),
-                _fmt(r["per_hour"]),
-                _fmt(r["per_hour_upper95"]),
-                _fmt(r["ratio_to_budget"]),
-                _fmt(r["suspects_per_hour"]),
-            ]
-            for r in doc["false_alarms"]
-        ]
-        out += _table(
-            [
-                "layout",
-                "method",
-                "hours",
-                "alarms",
-                "per hour",
-                "upper",
-                "/ budget",
-                "suspect episodes per hour",
-            ],
-            rows,
-        )
+    return out
 
+
+def _limit_section(doc: dict[str, Any]) -> list[str]:
+    """The statistical limit: empirical per-sample detection against theory."""
+    if not doc.get("limit"):
+        return []
+    out: list[str] = []
+    out += [
+        "## The statistical limit: glt per-sample detection against theory",
+        "",
+        "Single-sample biases of the given size (noise sigmas), cycling over the sensors, "
+        "during a coast; empirical = share of them where the pipeline's chi-square "
+        "statistic exceeded its threshold; theory = the non-central chi-square "
+        "(fdir.theory) at the same threshold. Tolerance: 3 percentage points "
+        "(halfwidth = 4 binomial standard errors, for scale).",
+        "",
+        "![limit](limit.png)",
+        "",
+    ]
+    rows = [
+        [
+            r["layout"],
+            _fmt(r["size"]),
+            str(r["spikes"]),
+            _pct(r["empirical"]),
+            _pct(r["theory"]),
+            f"{100 * r['diff']:+.2f}",
+            f"{100 * r['halfwidth']:.2f}",
+            "yes" if abs(r["diff"]) <= 0.03 else "**no**",
+        ]
+        for r in doc["limit"]
+    ]
+    out += _table(
+        [
+            "layout",
+            "bias (sigma)",
+            "spikes",
+            "empirical %",
+            "theory %",
+            "diff pp",
+            "4 s.e. pp",
+            "within 3 pp",
+        ],
+        rows,
+    )
+
+    return out
+
+
+def _false_alarm_section(doc: dict[str, Any]) -> list[str]:
+    """False alarms per hour on fault-free flights, per layout and method."""
+    if not doc.get("false_alarms"):
+        return []
+    camp = doc["config"]["campaign"]
+    out: list[str] = []
+    out += [
+        "## False alarms on fault-free flights",
+        "",
+        "The standard profile and error model (docs/fdir-runtime.md, scenario generator), "
+        f"{camp['fa_flight_s']:g} s flights, "
+        f"every method's thresholds set for {camp['fa_budget']:g} false alarms per hour. "
+        "A false alarm: a healthy sensor confirmed failed (or excluded), or the module "
+        "declaring an unisolated fault. 'upper' is an approximate 95 % Poisson bound.",
+        "",
+        "![false alarms](false_alarms.png)",
+        "",
+    ]
+    rows = [
+        [
+            r["layout"],
+            r["method"],
+            _fmt(r["hours"]),
+            str(r["false_alarms"]),
+            _fmt(r["per_hour"]),
+            _fmt(r["per_hour_upper95"]),
+            _fmt(r["ratio_to_budget"]),
+            _fmt(r["suspects_per_hour"]),
+        ]
+        for r in doc["false_alarms"]
+    ]
+    out += _table(
+        [
+            "layout",
+            "method",
+            "hours",
+            "alarms",
+            "per hour",
+            "upper",
+            "/ budget",
+            "suspect episodes per hour",
+        ],
+        rows,
+    )
+
+    return out
+
+
+def _fault_trial_section(doc: dict[str, Any]) -> list[str]:
+    """The fault trials: how they fly, then the three tables of their cells."""
     cells = _cells(doc)
-    if cells:
-        out += [
-            "## Fault trials",
-            "",
-            f"Each flight: the exercise profile (fdir.evaluation.exercise_profile, "
-            f"{camp['flight_s']:g} s; stuck and dead faults {camp['short_flight_s']:g} s), one "
-            "fault on sensor (trial + cell offset) mod n (fdir.evaluation.first_sensor; double "
-            "faults also on fdir.evaluation.second_sensor) from a seeded onset in "
-            f"[{camp['onset_min_s']:g}, {camp['onset_max_s']:g}] s; the same flights for every "
-            "method. Sizes: "
-            + "; ".join(f"{k}: {SIZE_UNITS[k]}" for k in cfg["faults"] if SIZE_UNITS[k] != "-")
-            + ".",
-            "",
-        ]
-        for fault in PLOTTED_FAULTS:
-            if fault in cfg["faults"]:
-                out += [f"![{fault}](isolation_{fault}.png)", ""]
-        out += ["### Correct isolation (%)", ""]
-        header = ["layout", "fault", "size", *methods]
-        rows = []
-        for lay in layouts:
-            for fault in cfg["faults"]:
-                if fault == "none":
-                    continue
-                for size in cfg["sizes"][fault]:
-                    row = [lay, fault, _fmt(size)]
-                    for m in methods:
-                        c = cells.get((lay, fault, size, m))
-                        row.append("-" if c is None else _pct(c["p_correct"]))
-                    rows.append(row)
-        out += _table(header, rows)
-        out += ["### Outcomes, delays and errors per cell", ""]
-        rows = []
-        for c in doc["cells"]:
-            if c["fault"] == "none":
+    if not cells:
+        return []
+    cfg = doc["config"]
+    camp = cfg["campaign"]
+    out: list[str] = []
+    out += [
+        "## Fault trials",
+        "",
+        f"Each flight: the exercise profile (evaluation.trials.exercise_profile, "
+        f"{camp['flight_s']:g} s; stuck and dead faults {camp['short_flight_s']:g} s), one "
+        "fault on sensor (trial + cell offset) mod n (evaluation.trials.first_sensor; double "
+        "faults also on evaluation.trials.second_sensor) from a seeded onset in "
+        f"[{camp['onset_min_s']:g}, {camp['onset_max_s']:g}] s; the same flights for every "
+        "method. Sizes: "
+        + "; ".join(f"{k}: {SIZE_UNITS[k]}" for k in cfg["faults"] if SIZE_UNITS[k] != "-")
+        + ".",
+        "",
+    ]
+    for fault in PLOTTED_FAULTS:
+        if fault in cfg["faults"]:
+            out += [f"![{fault}](isolation_{fault}.png)", ""]
+    return out + _isolation_table(doc, cells) + _cell_table(doc) + _fault_free_table(doc)
+
+
+def _isolation_table(
+    doc: dict[str, Any], cells: dict[tuple[str, str, float, str], dict[str, Any]]
+) -> list[str]:
+    """Correct isolation per cell, one column per method."""
+    cfg = doc["config"]
+    methods: list[str] = cfg["methods"]
+    layouts: list[str] = cfg["layouts"]
+    out: list[str] = ["### Correct isolation (%)", ""]
+    header = ["layout", "fault", "size", *methods]
+    rows = []
+    for lay in layouts:
+        for fault in cfg["faults"]:
+            if fault == "none":
                 continue
-            rows.append(
+            for size in cfg["sizes"][fault]:
+                row = [lay, fault, _fmt(size)]
+                for m in methods:
+                    c = cells.get((lay, fault, size, m))
+                    row.append("-" if c is None else _pct(c["p_correct"]))
+                rows.append(row)
+    return out + _table(header, rows)
+
+
+def _cell_table(doc: dict[str, Any]) -> list[str]:
+    """Outcomes, delays and errors of every fault cell."""
+    out: list[str] = ["### Outcomes, delays and errors per cell", ""]
+    rows = []
+    for c in doc["cells"]:
+        if c["fault"] == "none":
+            continue
+        rows.append(
+            [
+                c["layout"],
+                c["fault"],
+                _fmt(c["size"]),
+                c["method"],
+                str(c["trials"]),
+                _pct(c["p_correct"]),
+                _pct(c["p_wrong"]),
+                _pct(c["p_unisolated"]),
+                _pct(c["p_missed"]),
+                _fmt(c["detection_delay_median_s"]),
+                _fmt(c["isolation_delay_median_s"]),
+                _fmt(c["sf_rms_mean"]),
+                _fmt(c["sf_rms_optimum_mean"]),
+                _fmt(c["recal_ppm_median"]),
+                _fmt(c["recal_time_median_s"]),
+            ]
+        )
+    out += _table(
+        [
+            "layout",
+            "fault",
+            "size",
+            "method",
+            "n",
+            "correct %",
+            "wrong %",
+            "unisolated %",
+            "missed %",
+            "detect s",
+            "isolate s",
+            "sf rms m/s^2",
+            "LS optimum",
+            "recal ppm",
+            "recal s",
+        ],
+        rows,
+    )
+    return out
+
+
+def _fault_free_table(doc: dict[str, Any]) -> list[str]:
+    """The fault-free flights among the fault trials (at the fault trials' budget)."""
+    none = [c for c in doc["cells"] if c["fault"] == "none"]
+    out: list[str] = []
+    if none:
+        out += ["### Fault-free trial flights (at the fault trials' budget)", ""]
+        out += _table(
+            ["layout", "method", "flights", "hours", "false alarms"],
+            [
                 [
                     c["layout"],
-                    c["fault"],
-                    _fmt(c["size"]),
                     c["method"],
                     str(c["trials"]),
-                    _pct(c["p_correct"]),
-                    _pct(c["p_wrong"]),
-                    _pct(c["p_unisolated"]),
-                    _pct(c["p_missed"]),
-                    _fmt(c["detection_delay_median_s"]),
-                    _fmt(c["isolation_delay_median_s"]),
-                    _fmt(c["sf_rms_mean"]),
-                    _fmt(c["sf_rms_optimum_mean"]),
-                    _fmt(c["recal_ppm_median"]),
-                    _fmt(c["recal_time_median_s"]),
+                    _fmt(c["flight_hours"]),
+                    str(c["false_alarms"]),
                 ]
-            )
+                for c in none
+            ],
+        )
+    return out
+
+
+def _peer_section(doc: dict[str, Any]) -> list[str]:
+    """The project's method against the peer baselines, paired on the same flights."""
+    comps = doc.get("comparisons", [])
+    if not comps:
+        return []
+    out: list[str] = []
+    wins = [c for c in comps if c["peer_better"]]
+    out += [
+        f"## {PROJECT_METHOD} against the peer baselines ({', '.join(PEER_METHODS)})",
+        "",
+        "Paired on the same flights: trials where only one of the two isolated correctly. "
+        "A peer 'wins' a cell when it has more such trials; 'significant' when the exact "
+        "sign test gives p < 0.05.",
+        "",
+    ]
+    if wins:
+        out += [f"A peer baseline does better than {PROJECT_METHOD} in these cells:", ""]
         out += _table(
             [
                 "layout",
                 "fault",
                 "size",
-                "method",
-                "n",
-                "correct %",
-                "wrong %",
-                "unisolated %",
-                "missed %",
-                "detect s",
-                "isolate s",
-                "sf rms m/s^2",
-                "LS optimum",
-                "recal ppm",
-                "recal s",
+                "peer",
+                "trials",
+                f"only {PROJECT_METHOD}",
+                "only peer",
+                "sign-test p",
             ],
-            rows,
-        )
-        none = [c for c in doc["cells"] if c["fault"] == "none"]
-        if none:
-            out += ["### Fault-free trial flights (at the fault trials' budget)", ""]
-            out += _table(
-                ["layout", "method", "flights", "hours", "false alarms"],
-                [
-                    [
-                        c["layout"],
-                        c["method"],
-                        str(c["trials"]),
-                        _fmt(c["flight_hours"]),
-                        str(c["false_alarms"]),
-                    ]
-                    for c in none
-                ],
-            )
-
-    comps = doc.get("comparisons", [])
-    if comps:
-        wins = [c for c in comps if c["peer_better"]]
-        out += [
-            f"## {PROJECT_METHOD} against the peer baselines ({', '.join(PEER_METHODS)})",
-            "",
-            "Paired on the same flights: trials where only one of the two isolated correctly. "
-            "A peer 'wins' a cell when it has more such trials; 'significant' when the exact "
-            "sign test gives p < 0.05.",
-            "",
-        ]
-        if wins:
-            out += [f"A peer baseline does better than {PROJECT_METHOD} in these cells:", ""]
-            out += _table(
-                [
-                    "layout",
-                    "fault",
-                    "size",
-                    "peer",
-                    "trials",
-                    f"only {PROJECT_METHOD}",
-                    "only peer",
-                    "sign-test p",
-                ],
-                [
-                    [
-                        c["layout"],
-                        c["fault"],
-                        _fmt(c["size"]),
-                        c["peer"],
-                        str(c["trials"]),
-                        str(c["default_only_correct"]),
-                        str(c["peer_only_correct"]),
-                        _fmt(c["sign_test_p"]),
-                    ]
-                    for c in wins
-                ],
-            )
-        else:
-            out += [f"No cell where a peer baseline isolates better than {PROJECT_METHOD}.", ""]
-
-    if timing and timing.get("cost"):
-        out += [
-            "## Per-sample cost (wall clock, one process)",
-            "",
-            "![cost](cost.png)",
-            "",
-        ]
-        out += _table(
-            ["layout", "method", "step median us", "step p99 us", "run us/sample"],
             [
                 [
-                    r["layout"],
-                    r["method"],
-                    _fmt(r["step_median_us"]),
-                    _fmt(r["step_p99_us"]),
-                    _fmt(r["run_per_sample_us"]),
+                    c["layout"],
+                    c["fault"],
+                    _fmt(c["size"]),
+                    c["peer"],
+                    str(c["trials"]),
+                    str(c["default_only_correct"]),
+                    str(c["peer_only_correct"]),
+                    _fmt(c["sign_test_p"]),
                 ]
-                for r in timing["cost"]
+                for c in wins
             ],
         )
-    return "\n".join(out)
+    else:
+        out += [f"No cell where a peer baseline isolates better than {PROJECT_METHOD}.", ""]
+
+    return out
+
+
+def _cost_section(doc: dict[str, Any]) -> list[str]:
+    """The wall-clock cost per sample (only when the campaign measured it)."""
+    timing = doc.get("timing")
+    if not (timing and timing.get("cost")):
+        return []
+    out: list[str] = []
+    out += [
+        "## Per-sample cost (wall clock, one process)",
+        "",
+        "![cost](cost.png)",
+        "",
+    ]
+    out += _table(
+        ["layout", "method", "step median us", "step p99 us", "run us/sample"],
+        [
+            [
+                r["layout"],
+                r["method"],
+                _fmt(r["step_median_us"]),
+                _fmt(r["step_p99_us"]),
+                _fmt(r["run_per_sample_us"]),
+            ]
+            for r in timing["cost"]
+        ],
+    )
+    return out
 
 
 def plots(doc: dict[str, Any], folder: Path) -> list[str]:

@@ -12,11 +12,12 @@ from pathlib import Path
 
 import pytest
 
-#: Every fdir module that used to import scipy at its top, and those that import them.
+#: Every fdir module that used to import scipy at its top, those that import them, and the
+#: evaluation layer (which imports them all).
 _MODULES = (
     "fdir",
     "fdir.analysis",
-    "fdir.evaluation",
+    "evaluation.campaign",
     "fdir.pipeline",
     "fdir.selfcal",
     "fdir.synthesis",

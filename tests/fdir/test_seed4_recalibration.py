@@ -12,8 +12,8 @@ from collections.abc import Iterator
 import numpy as np
 import pytest
 
+from evaluation.trials import exercise_profile
 from fdir import Pipeline, Scenario, SensorArray
-from fdir.evaluation import exercise_profile
 from fdir.methods import METHODS, register_method
 from fdir.methods.base import Sample, Verdict
 from fdir.methods.combined import Combined

@@ -14,7 +14,9 @@ from pathlib import Path
 
 import pytest
 
-from fdir.evaluation import CampaignConfig, TrialRunner, summarise
+from evaluation.runner import TrialRunner
+from evaluation.statistics import summarise
+from evaluation.trials import CampaignConfig
 from gateway import cli
 from gateway.bench import TARGETS, campaign
 
