@@ -3,6 +3,7 @@
 Pure computation over numpy arrays: no I/O, no CAN, no clocks (time comes in with the data).
 """
 
+import importlib
 from typing import TYPE_CHECKING, Any
 
 from fdir.errors import ConfigurationError, FdirError, GeometryError, UnknownPresetError
@@ -28,8 +29,6 @@ def __getattr__(name: str) -> Any:
     module = _LAZY.get(name)
     if module is None:
         raise AttributeError(f"module 'fdir' has no attribute {name!r}")
-    import importlib
-
     return getattr(importlib.import_module(module), name)
 
 

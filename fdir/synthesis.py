@@ -28,8 +28,12 @@ import numpy.typing as npt
 
 # scipy is imported inside the functions that use it: loading it takes longer than most
 # commands' own work (accelgw --help, accelgw analyze), and not every caller needs it
+from fdir import parity
+from fdir.analysis import scale_factor_fault_counts
 from fdir.errors import ConfigurationError
 from fdir.geometry import FloatArray
+from fdir.presets import OPTIMISED_MODES, SEED_LAYOUTS, direction
+from fdir.relations import select_relations, table_isolable_faults
 
 log = logging.getLogger(__name__)
 
@@ -60,8 +64,6 @@ def check_mode(mode: str) -> str:
 def default_mode(n: int) -> str:
     """The axis mode of the recorded ``opt-N`` preset (``fdir.presets.OPTIMISED_MODES``);
     :data:`MODE_FREE` for an n without a recorded preset."""
-    from fdir.presets import OPTIMISED_MODES
-
     return OPTIMISED_MODES.get(f"opt-{int(n)}", MODE_FREE)
 
 
@@ -768,8 +770,6 @@ _KEEP_FACTOR = 3
 
 
 def _catalogue_vectors(names: tuple[str, ...]) -> FloatArray:
-    from fdir.presets import direction
-
     v = np.array([direction(name) for name in names], dtype=np.float64)
     unit: FloatArray = v / np.linalg.norm(v, axis=1, keepdims=True)
     return unit
@@ -1051,10 +1051,6 @@ class VariantFigures:
 
 def variant_figures(h: npt.ArrayLike) -> VariantFigures:
     """Comparison criteria of a layout H, shape (n, 3), n >= 4."""
-    from fdir import parity
-    from fdir.analysis import scale_factor_fault_counts
-    from fdir.relations import select_relations, table_isolable_faults
-
     hm = np.asarray(h, dtype=np.float64)
     n = hm.shape[0]
     if hm.ndim != 2 or hm.shape[1] != 3 or n < MIN_SENSORS:
@@ -1148,8 +1144,6 @@ def assess_allocation(labels: list[str], free_axes: bool = True) -> Variant:
 
 
 def _preset_of(variant: Variant) -> str | None:
-    from fdir.presets import SEED_LAYOUTS
-
     mine = sorted(lb.rstrip("'") for lb in variant.labels)
     for name, labels in SEED_LAYOUTS.items():
         if sorted(lb.rstrip("'") for lb in labels) == mine:

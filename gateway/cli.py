@@ -23,6 +23,7 @@ from importlib import metadata
 from types import FrameType
 from typing import NoReturn
 
+from gateway.errors import UsageError as UsageError  # re-exported: the subcommands' error
 from gateway.logsetup import DEFAULT_LEVEL, LEVEL_NAMES, LoggingSetup
 from gateway.terminal import printable
 
@@ -116,10 +117,6 @@ GLOBAL_VALUE_OPTIONS: tuple[str, ...] = ("--log-level",)
 EXIT_USAGE = 2
 #: Signals that end a command like Ctrl-C does (SIGINT keeps Python's own handler).
 STOP_SIGNALS: tuple[signal.Signals, ...] = (signal.SIGTERM,)
-
-
-class UsageError(Exception):
-    """A command-line argument outside its admissible range."""
 
 
 class Terminated(KeyboardInterrupt):

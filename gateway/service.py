@@ -51,6 +51,7 @@ from fdir.selfcal import SelfCalibration
 from gateway.config import ConfigError, GatewayConfig, load_config
 from gateway.control import ControlRefused, ControlServer, ControlUsage
 from gateway.journal import Journal
+from gateway.layout_file import load_layout as load_file
 from gateway.logsetup import set_level
 from gateway.operations import Operations
 from gateway.publisher import Publisher
@@ -129,8 +130,6 @@ class _PendingWrite:
 def load_layout(config: GatewayConfig) -> SensorArray:
     """The configured layout: a preset, or a JSON layout file."""
     if config.layout.file:
-        from gateway.commands.analyze import load_layout as load_file
-
         try:
             return load_file(config.layout.file)
         except Exception as error:  # UsageError and friends: one line

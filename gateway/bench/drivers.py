@@ -29,6 +29,7 @@ from drivers import profile as P
 from drivers.canopen_source import CanopenSource, SourceConfig
 from drivers.sample import Sample
 from drivers.simulated_node import SimulatedRig
+from gateway.errors import UsageError
 
 #: The issue's target for the decode rate, frames per second on one core.
 TARGET_FPS = 20_000.0
@@ -45,8 +46,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _check(args: argparse.Namespace) -> tuple[int, float]:
-    from gateway.cli import UsageError
-
     cycles = args.cycles if args.cycles is not None else (2000 if args.quick else 20000)
     seconds = args.seconds if args.seconds is not None else (2.0 if args.quick else 5.0)
     if not 10 <= cycles <= 1_000_000:

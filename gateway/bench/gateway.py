@@ -64,6 +64,8 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import IO, Any, cast
 
+from gateway.errors import UsageError
+
 #: Bit rate of the bus whose limit is computed.
 BITRATE = 1_000_000
 #: The SYNC rates measured besides the bus limits.
@@ -206,8 +208,6 @@ class _Plan:
 
 
 def _parse_rates(text: str) -> tuple[float, ...]:
-    from gateway.cli import UsageError
-
     rates = []
     for part in text.split(","):
         try:
@@ -231,7 +231,6 @@ def default_rates(limit: BusLimit) -> tuple[float, ...]:
 
 def _plan(args: argparse.Namespace, limit: BusLimit) -> _Plan:
     from gateway.bench.output import check_output_file
-    from gateway.cli import UsageError
 
     seconds = args.seconds
     if seconds is None:

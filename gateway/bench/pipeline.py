@@ -34,6 +34,7 @@ from fdir.estimate import RunResult
 from fdir.geometry import SensorArray
 from fdir.pipeline import Pipeline
 from fdir.scenario import Fault, Scenario
+from gateway.errors import UsageError
 
 #: The issue's targets.
 TARGET_STEP_US = 50.0
@@ -53,8 +54,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _check(args: argparse.Namespace) -> tuple[int, float]:
-    from gateway.cli import UsageError
-
     steps = args.steps if args.steps is not None else (5000 if args.quick else 20000)
     seconds = args.seconds if args.seconds is not None else (300.0 if args.quick else 1800.0)
     if not 100 <= steps <= 1_000_000:

@@ -25,6 +25,7 @@ from fdir.geometry import SensorArray
 from fdir.pipeline import Pipeline
 from fdir.scenario import Scenario
 from fdir.selfcal import SelfCalibration
+from gateway.errors import UsageError
 
 #: The per-step target of the issue (the whole step, calibration included), microseconds.
 TARGET_US = 50.0
@@ -56,8 +57,6 @@ def _percentiles(ns: np.ndarray) -> str:
 
 def _check(args: argparse.Namespace) -> tuple[float, int]:
     """(duration, steps) of the run; UsageError names the option, its value and the limit."""
-    from gateway.cli import UsageError
-
     duration = args.duration if args.duration is not None else (600.0 if args.quick else 3600.0)
     steps: int = args.steps if args.steps is not None else (4000 if args.quick else 20000)
     low, high = DURATION_LIMITS

@@ -71,7 +71,7 @@ def test_layout_files_that_gave_tracebacks(
 
 
 def test_layout_file_size_is_capped(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from gateway.commands.analyze import MAX_LAYOUT_FILE_BYTES
+    from gateway.layout_file import MAX_LAYOUT_FILE_BYTES
 
     # valid JSON, but no layout is that big: refused without parsing it
     padding = " " * MAX_LAYOUT_FILE_BYTES

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from fdir import SensorArray
 from gateway.cli import UsageError
-from gateway.commands.analyze import LAYOUT_FILE_KEYS, layout_from_mapping, load_layout
+from gateway.layout_file import LAYOUT_FILE_KEYS, layout_from_mapping, load_layout
 
 numbers = (
     st.integers(-(10**30), 10**30)
