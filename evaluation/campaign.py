@@ -26,7 +26,7 @@ from evaluation.scoring import TrialResult
 from evaluation.statistics import paired_counts, sign_test_p, summarise
 from evaluation.trials import FAULT_KINDS, PEER_METHODS, PROJECT_METHOD, SIZE_UNITS, CampaignConfig
 
-#: Fault sizes of the full campaign (units: fdir.evaluation.SIZE_UNITS).
+#: Fault sizes of the full campaign (units: evaluation.trials.SIZE_UNITS).
 DEFAULT_SIZES: dict[str, tuple[float, ...]] = {
     "none": (0.0,),
     "bias": (5.0, 10.0, 20.0),
