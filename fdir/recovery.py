@@ -43,19 +43,29 @@ class PipelineView(Protocol):
     """What a recovery component may read or call on the Pipeline it is attached to."""
 
     @property
-    def array(self) -> SensorArray: ...
+    def array(self) -> SensorArray:
+        """The layout."""
+        ...
 
     @property
-    def n(self) -> int: ...
+    def n(self) -> int:
+        """Number of sensors."""
+        ...
 
     @property
-    def rate_hz(self) -> float: ...
+    def rate_hz(self) -> float:
+        """Sample rate, Hz."""
+        ...
 
     @property
-    def full_scale(self) -> float: ...
+    def full_scale(self) -> float:
+        """Largest plausible |m|, m/s^2; beyond it a value is rejected."""
+        ...
 
     @property
-    def noise_sigma(self) -> FloatArray: ...
+    def noise_sigma(self) -> FloatArray:
+        """Noise sigma of each measurement ``m_i``, m/s^2, shape (n,)."""
+        ...
 
     @property
     def scale_factors(self) -> FloatArray:
