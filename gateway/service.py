@@ -47,12 +47,14 @@ from drivers.serial_source import SerialSource
 from fdir import Pipeline, SensorArray
 from fdir.errors import FdirError
 from fdir.estimate import Estimate, Event
-from fdir.presets import PRESET_NAMES, preset_array
+from fdir.presets import PRESET_NAMES
 from fdir.selfcal import SelfCalibration
-from gateway.config import GatewayConfig
+from gateway.config import ConfigError, GatewayConfig, load_config
 from gateway.control import ControlRefused, ControlServer, ControlUsage
 from gateway.journal import Journal
+from gateway.layout_file import load_layout as load_file
 from gateway.logsetup import set_level
+from gateway.operations import Operations
 from gateway.publisher import Publisher
 from gateway.simulate import bus_options
 from gateway.systemd import SystemdNotifier, watchdog_interval_s
@@ -129,8 +131,6 @@ class _PendingWrite:
 def load_layout(config: GatewayConfig) -> SensorArray:
     """The configured layout: a preset, or a JSON layout file."""
     if config.layout.file:
-        from gateway.commands.analyze import load_layout as load_file
-
         try:
             return load_file(config.layout.file)
         except Exception as error:  # UsageError and friends: one line
@@ -139,7 +139,7 @@ def load_layout(config: GatewayConfig) -> SensorArray:
         raise ServiceError(
             f"layout.preset: value {config.layout.preset!r} is not one of {', '.join(PRESET_NAMES)}"
         )
-    return preset_array(config.layout.preset)
+    return SensorArray.preset(config.layout.preset)
 
 
 class GatewayService:
@@ -382,8 +382,6 @@ class GatewayService:
             raise ServiceError(f"fdir: {error}") from error
 
     def _open_control(self) -> None:
-        from gateway.operations import Operations
-
         c = self.config.control
         path = Path(c.socket)
         try:
@@ -618,8 +616,6 @@ class GatewayService:
         self._reload_path = path
 
     def _reload(self) -> None:
-        from gateway.config import ConfigError, load_config
-
         path, self._reload_path = self._reload_path, None
         assert path is not None and self.writeback is not None
         self.notifier.reloading()

@@ -29,11 +29,12 @@ from collections.abc import Callable, Sequence
 import can
 
 from dbc import Codec
-from dbc.e2e import FrameCrc
+from dbc.crc import FrameCrc
 from fdir.estimate import Estimate
 from fdir.geometry import SensorArray
 from fdir.pipeline import Pipeline
 from fdir.scenario import Fault, Scenario
+from gateway.errors import UsageError
 from gateway.publisher import Publisher
 
 #: The issue's target: the publisher at most this many times the hand-packing baseline.
@@ -119,8 +120,6 @@ def _best_us(run: Callable[[], object], samples: int) -> float:
 def run(args: argparse.Namespace) -> int:
     samples = args.samples if args.samples is not None else (2000 if args.quick else 6000)
     if not 100 <= samples <= 100_000:
-        from gateway.cli import UsageError
-
         raise UsageError(f"--samples: value {samples} outside [100, 100000]")
     items = estimates(samples, args.seed)
     codec = Codec()

@@ -14,7 +14,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from dbc import Codec, DbcError, EncodeError
-from dbc.e2e import FrameCrc, frame_crc
+from dbc.crc import FrameCrc, frame_crc
 
 CODEC = Codec()
 SETTINGS = settings(
