@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import itertools
 import logging
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable
 from dataclasses import dataclass
 from typing import Any
 
@@ -355,11 +355,6 @@ def analyze(array: SensorArray) -> LayoutAnalysis:
     )
     logger.debug("analyze: %s n=%d", array.name, n)
     return result
-
-
-def analyze_all(arrays: Sequence[SensorArray]) -> list[LayoutAnalysis]:
-    """``analyze`` for each layout, in order."""
-    return [analyze(a) for a in arrays]
 
 
 def to_json(analysis: LayoutAnalysis) -> dict[str, Any]:

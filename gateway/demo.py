@@ -36,6 +36,7 @@ from drivers.sample import Sample
 from drivers.simulated_node import SimulatedRig
 from fdir import Scenario, SensorArray
 from fdir.estimate import Estimate, Event
+from fdir.presets import DEFAULT_PRESET
 from fdir.profile import GRAVITY, FlightProfile, Segment
 from fdir.scenario import Fault
 from gateway.client import ControlClient
@@ -106,7 +107,7 @@ def answer_deadline_s(sync_hz: float) -> float:
 class DemoConfig:
     """What the demo runs: layout, flight length, bus speed and the injected faults."""
 
-    layout: str = "seed-9"
+    layout: str = DEFAULT_PRESET
     duration_s: float = 60.0
     rate_hz: float = 200.0
     speed: float = 2.0

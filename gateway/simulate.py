@@ -34,6 +34,7 @@ from drivers.canopen_source import open_bus
 from drivers.lifecycle import Lifecycle
 from drivers.simulated_node import SimulatedRig
 from fdir import Scenario, SensorArray
+from fdir.presets import DEFAULT_PRESET
 from fdir.profile import GRAVITY, FlightProfile, Segment
 from fdir.scenario import Fault
 
@@ -176,7 +177,7 @@ class SimulationConfig:
     channel: str = ""
     port: int = UDP_DEFAULT_PORT
     hop_limit: int = 0
-    layout: str = "seed-9"
+    layout: str = DEFAULT_PRESET
     duration_s: float = 60.0
     rate_hz: float = 200.0
     seed: int = 2026
