@@ -5,8 +5,10 @@ Modules, one job each:
 - ``sample``: the :class:`~drivers.sample.Sample` record every source delivers,
   ``Sample(t, raw[n], present[n], seq, status)``.
 - ``profile`` and ``accelerometer.eds``: the accelerometer's CANopen device profile.
+- ``assembly``: the cycle assembly, pure (SYNC and TPDO1 frames in, samples out: counter
+  echo, deadlines, late, missing and duplicate answers), used live and by ``accelgw replay``.
 - ``canopen_source``: nine channels over CANopen on any python-can bus (SYNC producer or
-  follower, TPDO decoding, deadlines, heartbeat supervision, boot-up handling).
+  follower, the assembly under a lock, heartbeat supervision, boot-up handling).
 - ``sdo_store``: scale factor and bias in the nodes' object dictionaries over SDO.
 - ``simulated_node``: simulated nodes (canopen LocalNodes from the same EDS) and a rig of nine.
 - ``slcan``: the source over an slcan serial adapter, and a simulated adapter on a pty.

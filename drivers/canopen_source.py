@@ -5,7 +5,9 @@ Works on any python-can bus (socketcan, slcan, virtual, ...). One cycle per SYNC
 1. the source sends SYNC (producer mode, default 200 Hz) or sees someone else's (follower);
    the SYNC carries a counter byte 1..``sync_counter_max`` (CiA 301) unless that is 0;
 2. each node answers with TPDO1 ``<raw REAL32, status, SYNC echo>`` (see drivers.profile);
-   the receive thread decodes it with one ``struct.unpack`` and files it in the open cycle when
+   the receive thread hands it to the cycle assembly (:class:`drivers.assembly.CycleAssembler`,
+   the pure part of this module's job, also used by ``accelgw replay``), which decodes it with
+   one ``struct.unpack`` and files it in the open cycle when
    the echo matches the cycle's counter, the payload is well formed and finite, and the
    device's fault bit is clear;
 3. the cycle closes when every channel that is not OFFLINE has answered, or at the deadline;
@@ -30,7 +32,6 @@ to an optional callback. Nothing on the bus makes the source raise: bad frames a
 from __future__ import annotations
 
 import contextlib
-import enum
 import functools
 import logging
 import math
@@ -38,7 +39,6 @@ import queue
 import struct
 import threading
 import time
-from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, cast
@@ -47,6 +47,7 @@ import can
 import canopen
 
 from drivers import profile as P
+from drivers.assembly import ChannelState, ClosedCycle, CycleAssembler, EventKind
 from drivers.calibration import Calibration
 from drivers.errors import DeviceError, DriverConfigError, SourceStateError
 from drivers.lifecycle import Lifecycle
@@ -66,10 +67,6 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
-_NAN = float("nan")
-_TPDO_SIZE = P.TPDO1.size
-_unpack_tpdo = P.TPDO1.unpack
-_isfinite = math.isfinite
 _monotonic = time.monotonic
 _NMT_NAMES = {
     P.NMT_BOOTUP: "BOOT-UP",
@@ -77,7 +74,6 @@ _NMT_NAMES = {
     P.NMT_OPERATIONAL: "OPERATIONAL",
     P.NMT_PRE_OPERATIONAL: "PRE-OPERATIONAL",
 }
-_CIA_COUNTER_MAX = 240  # largest SYNC counter overflow value (CiA 301, object 0x1019)
 
 
 def open_bus(interface: str, channel: str, **kwargs: Any) -> can.BusABC:
@@ -255,24 +251,6 @@ def _in_range(name: str, value: Any, low: float, high: float, *, integer: bool =
         raise DriverConfigError(f"{name}: value {value!r} outside [{low}, {high}]")
 
 
-class ChannelState(enum.Enum):
-    """Supervision state of one channel."""
-
-    ONLINE = "online"
-    OFFLINE = "offline"
-
-
-class EventKind(enum.Enum):
-    """What happened to a channel."""
-
-    BOOT = "boot"  # boot-up message seen
-    CALIBRATION = "calibration"  # calibration read (start or after boot); see .calibration
-    CALIBRATION_FAILED = "calibration-failed"  # could not read it; see .detail
-    OFFLINE = "offline"
-    ONLINE = "online"
-    LATE = "late"  # answers arrive after the deadline (once per episode of late answers)
-
-
 @dataclass(frozen=True, slots=True)
 class SourceEvent:
     """A change the source's user should know about."""
@@ -341,24 +319,16 @@ class SourceCounters:
 
 @dataclass
 class _Counts:
+    """The source's own counters; the cycle counters are the assembly's (merged in snapshot)."""
+
     n: int
-    received: list[int] = field(default_factory=list)
-    late: list[int] = field(default_factory=list)
-    missing: list[int] = field(default_factory=list)
-    malformed: list[int] = field(default_factory=list)
-    device_fault: list[int] = field(default_factory=list)
-    unawaited: list[int] = field(default_factory=list)
-    duplicate: list[int] = field(default_factory=list)
     boots: list[int] = field(default_factory=list)
     heartbeat_errors: list[int] = field(default_factory=list)
-    cycles: int = 0
-    complete: int = 0
     error_frames: int = 0
     bus_errors: int = 0
     bus_error_episodes: int = 0
     bus_recoveries: int = 0
     foreign_sync: int = 0
-    bad_sync: int = 0
     sync_send_errors: int = 0
     overruns: int = 0
     samples_dropped: int = 0
@@ -369,14 +339,31 @@ class _Counts:
         for name in _PER_CHANNEL:
             setattr(self, name, [0] * self.n)
 
-    def snapshot(self) -> SourceCounters:
+    def snapshot(self, assembly: CycleAssembler) -> SourceCounters:
         values: dict[str, Any] = {name: tuple(getattr(self, name)) for name in _PER_CHANNEL}
         for name in _GLOBAL:
             values[name] = getattr(self, name)
+        cycle_counts = assembly.counters()
+        for name in _FROM_ASSEMBLY:
+            values[name] = getattr(cycle_counts, name)
         return SourceCounters(**values)
 
 
-_PER_CHANNEL = (
+_PER_CHANNEL = ("boots", "heartbeat_errors")
+_GLOBAL = (
+    "error_frames",
+    "bus_errors",
+    "bus_error_episodes",
+    "bus_recoveries",
+    "foreign_sync",
+    "sync_send_errors",
+    "overruns",
+    "samples_dropped",
+    "events_dropped",
+    "internal_errors",
+)
+#: Counters kept by the cycle assembly.
+_FROM_ASSEMBLY = (
     "received",
     "late",
     "missing",
@@ -384,43 +371,10 @@ _PER_CHANNEL = (
     "device_fault",
     "unawaited",
     "duplicate",
-    "boots",
-    "heartbeat_errors",
-)
-_GLOBAL = (
     "cycles",
     "complete",
-    "error_frames",
-    "bus_errors",
-    "bus_error_episodes",
-    "bus_recoveries",
-    "foreign_sync",
     "bad_sync",
-    "sync_send_errors",
-    "overruns",
-    "samples_dropped",
-    "events_dropped",
-    "internal_errors",
 )
-
-
-class _Cycle:
-    """One SYNC's answers being collected."""
-
-    __slots__ = ("counter", "deadline_t", "expected", "got", "present", "raw", "seq", "status", "t")
-
-    def __init__(
-        self, seq: int, counter: int, t: float, deadline_t: float, n: int, expected: int
-    ) -> None:
-        self.seq = seq
-        self.counter = counter
-        self.t = t
-        self.deadline_t = deadline_t
-        self.raw: list[float] = [_NAN] * n
-        self.present: list[bool] = [False] * n
-        self.status: list[int] = [0] * n
-        self.got = 0
-        self.expected = expected
 
 
 class _Listener(can.Listener):
@@ -559,17 +513,16 @@ class CanopenSource(Lifecycle):
         self._network.listeners = [self._listener]  # replaces canopen's MessageListener
         self._store: SdoScaleStore | None = None
         self.calibrations: list[Calibration | None] = [None] * n
-        # cycle state, guarded by _lock: the open cycles, oldest first
+        # cycle assembly and channel states, guarded by _lock
         self._lock = threading.Lock()
-        self._cycles: deque[_Cycle] = deque()
-        self._by_counter: dict[int, _Cycle] = {}
-        # closed cycles by SYNC counter, until the counter is sent again
-        self._recent: dict[int, _Cycle] = {}
-        self._seq = -1
-        self._max_open = cfg.max_open_cycles
+        self._assembly = CycleAssembler(
+            self._ids,
+            deadline_s=cfg.deadline,
+            offline_after_misses=cfg.offline_after_misses,
+            max_open_cycles=cfg.max_open_cycles,
+            counter_max=cfg.sync_counter_max,
+        )
         # supervision state
-        self._state: list[ChannelState] = [ChannelState.ONLINE] * n
-        self._misses: list[int] = [0] * n
         self._last_heartbeat: list[float] = [0.0] * n
         self._hb_state: list[int] = [-1] * n
         self._hb_lost: list[bool] = [False] * n
@@ -578,17 +531,12 @@ class CanopenSource(Lifecycle):
         # last asked for them
         self._uncalibrated: list[bool] = [False] * n
         self._calibration_asked: list[float] = [0.0] * n
-        # LATE event sent and not yet offline_after_misses answers on time in a row since
-        self._late_reported: list[bool] = [False] * n
-        self._on_time: list[int] = [0] * n
         # threads
         self._stop = threading.Event()
         self._wake = threading.Condition(self._lock)
         self._delivery = threading.Lock()  # taken under _lock, released after delivery
-        self._deadline = cfg.deadline
         self._grace = cfg.close_grace_s
         self._clock_offset = time.time() - _monotonic()  # bus time stamps are wall clock
-        self._counter_max = cfg.sync_counter_max
         self._scheduler: threading.Thread | None = None
         self._worker: threading.Thread | None = None
         self._jobs: queue.Queue[tuple[int, bool] | None] = queue.Queue(4 * n + 4)
@@ -638,7 +586,7 @@ class CanopenSource(Lifecycle):
 
     def channel_states(self) -> tuple[ChannelState, ...]:
         """Supervision state of every channel."""
-        return tuple(self._state)
+        return tuple(self._assembly.states)
 
     def node_states(self) -> tuple[str | None, ...]:
         """NMT state of every node from its last heartbeat ("OPERATIONAL", ...; None: none yet)."""
@@ -649,7 +597,7 @@ class CanopenSource(Lifecycle):
 
     def counters(self) -> SourceCounters:
         """A snapshot of the counters."""
-        return self._counts.snapshot()
+        return self._counts.snapshot(self._assembly)
 
     def read(self, timeout: float | None = None) -> Sample | None:
         """The oldest undelivered sample, waiting up to ``timeout`` s (None: no wait)."""
@@ -757,7 +705,7 @@ class CanopenSource(Lifecycle):
             self._uncalibrated[channel] = (
                 cfg.read_calibration and self.calibrations[channel] is None
             )
-            self._state[channel] = ChannelState.OFFLINE
+            self._assembly.states[channel] = ChannelState.OFFLINE
             self._emit(EventKind.OFFLINE, channel, f"set-up failed: {error}")
             return
         if cfg.start_nodes:
@@ -793,64 +741,13 @@ class CanopenSource(Lifecycle):
 
     # ---------------------------------------------------------------- receive path
     def _on_tpdo(self, channel: int, data: bytearray, arrival: float) -> None:
-        counts = self._counts
-        if len(data) != _TPDO_SIZE:
-            counts.malformed[channel] += 1
-            return
-        value, status, echo = _unpack_tpdo(data)
-        if not _isfinite(value):
-            counts.malformed[channel] += 1
-            return
-        back_online = False
-        late_news = ""
-        closed: list[tuple[Sample, list[int]]] = []
+        closed: list[ClosedCycle] = []
         with self._lock:
-            cycle = self._by_counter.get(echo)
-            # A cycle can close before its deadline (complete), so an answer that finds no open
-            # cycle is judged against the record of the closed one with its counter.
-            seen = cycle if cycle is not None else self._recent.get(echo)
-            if seen is not None and seen.present[channel]:
-                counts.duplicate[channel] += 1  # the same answer again (a repeating station)
-            elif seen is None or cycle is None or arrival > seen.deadline_t:
-                if seen is None and (
-                    echo > self._counter_max or (echo == 0) != (self._counter_max == 0)
-                ):
-                    counts.malformed[channel] += 1  # echo of a counter never sent
-                elif seen is not None and arrival <= seen.deadline_t:
-                    # On time, but its cycle closed without waiting for it (it was OFFLINE,
-                    # or the cycle was closed early to make room): await it from now on.
-                    counts.unawaited[channel] += 1
-                    if self._state[channel] is ChannelState.OFFLINE:
-                        back_online = self._mark_online(channel)
-                else:
-                    counts.late[channel] += 1
-                    self._on_time[channel] = 0
-                    if seen is not None and not self._late_reported[channel]:
-                        # Really late: it stays in its state (no ONLINE/OFFLINE flapping for
-                        # a node that is late every cycle), and says so once per episode.
-                        self._late_reported[channel] = True
-                        late_news = (
-                            f"answer {arrival - seen.t:.3g} s after its SYNC; deadline "
-                            f"{self._deadline:g} s"
-                        )
-            elif status & P.STATUS_FAULT:
-                counts.device_fault[channel] += 1
-            else:
-                counts.received[channel] += 1
-                cycle.raw[channel] = value
-                cycle.present[channel] = True
-                cycle.status[channel] = status
-                cycle.got += 1
-                self._on_time[channel] += 1
-                if self._on_time[channel] >= self.config.offline_after_misses:
-                    self._late_reported[channel] = False  # the late episode is over
-                if self._state[channel] is ChannelState.OFFLINE:
-                    back_online = self._mark_online(channel)
-                    cycle.expected += 1
-            # Frames arrive in order: nothing later can still be on time for a cycle whose
-            # deadline is before this frame's arrival.
-            self._close_ready_locked(closed, arrival)
+            news = self._assembly.answer(channel, data, arrival, closed)
             self._hand_off(closed)
+        if news is None:  # malformed: counted by the assembly, nothing else to do
+            return
+        late_news, back_online = news
         if late_news:
             self._emit(EventKind.LATE, channel, late_news)
         if back_online:
@@ -893,113 +790,30 @@ class CanopenSource(Lifecycle):
         if self.config.sync_producer:
             self._counts.foreign_sync += 1
             return
-        if len(data) > 1:
-            self._counts.bad_sync += 1
-            return
-        counter = data[0] if data else 0
-        closed: list[tuple[Sample, list[int]]] = []
+        closed: list[ClosedCycle] = []
         with self._lock:
-            now = arrival
-            if counter == 0:
-                # No counter: answers cannot be told apart, so one cycle at a time.
-                self._counter_max = 0
-                self._close_all_locked(closed)
-            else:
-                if self._counter_max == 0:  # the cycle of a SYNC without counter ends here
-                    self._close_all_locked(closed)
-                self._counter_max = _CIA_COUNTER_MAX
-                stale = self._by_counter.get(counter)
-                if stale is not None or len(self._cycles) >= self._max_open:
-                    self._close_all_locked(closed, keep=0 if stale else self._max_open - 1)
-            self._open_locked(counter, now)
-            self._close_ready_locked(closed, now)
+            self._assembly.sync(data, arrival, closed)
             self._wake.notify_all()
             self._hand_off(closed)
         self._finish(closed)
 
-    # ---------------------------------------------------------------- cycle
-    def _open_locked(self, counter: int, now: float) -> None:
-        self._seq += 1
-        expected = sum(1 for s in self._state if s is ChannelState.ONLINE)
-        cycle = _Cycle(self._seq, counter, now, now + self._deadline, self._n, expected)
-        self._cycles.append(cycle)
-        self._by_counter[counter] = cycle
-        self._recent.pop(counter, None)  # the counter is reused: the old cycle is history
-
-    def _close_ready_locked(self, out: list[tuple[Sample, list[int]]], now: float) -> None:
-        """Close, oldest first, every cycle that is complete or past its deadline."""
-        cycles = self._cycles
-        while cycles:
-            head = cycles[0]
-            if head.got < head.expected and now < head.deadline_t:
-                return
-            out.append(self._close_locked(cycles.popleft()))
-
-    def _close_all_locked(self, out: list[tuple[Sample, list[int]]], keep: int = 0) -> None:
-        while len(self._cycles) > keep:
-            out.append(self._close_locked(self._cycles.popleft()))
-
-    def _close_locked(self, cycle: _Cycle) -> tuple[Sample, list[int]]:
-        """Close one cycle (already removed from the deque): misses, OFFLINE, its sample.
-
-        Runs under the lock; the caller passes the result to :meth:`_finish` after releasing it.
-        """
-        if self._by_counter.get(cycle.counter) is cycle:
-            del self._by_counter[cycle.counter]
-            self._recent[cycle.counter] = cycle  # answers after closing: duplicate or late
-        counts = self._counts
-        counts.cycles += 1
-        present = cycle.present
-        offline_now: list[int] = []
-        threshold = self.config.offline_after_misses
-        for channel in range(self._n):
-            if present[channel]:
-                self._misses[channel] = 0
-            else:
-                counts.missing[channel] += 1
-                self._misses[channel] += 1
-                if (
-                    self._misses[channel] >= threshold
-                    and self._state[channel] is ChannelState.ONLINE
-                ):
-                    self._state[channel] = ChannelState.OFFLINE
-                    offline_now.append(channel)
-        if cycle.got == self._n:
-            counts.complete += 1
-        sample = Sample(
-            t=cycle.t,
-            raw=tuple(cycle.raw),
-            present=tuple(present),
-            seq=cycle.seq,
-            status=tuple(cycle.status),
-        )
-        return sample, offline_now
-
-    def _hand_off(self, closed: list[tuple[Sample, list[int]]]) -> None:
+    # ---------------------------------------------------------------- delivery
+    def _hand_off(self, closed: list[ClosedCycle]) -> None:
         """Under the lock: reserve the delivery turn, so samples leave in SYNC order."""
         if closed:
             self._delivery.acquire()
 
-    def _finish(self, closed: list[tuple[Sample, list[int]]]) -> None:
+    def _finish(self, closed: list[ClosedCycle]) -> None:
         """Deliver closed cycles' samples and events (outside the lock, turn reserved)."""
         if not closed:
             return
         try:
             for sample, offline_now in closed:
                 for channel in offline_now:
-                    self._emit(
-                        EventKind.OFFLINE,
-                        channel,
-                        f"absent for {self.config.offline_after_misses} cycles",
-                    )
+                    self._emit(EventKind.OFFLINE, channel, self._assembly.offline_detail)
                 self._deliver(sample)
         finally:
             self._delivery.release()
-
-    def _mark_online(self, channel: int) -> bool:
-        self._state[channel] = ChannelState.ONLINE
-        self._misses[channel] = 0
-        return True
 
     def _deliver(self, sample: Sample) -> None:
         try:
@@ -1050,7 +864,7 @@ class CanopenSource(Lifecycle):
         next_t = _monotonic()
         next_clock_sync = next_t + 1.0
         sync = can.Message(arbitration_id=P.SYNC_COB_ID, is_extended_id=False, data=b"")
-        closed: list[tuple[Sample, list[int]]] = []
+        closed: list[ClosedCycle] = []
         while not self._stop.is_set():
             now = _monotonic()
             if now >= next_clock_sync:  # follow steps of the wall clock the time stamps use
@@ -1060,10 +874,8 @@ class CanopenSource(Lifecycle):
             with self._lock:
                 # Normally the receive thread closes cycles by arrival time; this is the
                 # backstop for a bus on which nothing arrives any more.
-                self._close_ready_locked(closed, now - self._grace)
-                head_deadline = (
-                    self._cycles[0].deadline_t + self._grace if self._cycles else math.inf
-                )
+                self._assembly.close_ready(now - self._grace, closed)
+                head_deadline = self._assembly.first_deadline() + self._grace
                 if now >= next_t:
                     behind = int((now - next_t) / period)
                     if behind:  # woke up too late: skip the lost slots, never burst
@@ -1071,9 +883,7 @@ class CanopenSource(Lifecycle):
                         next_t += behind * period
                     if cfg.sync_counter_max:
                         counter = counter % cfg.sync_counter_max + 1
-                    if len(self._cycles) >= self._max_open:
-                        self._close_all_locked(closed, keep=self._max_open - 1)
-                    self._open_locked(counter, now)
+                    self._assembly.open_cycle(counter, now, closed)
                     next_t += period
                     send = True
                 else:
@@ -1097,7 +907,7 @@ class CanopenSource(Lifecycle):
         """Follower mode: the backstop closing of cycles; watch the heartbeats."""
         tick = 0.05
         grace = self._grace
-        closed: list[tuple[Sample, list[int]]] = []
+        closed: list[ClosedCycle] = []
         next_clock_sync = _monotonic() + 1.0
         while not self._stop.is_set():
             closed.clear()
@@ -1106,9 +916,10 @@ class CanopenSource(Lifecycle):
                 if now >= next_clock_sync:
                     self._clock_offset = time.time() - now
                     next_clock_sync = now + 1.0
-                self._close_ready_locked(closed, now - grace)
+                self._assembly.close_ready(now - grace, closed)
                 if not closed:
-                    wake = self._cycles[0].deadline_t + grace - now if self._cycles else tick
+                    # no open cycle: inf, so the tick
+                    wake = self._assembly.first_deadline() + grace - now
                     self._wake.wait(min(max(wake, 0.0), tick))
                 self._hand_off(closed)
             self._finish(closed)
@@ -1126,8 +937,7 @@ class CanopenSource(Lifecycle):
                 # heartbeat has come back and been lost anew.
                 if not self._hb_lost[channel] and now - self._last_heartbeat[channel] > timeout:
                     self._hb_lost[channel] = True
-                    if self._state[channel] is ChannelState.ONLINE:
-                        self._state[channel] = ChannelState.OFFLINE
+                    if self._assembly.set_offline(channel):
                         lost.append(channel)
         for channel in lost:
             self._emit(EventKind.OFFLINE, channel, f"no heartbeat for {timeout:g} s")
