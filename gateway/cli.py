@@ -83,6 +83,7 @@ COMMANDS: dict[str, str] = {
     "reset-faults": "operator",
     "monitor": "monitor",
     "record": "record",
+    "replay": "replay",
     "install-units": "units",
     "simulate": "simulate",
 }
@@ -106,6 +107,8 @@ COMMAND_HELP: dict[str, str] = {
     "reset-faults": "clear the fault verdicts of one sensor or all",
     "monitor": "live view of the daemon (control socket) or of the bus (DBC) in a terminal",
     "record": "record the bus to a log file (.log candump -L, .asc, .blf, .csv) until stopped",
+    "replay": "replay a recorded bus log (.log candump -L, .asc, .blf, .csv, .db) through the "
+    "pipeline",
     "install-units": "install the systemd units accelgw.service and accelgw@.service",
     "simulate": "simulated rig of CANopen nodes on a bus, for a gateway in another process",
 }
