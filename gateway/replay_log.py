@@ -4,8 +4,8 @@
 ``CanutilsLogWriter`` write), read here line by line: python-can's own reader of it stops at the
 first bad line without saying which, and costs 2.6 times as much per frame (measured on 200 000
 frames), which matters for an hour at 200 Hz. ``.asc``, ``.blf``, ``.csv`` and ``.db`` go through
-``can.LogReader``; a frame it cannot read ends that file's reading (its formats cannot be
-resynchronised after a damaged record).
+python-can's readers, the ones ``can.LogReader`` chooses by suffix; a frame they cannot read ends
+that file's reading (those formats cannot be resynchronised after a damaged record).
 
 Every reader yields ``(can_id, data, t)`` for classic data frames with 11-bit IDs only, in file
 order, and counts the rest in a `LogCounts`: remote, error, extended-ID and CAN FD frames are
@@ -196,14 +196,27 @@ def _candump_frames(
 def _python_can_frames(
     path: Path, counts: LogCounts, skip_bad: bool, progress: Progress | None
 ) -> Iterator[Frame]:
-    """Frames through ``can.LogReader`` (ASC, BLF, CSV, SQLite)."""
+    """Frames through python-can's readers (ASC, BLF, CSV, SQLite), as ``can.LogReader``
+    picks them by suffix; the file is opened here, so that it is closed also when a reader
+    refuses it in its constructor."""
     import can
 
     number = 0
     last_t = -math.inf
+    suffix = path.suffix.lower()
+    handle: Any = None
     try:
-        reader: Any = can.LogReader(os.fspath(path))
+        if suffix == ".db":
+            reader: Any = can.SqliteReader(os.fspath(path))
+        elif suffix == ".blf":
+            handle = open(path, "rb")  # noqa: SIM115 (closed in the finally below)
+            reader = can.BLFReader(handle)
+        else:
+            handle = open(path, encoding="utf-8", errors="replace")  # noqa: SIM115
+            reader = (can.ASCReader if suffix == ".asc" else can.CSVReader)(handle)
     except Exception as error:  # each reader has its own exceptions for a bad header
+        if handle is not None:
+            handle.close()
         raise LogError(f"LOG {path.name}: cannot be read: {_one_line(error)}") from None
     messages = iter(reader)
     try:
@@ -243,10 +256,23 @@ def _python_can_frames(
                 last_t = t
             counts.frames += 1
             yield message.arbitration_id, bytes(message.data), t
+        declared = getattr(reader, "file_size", None) if suffix == ".blf" else None
+        actual = path.stat().st_size
+        if isinstance(declared, int) and declared > actual:  # BLF says how long it is
+            where = (
+                f"frame {number + 1}: the file ends at byte {actual} of the {declared} its "
+                "header declares (truncated)"
+            )
+            if not skip_bad:
+                raise LogError(f"LOG {path.name}: {where}")
+            counts.note_bad(where)
+            counts.truncated = True
     finally:
         stop = getattr(reader, "stop", None)
         if callable(stop):
             stop()
+        if handle is not None:
+            handle.close()
 
 
 def _one_line(error: BaseException) -> str:

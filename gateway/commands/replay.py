@@ -171,7 +171,7 @@ def run(args: argparse.Namespace) -> int:
 def _print_summary(summary: dict[str, Any], log: str, seconds: float) -> None:
     counters = summary["counters"]
     duration = summary["duration_s"]
-    speed = f", {duration / seconds:.0f}x real time" if seconds > 0 and duration > 0 else ""
+    speed = f", {duration / seconds:.3g}x real time" if seconds > 0 and duration > 0 else ""
     print(
         f"replay {printable(log)}: {summary['samples']} samples ({duration:.1f} s, "
         f"{counters['complete']} complete, {counters['valid']} valid) from "
