@@ -406,8 +406,13 @@ class CycleAssembler:
                 back_online = self.mark_online(channel)
                 cycle.expected += 1
         # Frames arrive in order: nothing later can still be on time for a cycle whose deadline
-        # is before this frame's arrival.
-        self.close_ready(t, out)
+        # is before this frame's arrival. (The test is close_ready's own, made here first
+        # because most answers close nothing.)
+        cycles = self._cycles
+        if cycles:
+            head = cycles[0]
+            if head.got >= head.expected or t >= head.deadline_t:
+                self.close_ready(t, out)
         if late_detail or back_online:
             return late_detail, back_online
         return _QUIET
@@ -442,7 +447,7 @@ class CycleAssembler:
     # ---------------------------------------------------------------- cycles
     def _open(self, counter: int, t: float) -> None:
         self._seq += 1
-        expected = sum(1 for s in self.states if s is ChannelState.ONLINE)
+        expected = self.states.count(ChannelState.ONLINE)
         cycle = _Cycle(self._seq, counter, t, t + self.deadline_s, self.n, expected)
         self._cycles.append(cycle)
         self._by_counter[counter] = cycle

@@ -37,7 +37,7 @@ import numpy.typing as npt
 from dbc import HEALTH, Codec
 from dbc.e2e import E2EChecker
 from drivers import profile as P
-from drivers.assembly import AssemblyCounters, CycleAssembler
+from drivers.assembly import AssemblyCounters, ClosedCycle, CycleAssembler
 from drivers.canopen_source import SourceConfig
 from fdir import Pipeline, SensorArray
 from fdir.estimate import MODE_NAMES, STATUS_NAMES, Event, RunResult
@@ -535,23 +535,27 @@ def replay_log(
     times: array[float] = array("d")
     raw: array[float] = array("d")
     present: array[int] = array("b")
-    tpdo_ids = frozenset(P.TPDO1_BASE + node for node in cfg.node_ids)
     health_id = health.frame_id if health is not None else -1
     sync_id = P.SYNC_COB_ID
-    feed = assembler.feed
+    # the per-frame methods straight away (feed's notices are not needed here)
+    answer = assembler.answer
+    sync = assembler.sync
+    channel_of = {P.TPDO1_BASE + node: k for k, node in enumerate(cfg.node_ids)}
+    closed: list[ClosedCycle] = []
     frames = {"sync": 0, "tpdo": 0, "sdo": 0, "health": 0, "other": 0}
     first_sync = math.nan
     syncs = tpdos = 0
     try:
         for can_id, data, t in log_frames(path, counts, skip_bad=skip_bad, progress=read_progress):
-            if can_id == sync_id:
+            channel = channel_of.get(can_id)
+            if channel is not None:
+                tpdos += 1
+                answer(channel, data, t, closed)
+            elif can_id == sync_id:
                 if not syncs:
                     first_sync = t
                 syncs += 1
-                closed = feed(can_id, data, t)
-            elif can_id in tpdo_ids:
-                tpdos += 1
-                closed = feed(can_id, data, t)
+                sync(data, t, closed)
             elif traffic.is_sdo(can_id):
                 frames["sdo"] += 1
                 traffic.observe(can_id, data, t)
@@ -564,10 +568,12 @@ def replay_log(
             else:
                 frames["other"] += 1
                 continue
-            for sample in closed:
-                times.append(sample.t)
-                raw.extend(sample.raw)
-                present.extend(sample.present)
+            if closed:
+                for sample, _ in closed:
+                    times.append(sample.t)
+                    raw.extend(sample.raw)
+                    present.extend(sample.present)
+                closed.clear()
     except LogError as error:
         raise ReplayError(str(error)) from None
     for sample in assembler.finish():
@@ -577,16 +583,16 @@ def replay_log(
     frames["sync"], frames["tpdo"] = syncs, tpdos
     _check_contents(path, counts, syncs, tpdos, cfg.node_ids)
 
-    t = np.frombuffer(times, dtype=np.float64) - first_sync
+    sample_t = np.frombuffer(times, dtype=np.float64) - first_sync
     raw_array = np.frombuffer(raw, dtype=np.float64).reshape(-1, n)
     present_array = np.frombuffer(present, dtype=np.int8).reshape(-1, n).astype(bool)
     scale, sources = _initial_scale(traffic, first_sync, setup)
     pipeline = build_pipeline(layout, scale, setup.fdir, cfg.sync_rate_hz)
-    run = _run(pipeline, t, raw_array, present_array, progress)
+    run = _run(pipeline, sample_t, raw_array, present_array, progress)
     result = ReplayResult(
         setup=setup,
         log=path,
-        t=t,
+        t=sample_t,
         raw=raw_array,
         present=present_array,
         run=run,

@@ -2,8 +2,8 @@
 
 ``.log`` is candump's ``-L`` format (what ``candump -L can0`` and python-can's
 ``CanutilsLogWriter`` write), read here line by line: python-can's own reader of it stops at the
-first bad line without saying which, and costs 2.6 times as much per frame (measured on 200 000
-frames), which matters for an hour at 200 Hz. ``.asc``, ``.blf``, ``.csv`` and ``.db`` go through
+first bad line without saying which, and builds a ``can.Message`` per line, which costs more per
+frame than an hour at 200 Hz can afford. ``.asc``, ``.blf``, ``.csv`` and ``.db`` go through
 python-can's readers, the ones ``can.LogReader`` chooses by suffix; a frame they cannot read ends
 that file's reading (those formats cannot be resynchronised after a damaged record).
 
@@ -146,7 +146,8 @@ def _candump_frames(
     with handle:
         for number, line in enumerate(handle, 1):
             if progress is not None and not number % _PROGRESS_EVERY:
-                progress(min(handle.buffer.tell() / size, 1.0), frames)
+                # the position read ahead to: near enough for a progress line
+                progress(min(os.lseek(handle.fileno(), 0, os.SEEK_CUR) / size, 1.0), frames)
             parts = line.split()
             if not parts:
                 continue
@@ -188,7 +189,6 @@ def _candump_frames(
             else:
                 last_t = t
             frames += 1
-            counts.frames = frames
             yield can_id, data, t
     counts.frames = frames
 

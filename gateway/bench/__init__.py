@@ -11,4 +11,5 @@ TARGETS: dict[str, str] = {
     "gateway": "gateway.bench.gateway",
     "pipeline": "gateway.bench.pipeline",
     "selfcal": "gateway.bench.selfcal",
+    "replay": "gateway.bench.replay",
 }
