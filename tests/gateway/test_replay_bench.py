@@ -30,7 +30,7 @@ def test_the_benchmark_replays_its_capture_completely(
     [
         (["--minutes", "0"], "--minutes: value 0.0 outside 0.5..240"),
         (["--rate", "5"], "--rate: value 5.0 outside 10..1000 Hz"),
-        (["--keep", "capture.blf"], "--keep: 'capture.blf' must end in .log"),
+        (["--keep", "capture.blf"], "--keep: 'capture.blf' must end in .log (candump -L)"),
     ],
 )
 def test_bad_options_are_one_line(
