@@ -13,6 +13,7 @@ import struct
 from pathlib import Path
 
 import can
+import numpy as np
 import pytest
 
 from drivers import profile as P
@@ -197,3 +198,57 @@ def test_without_sdo_traffic_the_default_is_said_on_stderr(
     )
     result = replay_log(log, ReplaySetup.from_config(GatewayConfig(), SEED9, config_given=True))
     assert result.scale_sources == ["config"] * 9
+
+
+# -- progress ---------------------------------------------------------------------------------
+
+
+def test_progress_in_blocks_gives_the_same_run(monkeypatch: pytest.MonkeyPatch) -> None:
+    import gateway.replay_log
+    from gateway import replay
+
+    whole = replay_log(CAPTURE, capture_setup())
+    monkeypatch.setattr(replay, "_RUN_BLOCK", 300)  # the pipeline in seven blocks
+    monkeypatch.setattr(gateway.replay_log, "_PROGRESS_EVERY", 1000)
+    seen: list[tuple[str, float | None, int]] = []
+    blocks = replay_log(CAPTURE, capture_setup(), progress=lambda *a: seen.append(a))
+    assert {stage for stage, _, _ in seen} == {"read", "run"}
+    reads = [f for stage, f, _ in seen if stage == "read"]
+    assert reads == sorted(reads) and all(f is not None and 0 < f <= 1 for f in reads)
+    assert [c for stage, _, c in seen if stage == "run"][-1] == whole.samples
+    assert blocks.events() == whole.events()
+    assert (blocks.run.status == whole.run.status).all()
+    np.testing.assert_array_equal(blocks.run.specific_force, whole.run.specific_force)
+
+
+class _Terminal:
+    """A stderr that says it is a terminal and keeps what is written to it."""
+
+    def __init__(self) -> None:
+        self.text = ""
+
+    def isatty(self) -> bool:
+        return True
+
+    def write(self, text: str) -> int:
+        self.text += text
+        return len(text)
+
+    def flush(self) -> None:
+        """Nothing buffered."""
+
+
+def test_progress_is_drawn_on_a_terminal_and_cleared(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import sys
+
+    import gateway.replay_log
+
+    monkeypatch.setattr(gateway.replay_log, "_PROGRESS_EVERY", 1000)
+    terminal = _Terminal()
+    monkeypatch.setattr(sys, "stderr", terminal)
+    assert cli.main(["replay", str(CAPTURE), "--config", str(CAPTURE_CONFIG)]) == 0
+    assert "\raccelgw replay: reading the log" in terminal.text
+    assert terminal.text.endswith("\r" + " " * 60 + "\r")  # the line is cleared at the end
+    assert "\r" not in capsys.readouterr().out
