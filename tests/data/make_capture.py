@@ -24,6 +24,10 @@ import threading
 import time
 from pathlib import Path
 
+# The repository's own packages, not a copy installed elsewhere: run as a script, Python puts
+# this file's directory first on the path, not the repository.
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+
 import can
 
 from gateway.config import GatewayConfig

@@ -86,7 +86,8 @@ def test_the_command_writes_the_json_summary(
     )
     first = summary["events"][0]
     assert first["sensor"] == "z'" and first["kind"] == "isolated" and first["fault"] is None
-    assert 3.0 < first["t"] < 4.0  # seconds from the first SYNC (the fault is at 3 s of flight)
+    # the fault is at 3 s of flight, SYNC 600 at 200 Hz; t counts seconds from the first SYNC
+    assert 600 < first["cycle"] < 700 and first["t"] >= 3.0
     assert summary["final_status"]["z'"] == "EXCLUDED"
     assert summary["live"]["equal"] is True
 
