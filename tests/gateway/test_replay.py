@@ -253,3 +253,27 @@ def test_progress_is_drawn_on_a_terminal_and_cleared(
     assert "\raccelgw replay: reading the log" in terminal.text
     assert terminal.text.endswith("\r" + " " * 60 + "\r")  # the line is cleared at the end
     assert "\r" not in capsys.readouterr().out
+
+
+def test_the_pipeline_is_built_as_the_daemon_builds_it() -> None:
+    # replay's build_pipeline mirrors GatewayService._build_pipeline: the same settings in
+    from types import SimpleNamespace
+
+    from gateway.replay import build_pipeline
+    from gateway.service import GatewayService
+
+    config = load_config(CAPTURE_CONFIG).replace(
+        fdir={"method": "glt", "confirm_samples": 7, "self_calibration": False}
+    )
+    scale = [1.0 + k / 100 for k in range(9)]
+    theirs = GatewayService._build_pipeline(
+        SimpleNamespace(config=config, array=SEED9, sample_rate_hz=None),  # type: ignore[arg-type]
+        scale,
+    )
+    mine = build_pipeline(SEED9, scale, config.fdir, config.source.sync_rate_hz)
+    for key in ("method_name", "rate_hz", "confirm_samples", "clear_samples"):
+        assert getattr(mine, key) == getattr(theirs, key), key
+    assert repr(mine.thresholds) == repr(theirs.thresholds)  # budgets, errors, rate, noise
+    assert (mine.recovery is None) == (theirs.recovery is None)
+    np.testing.assert_array_equal(mine.scale_factors, theirs.scale_factors)
+    np.testing.assert_array_equal(mine.noise_sigma, theirs.noise_sigma)
