@@ -273,7 +273,7 @@ def test_frames_one_by_one_give_what_the_source_gave(channel: str) -> None:
     config = SourceConfig(
         sync_producer=False,
         sync_rate_hz=1.0,
-        # cycles close on SYNC or when complete; the backstop (deadline + grace, 20 s) never
+        # cycles close on SYNC or when complete; the backstop (deadline + grace: 20 s) stays out
         deadline_s=10.0,
         offline_after_misses=2,  # so that OFFLINE, ONLINE and unawaited answers happen
         heartbeat_ms=None,
