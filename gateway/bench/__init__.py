@@ -12,4 +12,5 @@ TARGETS: dict[str, str] = {
     "pipeline": "gateway.bench.pipeline",
     "publisher": "gateway.bench.publisher",
     "selfcal": "gateway.bench.selfcal",
+    "replay": "gateway.bench.replay",
 }
