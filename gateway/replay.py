@@ -40,9 +40,10 @@ from drivers import profile as P
 from drivers.assembly import AssemblyCounters, ClosedCycle, CycleAssembler
 from drivers.canopen_source import SourceConfig
 from fdir import Pipeline, SensorArray
+from fdir.errors import FdirError
 from fdir.estimate import MODE_NAMES, STATUS_NAMES, Event, RunResult
-from fdir.selfcal import SelfCalibration
 from gateway.config import FdirConfig, GatewayConfig
+from gateway.pipeline_setup import pipeline_from_config
 from gateway.replay_log import LogCounts, LogError, Progress, log_frames
 
 __all__ = [
@@ -611,24 +612,9 @@ def replay_log(
 def build_pipeline(
     array: SensorArray, scale_factors: Sequence[float], fdir: FdirConfig, rate_hz: float
 ) -> Pipeline:
-    """The pipeline the daemon builds from its ``[fdir]`` table (`gateway.service`)."""
-    from fdir.errors import FdirError
-
+    """The pipeline the daemon builds from its ``[fdir]`` table (`gateway.pipeline_setup`)."""
     try:
-        return Pipeline(
-            array,
-            np.array(scale_factors, dtype=float),
-            noise_sigma=fdir.noise_sigma,
-            rate_hz=rate_hz,
-            method=fdir.method,
-            false_alarm_budget=fdir.false_alarm_budget,
-            admissible_error=fdir.admissible_error,
-            admissible_scale_error=fdir.admissible_scale_error,
-            healthy_scale_error=fdir.healthy_scale_error,
-            confirm_samples=fdir.confirm_samples,
-            clear_samples=fdir.clear_samples,
-            recovery=SelfCalibration() if fdir.self_calibration else None,
-        )
+        return pipeline_from_config(array, scale_factors, fdir, rate_hz)
     except FdirError as error:
         raise ReplayError(f"fdir: {error}") from None
 

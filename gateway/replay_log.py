@@ -33,6 +33,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import can
+
 __all__ = [
     "LOG_SUFFIXES",
     "LogCounts",
@@ -199,8 +201,6 @@ def _python_can_frames(
     """Frames through python-can's readers (ASC, BLF, CSV, SQLite), as ``can.LogReader``
     picks them by suffix; the file is opened here, so that it is closed also when a reader
     refuses it in its constructor."""
-    import can
-
     number = 0
     last_t = -math.inf
     suffix = path.suffix.lower()

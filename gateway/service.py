@@ -48,13 +48,13 @@ from fdir import Pipeline, SensorArray
 from fdir.errors import FdirError
 from fdir.estimate import Estimate, Event
 from fdir.presets import PRESET_NAMES
-from fdir.selfcal import SelfCalibration
 from gateway.config import ConfigError, GatewayConfig, load_config
 from gateway.control import ControlRefused, ControlServer, ControlUsage
 from gateway.journal import Journal
 from gateway.layout_file import load_layout as load_file
 from gateway.logsetup import set_level
 from gateway.operations import Operations
+from gateway.pipeline_setup import pipeline_from_config
 from gateway.publisher import Publisher
 from gateway.simulate import bus_options
 from gateway.systemd import SystemdNotifier, watchdog_interval_s
@@ -362,22 +362,9 @@ class GatewayService:
         return out
 
     def _build_pipeline(self, scale_factors: list[float]) -> Pipeline:
-        f = self.config.fdir
+        rate_hz = self.sample_rate_hz or self.config.source.sync_rate_hz
         try:
-            return Pipeline(
-                self.array,
-                np.array(scale_factors),
-                noise_sigma=f.noise_sigma,
-                rate_hz=self.sample_rate_hz or self.config.source.sync_rate_hz,
-                method=f.method,
-                false_alarm_budget=f.false_alarm_budget,
-                admissible_error=f.admissible_error,
-                admissible_scale_error=f.admissible_scale_error,
-                healthy_scale_error=f.healthy_scale_error,
-                confirm_samples=f.confirm_samples,
-                clear_samples=f.clear_samples,
-                recovery=SelfCalibration() if f.self_calibration else None,
-            )
+            return pipeline_from_config(self.array, scale_factors, self.config.fdir, rate_hz)
         except FdirError as error:
             raise ServiceError(f"fdir: {error}") from error
 

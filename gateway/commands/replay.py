@@ -103,8 +103,8 @@ class _TerminalProgress:
 
 
 def run(args: argparse.Namespace) -> int:
-    from gateway.commands.analyze import load_layout as load_layout_spec
     from gateway.config import ConfigError, GatewayConfig, load_config
+    from gateway.layout_file import load_layout as load_layout_spec
     from gateway.replay import ReplayError, ReplaySetup, replay_log
     from gateway.service import ServiceError, load_layout
 
