@@ -292,3 +292,21 @@ def test_the_direction_rule_on_made_up_imports() -> None:
         Import("fdir.pipeline", "numpy", 1, in_function=False),
     ]
     assert forbidden_directions(edges) == edges[:4]
+
+
+def test_the_architecture_page_names_every_module() -> None:
+    # docs/architecture.md gives each module one line; a module added without one fails here
+    page = (ROOT / "docs" / "architecture.md").read_text(encoding="utf-8")
+    missing = []
+    for package in PACKAGES:
+        for path in sorted((ROOT / package).rglob("*.py")):
+            relative = path.relative_to(ROOT / package)
+            if path.name == "__init__.py" or len(relative.parts) > 1:
+                # a subpackage is named once, as `name/`
+                top = relative.parts[0]
+                if len(relative.parts) > 1 and f"`{top}/`" not in page:
+                    missing.append(f"{package}/{top}/")
+                continue
+            if f"`{path.stem}`" not in page:
+                missing.append(f"{package}/{relative}")
+    assert sorted(set(missing)) == []
