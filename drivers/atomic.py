@@ -3,17 +3,25 @@
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import stat
 import tempfile
 import threading
+import time
 from pathlib import Path
 
 from drivers.errors import StoreFileError
 
 __all__ = ["atomic_write_text"]
 
+logger = logging.getLogger(__name__)
+
 _umask_lock = threading.Lock()
+
+#: A temporary file of ours this old is a leftover of a writer that was killed between creating
+#: and renaming it; a live writer holds one for milliseconds (an fsync), never this long.
+STALE_TEMPORARY_S = 60.0
 
 
 def atomic_write_text(path: Path, text: str) -> None:
@@ -83,6 +91,21 @@ def atomic_write_text(path: Path, text: str) -> None:
         raise StoreFileError(f"{directory}: cannot sync directory: {error}") from error
     finally:
         os.close(dir_fd)
+    _remove_stale_temporaries(directory, path.name)
+
+
+def _remove_stale_temporaries(directory: Path, name: str) -> None:
+    """Delete ``.NAME.*.tmp`` files older than `STALE_TEMPORARY_S` (best effort).
+
+    A writer killed (``kill -9``, power loss) after `tempfile.mkstemp` and before the rename
+    leaves its temporary file behind; without this, each such event would leave one more.
+    """
+    now = time.time()
+    for leftover in directory.glob(f".{name}.*.tmp"):
+        with contextlib.suppress(OSError):  # gone already, or not ours to delete
+            if now - leftover.stat().st_mtime > STALE_TEMPORARY_S:
+                leftover.unlink()
+                logger.info("removed %s, left by an interrupted write", leftover)
 
 
 def _umask() -> int:

@@ -9,6 +9,7 @@ import stat
 import subprocess
 import sys
 import threading
+import time
 from fractions import Fraction
 from pathlib import Path
 
@@ -18,6 +19,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import drivers
+from drivers import atomic
 from drivers.atomic import atomic_write_text
 from drivers.calibration import Calibration
 from drivers.errors import DriverConfigError, StoreFileError
@@ -251,3 +253,20 @@ def test_file_store_through_a_symlink(tmp_path: Path) -> None:
     FileScaleStore(link).write(0, scale=2.0)
     assert link.is_symlink()
     assert FileScaleStore(target).read(0) == Calibration(2.0, 0.0)
+
+
+def test_a_killed_writers_temporary_file_is_removed_by_the_next_write(tmp_path: Path) -> None:
+    target = tmp_path / "cal.json"
+    target.write_text("old", encoding="utf-8")
+    stale = tmp_path / ".cal.json.abc123.tmp"  # what mkstemp left before a kill -9
+    fresh = tmp_path / ".cal.json.def456.tmp"  # a write in progress elsewhere: left alone
+    other = tmp_path / ".other.json.ghi789.tmp"  # another file's: not ours
+    for leftover in (stale, fresh, other):
+        leftover.write_text("partial", encoding="utf-8")
+    old = time.time() - 2 * atomic.STALE_TEMPORARY_S
+    os.utime(stale, (old, old))
+    os.utime(other, (old, old))
+    atomic.atomic_write_text(target, "new")
+    assert target.read_text(encoding="utf-8") == "new"
+    assert not stale.exists()
+    assert fresh.exists() and other.exists()
