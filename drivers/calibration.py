@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Protocol, SupportsFloat
 
 __all__ = ["Calibration", "ScaleStore"]
 
@@ -44,7 +44,7 @@ class ScaleStore(Protocol):
         ...
 
     def write(
-        self, channel: int, *, scale: float | None = None, bias: float | None = None
+        self, channel: int, *, scale: SupportsFloat | None = None, bias: SupportsFloat | None = None
     ) -> Calibration:
         """Write, verify by read-back and make persistent; return what is now stored.
 

@@ -31,7 +31,7 @@ import numbers
 import os
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, SupportsFloat
 
 from drivers.atomic import atomic_write_text
 from drivers.calibration import Calibration
@@ -138,7 +138,7 @@ class FileScaleStore:
         return self.read_all()[channel]
 
     def write(
-        self, channel: int, *, scale: float | None = None, bias: float | None = None
+        self, channel: int, *, scale: SupportsFloat | None = None, bias: SupportsFloat | None = None
     ) -> Calibration:
         """Change one channel, atomically; verify by reading the file back.
 

@@ -21,7 +21,7 @@ import math
 import struct
 import threading
 from collections.abc import Callable, Sequence
-from typing import Any, TypeVar
+from typing import Any, SupportsFloat, TypeVar
 
 import can
 from canopen.sdo.client import SdoClient as _SdoClient
@@ -134,7 +134,7 @@ class SdoScaleStore:
         return tuple(self.read(channel) for channel in range(self.n_channels))
 
     def write(
-        self, channel: int, *, scale: float | None = None, bias: float | None = None
+        self, channel: int, *, scale: SupportsFloat | None = None, bias: SupportsFloat | None = None
     ) -> Calibration:
         """Download, verify by read-back, store; return the calibration now in the node.
 
