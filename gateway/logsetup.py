@@ -11,9 +11,11 @@ and stay out of the way otherwise. Python warnings go to the same handler.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import sys
-from collections.abc import Mapping
+from collections import deque
+from collections.abc import Iterator, Mapping
 from typing import TextIO
 
 #: ``--log-level`` choices, most verbose first.
@@ -47,6 +49,9 @@ class CommandHandler(logging.StreamHandler):  # type: ignore[type-arg]
         super().__init__(sys.stderr)
         self.threshold = threshold
         self.caps = dict(caps)
+        #: formatted records kept instead of written while a full-screen view owns the
+        #: terminal (`held_on_terminal`); None: written at once
+        self.held: deque[str] | None = None
 
     @property
     def stream(self) -> TextIO:
@@ -71,6 +76,16 @@ class CommandHandler(logging.StreamHandler):  # type: ignore[type-arg]
         if record.levelno < self.threshold:
             return False
         return bool(super().handle(record))
+
+    def emit(self, record: logging.LogRecord) -> None:
+        held = self.held
+        if held is None:
+            super().emit(record)
+            return
+        try:
+            held.append(self.format(record))
+        except Exception:  # a record that cannot be formatted: logging's own report
+            self.handleError(record)
 
 
 def level_number(name: str) -> int:
@@ -143,3 +158,37 @@ def set_level(level: str) -> None:
         if isinstance(handler, CommandHandler):
             handler.threshold = number
     root.setLevel(number)
+
+
+#: Log lines a full-screen view keeps for after it (the oldest are dropped beyond).
+HELD_LINES = 200
+
+
+@contextlib.contextmanager
+def held_on_terminal(limit: int = HELD_LINES) -> Iterator[None]:
+    """Keep the commands' log lines while a full-screen view draws, when stderr is a terminal.
+
+    A line written to the terminal in the middle of a redraw-in-place view would stay on the
+    screen until the next full clear and shift what is drawn below it. The lines are kept (the
+    last ``limit``) and written to stderr when the view has ended; with stderr redirected
+    (a file, a pipe, the journal) they go there at once, as always.
+    """
+    try:
+        terminal = sys.stderr.isatty()
+    except (AttributeError, ValueError):
+        terminal = False
+    handlers = [h for h in logging.getLogger().handlers if isinstance(h, CommandHandler)]
+    if not terminal or not handlers:
+        yield
+        return
+    held: deque[str] = deque(maxlen=limit)
+    for handler in handlers:
+        handler.held = held
+    try:
+        yield
+    finally:
+        for handler in handlers:
+            handler.held = None
+        if held:
+            sys.stderr.write("".join(line + "\n" for line in held))
+            sys.stderr.flush()

@@ -36,6 +36,7 @@ from gateway.client import DEFAULT_SOCKET, ControlClient, ControlFailed, DaemonU
 from gateway.commands.operator import ENV_SOCKET, REPLY_TIMEOUT_S, socket_path
 from gateway.commands.record import add_bus_arguments, bus_description, open_bus_from
 from gateway.control import MAX_WATCH_EVERY, ControlRefused, ControlUsage
+from gateway.logsetup import held_on_terminal
 from gateway.monitor import BusModel, plain_line, render
 
 HELP = "live view of the daemon (control socket) or of the bus (DBC) in a terminal"
@@ -384,7 +385,8 @@ def run(args: argparse.Namespace, out: TextIO | None = None, keys: TextIO | None
             if not _is_terminal(out):
                 return run_plain(source, out)
             keys_fd = keys.fileno() if _is_terminal(keys) else None
-            with Screen(out, keys_fd) as screen:
+            # log lines (a refused watch, a bus error) would be drawn over: kept until after
+            with held_on_terminal(), Screen(out, keys_fd) as screen:
                 return run_screen(source, screen)
     except SourceEnded as end:
         print(f"accelgw monitor: {end}", file=sys.stderr)

@@ -10,7 +10,7 @@ from importlib import metadata
 import pytest
 
 from gateway import cli
-from gateway.logsetup import LEVEL_NAMES, LoggingSetup, level_number
+from gateway.logsetup import LEVEL_NAMES, LoggingSetup, held_on_terminal, level_number
 
 LINE = re.compile(r"^\d{4}-\d\d-\d\d \d\d:\d\d:\d\d\.\d{3} (?P<level>[A-Z]+) +(?P<name>\S+): ")
 
@@ -106,3 +106,46 @@ def test_bad_log_level_is_one_line(capsys: pytest.CaptureFixture[str]) -> None:
 )
 def test_global_option_values_are_not_the_subcommand(argv: list[str], chosen: str | None) -> None:
     assert cli._chosen_command(argv) == chosen
+
+
+class _Terminal:
+    """A stand-in stderr that says it is a terminal and keeps what is written."""
+
+    def __init__(self) -> None:
+        self.text = ""
+
+    def isatty(self) -> bool:
+        return True
+
+    def write(self, text: str) -> int:
+        self.text += text
+        return len(text)
+
+    def flush(self) -> None:
+        pass
+
+
+def test_a_full_screen_view_keeps_log_lines_until_it_ends(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    terminal = _Terminal()
+    monkeypatch.setattr("sys.stderr", terminal)
+    log = logging.getLogger("gateway.test_logsetup")
+    with LoggingSetup("info"):
+        with held_on_terminal(limit=2):
+            log.info("first")
+            log.warning("second")
+            log.error("third")
+            assert terminal.text == ""  # nothing drawn over the screen
+        log.info("after the view")
+    lines = terminal.text.splitlines()
+    assert [line.split(": ", 1)[1] for line in lines] == ["second", "third", "after the view"]
+
+
+def test_with_stderr_redirected_log_lines_are_written_at_once(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    log = logging.getLogger("gateway.test_logsetup")
+    with LoggingSetup("info"), held_on_terminal():
+        log.info("at once")
+        assert "at once" in capsys.readouterr().err
