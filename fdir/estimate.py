@@ -14,6 +14,9 @@ Health model (docs/fdir-runtime.md). Per sensor:
 Module: ``NOMINAL`` (all in service), ``DEGRADED`` (faults isolated and handled),
 ``UNISOLATED`` (a fault is detected, its culprit unknown: the estimate is not valid), ``LOST``
 (the sensors in service no longer span 3-D).
+
+Monitoring (`Estimate.monitored`): whether the sensors in use would still detect an offset of the
+admissible error on any one of them; an estimate that is not monitored is not valid.
 """
 
 from __future__ import annotations
@@ -60,6 +63,7 @@ EVENT_KINDS: tuple[str, ...] = (
     "observability",  # sensor: its scale factor became observable or not (detail = why)
     "rejected",  # module: a sample was rejected (detail = why)
     "common-mode",  # module: every channel absent, rejected or repeating at once (begins/ends)
+    "monitoring",  # module: `Estimate.monitored` changed (detail "lost: why" or "resumed")
 )
 
 #: Sample flags (bits of `RunResult.flags`; names in `Estimate.flags`).
@@ -126,7 +130,8 @@ class Estimate:
         Corrected specific force (weighted least squares over the sensors in use), m/s^2;
         NaN when it cannot be formed.
     valid : bool
-        True when the mode is NOMINAL or DEGRADED and the sample was accepted.
+        True when the mode is NOMINAL or DEGRADED, the sample was accepted and the estimate is
+        ``monitored``.
     status : tuple of str, length n
         Each sensor's health (STATUS_NAMES).
     mode : str
@@ -157,6 +162,10 @@ class Estimate:
         The self-calibration's state (`fdir.selfcal.CalibrationStatus`: the continuous
         calibration's estimate, per-sensor observability, the eq. 6 fits in progress) when the
         Pipeline has that recovery component; None otherwise.
+    monitored : bool
+        The sensors in use would still detect an offset of the admissible error on any one of
+        them (`fdir.pipeline.monitoring_gap`); False means the values are no longer checked by
+        any parity relation for at least one sensor (and ``valid`` is False).
     """
 
     t: float
@@ -176,6 +185,7 @@ class Estimate:
     flags: tuple[str, ...] = ()
     rejected: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     calibration: CalibrationStatus | None = None
+    monitored: bool = True
 
 
 class RunResult:
@@ -189,6 +199,7 @@ class RunResult:
     statistic, threshold : (N,) ; evidence : (N, n) float32
     fault_tolerance, detectable : (N,) int8 ; bases : (N,) int16
     flags : (N,) uint8 (bits, see FLAG_NAMES) ; rejected : (N, n) bool
+    monitored : (N,) bool
     events : list of Event
     """
 
@@ -208,6 +219,7 @@ class RunResult:
         self.bases: npt.NDArray[np.int16] = np.zeros(count, dtype=np.int16)
         self.flags: npt.NDArray[np.uint8] = np.zeros(count, dtype=np.uint8)
         self.rejected: BoolArray = np.zeros((count, n), dtype=bool)
+        self.monitored: BoolArray = np.zeros(count, dtype=bool)
         self.events: list[Event] = []
 
     def __len__(self) -> int:
@@ -233,6 +245,7 @@ class RunResult:
             events=tuple(e for e in self.events if e.t == tk),
             flags=flag_names(int(self.flags[k])),
             rejected=self.rejected[k].copy(),
+            monitored=bool(self.monitored[k]),
         )
 
     def events_of(self, kind: str, sensor: int | None = None) -> list[Event]:

@@ -39,6 +39,12 @@ Health state machine (per sensor):
   OK with a new scale factor ("recalibrated"), or to EXCLUDED.
 
 Whenever the set of sensors in service changes, the method's accumulated evidence is reset.
+
+Validity: an estimate is valid only while it is *monitored* (`monitoring_gap`: the sensors in use
+would detect an offset of the admissible error on any one of them) and the mode is NOMINAL or
+DEGRADED. On a set that cannot isolate, an alarm without culprit ends only once the quiet samples
+since bound every sensor's scale and offset errors below the admissible ones (`_released`), and a
+"scale" culprit whose parity column has a twin waits for its own residual to be classified.
 """
 
 from __future__ import annotations
@@ -81,7 +87,7 @@ from fdir.estimate import (
 from fdir.geometry import FloatArray, SensorArray
 from fdir.methods import DEFAULT_METHOD, method_class
 from fdir.methods.base import Block, DiagnosisMethod, MethodContext, Sample, Verdict
-from fdir.reconstruction import GeometryTable, SubsetGeometry
+from fdir.reconstruction import COVER_TOLERANCE, GeometryTable, SubsetGeometry
 from fdir.thresholds import ThresholdSet
 
 logger = logging.getLogger(__name__)
@@ -239,6 +245,65 @@ class Recovery:
     def close_window(self, sensor: int) -> None:
         """Close a manual window (see `Pipeline.close_calibration`)."""
         raise ConfigurationError("calibration: this recovery component has no manual windows")
+
+
+#: Samples of mean parity by which `monitoring_gap` judges a sensor set: the GLT's episode
+#: window (0.2 s at 200 Hz), over which a persistent offset stands out of the noise.
+MONITOR_SAMPLES = 40
+
+
+def monitoring_gap(
+    geo: SubsetGeometry,
+    sigma: FloatArray,
+    thresholds: ThresholdSet,
+    labels: Sequence[str],
+    samples: int = MONITOR_SAMPLES,
+) -> str:
+    """Why the sensor set ``geo`` no longer checks its estimate, or "" when it does.
+
+    A set monitors its estimate when an offset of the admissible error ``eps_adm`` on any one
+    of its sensors would be detected: over ``samples`` samples the mean parity gains the
+    non-centrality ``samples w_jj (eps_adm / sigma_j)^2``, which must reach the per-sample
+    chi-square threshold of the set's degrees of freedom. It fails for fewer than four
+    sensors (no parity at all) and for a sensor in no parity relation (``w_jj = 0``, e.g. the
+    only sensor of a set with a component along some axis).
+
+    Returns
+    -------
+    str
+        "" when monitored; otherwise one line naming the sensors that would go unchecked.
+    """
+    if not geo.spans:
+        return "the sensors in use do not span 3-D"
+    if geo.dof <= 0:
+        return f"{len(geo.members)} sensors in use: no parity relation checks them"
+    thr = thresholds.chi2_value(geo.dof)
+    eps = thresholds.admissible_error
+    seen = samples * geo.w * (eps / sigma) ** 2
+    blind = [labels[j] for j in geo.members if not seen[j] >= thr]
+    if not blind:
+        return ""
+    return (
+        f"an offset of {eps:g} m/s^2 on {', '.join(blind)} would go undetected "
+        f"(in no parity relation of the {len(geo.members)} sensors in use)"
+    )
+
+
+def parallel_columns(geo: SubsetGeometry) -> BoolArray:
+    """Sensors of ``geo`` whose parity column is parallel to another sensor's, shape (n,).
+
+    An offset of such a sensor and an offset of its twin move the parity vector along the
+    same line: no test can tell which of the two it is.
+    """
+    d = np.sqrt(np.diag(geo.W))
+    covered = d > math.sqrt(COVER_TOLERANCE)
+    ds = np.where(covered, d, 1.0)
+    cos = np.abs(geo.W) / np.outer(ds, ds)
+    np.fill_diagonal(cos, 0.0)
+    cos[~covered, :] = 0.0
+    cos[:, ~covered] = 0.0
+    twins: BoolArray = (cos > 1.0 - 1e-6).any(axis=1)
+    return twins
 
 
 class _Falses(dict[int, BoolArray]):
@@ -488,6 +553,10 @@ class Pipeline:
         self._h = np.ascontiguousarray(array.H)
         self.recovery = recovery
         self._record = StepRecord(self._h, sig)
+        # per sensor set (bit mask): why it does not monitor its estimate ("" when it does),
+        # and which sensors have a parallel parity column
+        self._gaps: dict[int, str] = {}
+        self._twins: dict[int, BoolArray] = {}
         self.reset()
         if recovery is not None:
             recovery.attach(self)
@@ -540,6 +609,15 @@ class Pipeline:
         self._mode_reported = NOMINAL
         self._unisolated = False
         self._quiet_run = 0
+        # evidence since the last unisolated alarm on a set that cannot isolate, per sensor:
+        # sum u z / sigma, sum u^2 w / sigma^2 (scale), sum z (offset); and its sample count
+        self._release: FloatArray = np.zeros((3, n))
+        self._release_count = 0
+        self._release_mask = -1
+        # SUSPECT sensors named "scale" whose offset a twin may have: not confirmed (and the
+        # module UNISOLATED) until their own residual is classified
+        self._awaiting: set[int] = set()
+        self._gap_reported = ""
         # samples in a row in which no channel delivered a fresh value (common-mode event)
         self._common_run = 0
         self._sample = Sample(n, self.geometry.get(self._healthy_mask))
@@ -568,7 +646,37 @@ class Pipeline:
         self._watch = [
             int(j) for j in np.flatnonzero(st == FAILED) if self._kinds[j] in _RECLASSIFIABLE
         ]
+        self._hgap = self._gap_of(self._hgeo)
         self._mode = self._mode_now(self._hgeo)
+
+    def _gap_of(self, geo: SubsetGeometry) -> str:
+        """`monitoring_gap` of a sensor set, cached by mask."""
+        gap = self._gaps.get(geo.mask)
+        if gap is None:
+            gap = monitoring_gap(geo, self.noise_sigma, self.thresholds, self.array.labels)
+            self._gaps[geo.mask] = gap
+        return gap
+
+    def _twins_of(self, geo: SubsetGeometry) -> BoolArray:
+        """`parallel_columns` of a sensor set, cached by mask."""
+        twins = self._twins.get(geo.mask)
+        if twins is None:
+            twins = parallel_columns(geo)
+            self._twins[geo.mask] = twins
+        return twins
+
+    def _report_monitoring(self, t: float, gap: str) -> None:
+        """A "monitoring" event when the estimate's monitoring changed since the last report."""
+        if gap != self._gap_reported:
+            self._gap_reported = gap
+            detail = f"lost: {gap}" if gap else "resumed"
+            self._events.append(Event("monitoring", -1, t, detail=detail))
+            logger.info("monitoring %s at t=%.6f", detail, t)
+
+    @property
+    def monitored(self) -> bool:
+        """The sensors in service would detect an offset of the admissible error on any one."""
+        return not self._hgap
 
     @property
     def scale_factors(self) -> FloatArray:
@@ -777,6 +885,7 @@ class Pipeline:
         if code != SUSPECT:
             self._hits[j] = 0
             self._misses[j] = 0
+            self._awaiting.discard(j)
         if code in (OK, SUSPECT) and kind != "isolated":
             self._acc[:, j] = 0.0
         event = Event(
@@ -855,6 +964,7 @@ class Pipeline:
             events=events,
             flags=flag_names(flags),
             rejected=np.ones(self.n, dtype=bool),
+            monitored=not self._hgap,
         )
 
     def _data_checks(
@@ -1035,6 +1145,8 @@ class Pipeline:
         if mode != self._mode_reported:
             self._mode_reported = mode
             self._events.append(Event("mode", -1, t, detail=MODE_NAMES[mode]))
+        gap = self._hgap if geo is self._hgeo else self._gap_of(geo)
+        self._report_monitoring(t, gap)
         rc = self.recovery
         if rc is not None and rc.tracks:
             # continuous calibration: the OK sensors in use; shut while anything is blamed
@@ -1069,7 +1181,7 @@ class Pipeline:
         return Estimate(
             t,
             a_hat,
-            mode <= DEGRADED,
+            mode <= DEGRADED and not gap,
             self._status_names,
             MODE_NAMES[mode],
             recon,
@@ -1084,12 +1196,13 @@ class Pipeline:
             flag_names(flags) if flags else (),
             _NO_REJECT[n] if plausible is None else present & ~plausible,
             None if rc is None else rc.calibration_status(),
+            not gap,
         )
 
     def _mode_now(self, geo: SubsetGeometry) -> int:
         if not geo.spans or not self._hgeo.spans:
             return LOST
-        if self._unisolated:
+        if self._unisolated or self._awaiting:
             return UNISOLATED
         if not self._all_ok:
             return DEGRADED
@@ -1102,16 +1215,23 @@ class Pipeline:
         # module-level unisolated episode
         if verdict.alarm and not blamed:
             self._quiet_run = 0
+            self._release_count = 0
             if not self._unisolated:
                 self._unisolated = True
                 self._mode = self._mode_now(self._hgeo)
                 self._events.append(Event("detected", -1, t, detail="culprit unknown"))
         elif self._unisolated:
             self._quiet_run += 1
-            if blamed or self._quiet_run >= self.clear_samples:
+            # a set that cannot isolate (four sensors, or five with a twin pair) may only
+            # have lost sight of the fault: a scale fault vanishes in a coast, an offset
+            # near the threshold flickers. Quiet samples end the alarm there only once the
+            # evidence bounds every sensor's error below the admissible size
+            latched = self._hgeo.isolable < 1 and not self._released(s)
+            if blamed or (self._quiet_run >= self.clear_samples and not latched):
                 self._unisolated = False
                 self._mode = self._mode_now(self._hgeo)
                 self._quiet_run = 0
+                self._release_count = 0
                 self._events.append(Event("cleared", -1, t))
         for k, j in enumerate(blamed):
             st = int(self._status[j])
@@ -1163,6 +1283,8 @@ class Pipeline:
                 # an output repeating right now is left to the stuck check (a frozen value
                 # under a steady input fits the bias model as well)
                 fit = "" if self._repeat[j] else self._classify(j, s.geo)
+                if self._kinds[j] == SCALE_KIND and self._unattributable(j, s.geo, fit, t):
+                    continue
                 kind = self._kinds[j] or fit or "unknown"
                 if kind == SCALE_KIND and fit != SCALE_KIND and s.geo.isolable < 1:
                     # a set that cannot isolate an additive fault (four sensors) cannot tell
@@ -1172,6 +1294,84 @@ class Pipeline:
                 # from here on the residual is m - h . a_hat without the sensor: start afresh
                 self._acc[:, j] = 0.0
                 self._fail(j, t, kind, sizes.get(j, math.nan))
+
+    def _unattributable(self, j: int, geo: SubsetGeometry, fit: str, t: float) -> bool:
+        """Hold the confirmation of a "scale" culprit whose offset a twin may have?
+
+        On a set with two parity dimensions or more that cannot isolate every additive
+        fault, a sensor whose parity column is parallel to another's (seed-6 without z: S2
+        and S3) shows an offset of its twin exactly as its own. A scale test that names it
+        may be misled by the twin's offset (issue 10.2: S2 named for S3's offset under a
+        burn), so it is confirmed only once its own residual is classified "scale"; until
+        then the module is UNISOLATED. Classified anything else, the blame is withdrawn (the
+        sensor back to OK, the episode not counted as intermittent) and the alarm stays
+        unisolated. One parity dimension (four sensors) keeps its own rule (the type waits
+        for the classifier after confirmation).
+        """
+        if geo.dof < 2 or geo.isolable >= 1 or not self._twins_of(geo)[j] or fit == SCALE_KIND:
+            if j in self._awaiting:
+                self._awaiting.discard(j)
+                self._mode = self._mode_now(self._hgeo)
+            return False
+        if not fit:
+            if j not in self._awaiting:
+                self._awaiting.add(j)
+                self._mode = self._mode_now(self._hgeo)
+            return True
+        # an offset (or worse) seen along a parity line shared with a twin: not attributable
+        ep = self._episodes[j]
+        if ep:
+            ep.pop()
+        self._kinds[j] = ""
+        self._set_status(j, OK, "cleared", t, detail=f"{fit}-like residual shared with a twin")
+        self.method.reset()
+        if not self._unisolated:
+            self._unisolated = True
+            self._events.append(Event("detected", -1, t, detail="culprit unknown"))
+        self._quiet_run = 0
+        self._release_count = 0
+        self._mode = self._mode_now(self._hgeo)
+        return True
+
+    def _released(self, s: Sample) -> bool:
+        """Does the evidence since the last alarm exclude an admissible fault on every sensor?
+
+        Sums over the quiet samples since the last alarm of the set in use: per sensor j, the
+        scale estimate ``e_j = sum(u_j z_j / sigma_j) / B_j`` with ``B_j = sum(u_j^2 w_jj /
+        sigma_j^2)`` and standard error ``1 / sqrt(B_j)``, and the offset estimate
+        ``b_j = sigma_j sum(z_j) / (N w_jj)`` with standard error ``sigma_j / sqrt(N w_jj)``.
+        Released when, for every covered sensor, both bounds (estimate + ``z_window``
+        standard errors) lie below the admissible errors (e1, eps_adm): an axis never excited
+        since the alarm keeps the alarm (its scale error is not measured).
+        """
+        geo = s.geo
+        acc = self._release
+        if geo.mask != self._release_mask or self._release_count == 0:
+            acc[:] = 0.0
+            self._release_count = 0
+            self._release_mask = geo.mask
+        sig = self.noise_sigma
+        u, z = s.u, s.z
+        acc[0] += u * z / sig
+        acc[1] += u * u * geo.w / (sig * sig)
+        acc[2] += z
+        self._release_count += 1
+        count = self._release_count
+        covered = geo.inv_w > 0.0
+        th = self.thresholds
+        zq = th.z_window
+        with np.errstate(divide="ignore", invalid="ignore"):
+            b_scale = acc[1]
+            scale_bound = (np.abs(acc[0]) + zq * np.sqrt(b_scale)) / b_scale
+            offset_bound = sig * (
+                np.abs(acc[2]) * geo.inv_w / count + zq * np.sqrt(geo.inv_w / count)
+            )
+        ok = (
+            (b_scale > 0.0)
+            & (scale_bound < th.admissible_scale_error)
+            & (offset_bound < th.admissible_error)
+        )
+        return bool(ok[covered].all())
 
     # -- fault classification ---------------------------------------------------------------
 
@@ -1331,6 +1531,7 @@ class Pipeline:
         res.bases[i] = est.bases
         res.flags[i] = sum(1 << k for k, name in enumerate(FLAG_NAMES) if name in est.flags)
         res.rejected[i] = est.rejected
+        res.monitored[i] = est.monitored
         res.events.extend(est.events)
 
     def _fast_block(
@@ -1394,11 +1595,16 @@ class Pipeline:
             if self._mode != self._mode_reported:
                 self._mode_reported = self._mode
                 res.events.append(Event("mode", -1, float(tb[0]), detail=MODE_NAMES[self._mode]))
+            self._report_monitoring(float(tb[0]), self._hgap)
+            if self._events:
+                res.events.extend(self._events)
+                self._events = []
             qs = slice(i, i + q)
             res.t[qs] = tb[:q]
             res.specific_force[qs] = block.a_hat[:q]
             mode = self._mode
-            res.valid[qs] = mode <= DEGRADED
+            res.valid[qs] = mode <= DEGRADED and not self._hgap
+            res.monitored[qs] = not self._hgap
             res.status[qs] = self._status
             res.mode[qs] = mode
             recon = block.u[:q] * self._kh
@@ -1426,9 +1632,11 @@ class Pipeline:
                 if self._mode != self._mode_reported:
                     self._mode_reported = self._mode
                     self._events.append(Event("mode", -1, t_last, detail=MODE_NAMES[self._mode]))
+                self._report_monitoring(t_last, self._hgap)
                 res.status[i + q - 1] = self._status
                 res.mode[i + q - 1] = self._mode
-                res.valid[i + q - 1] = self._mode <= DEGRADED
+                res.valid[i + q - 1] = self._mode <= DEGRADED and not self._hgap
+                res.monitored[i + q - 1] = not self._hgap
                 if self._events:
                     res.events.extend(self._events)
                     self._events = []

@@ -85,7 +85,10 @@ import numpy.typing as npt
 from fdir.geometry import FloatArray
 from fdir.methods import register_method
 from fdir.methods.base import Block, DiagnosisMethod, MethodContext, Sample, Verdict
-from fdir.reconstruction import SubsetGeometry
+from fdir.reconstruction import COVER_TOLERANCE, SubsetGeometry
+
+#: Two parity columns whose |cos| lies within this of 1 are parallel (the same line).
+_PARALLEL_TOLERANCE = 1e-6
 
 
 def _recursive(x: FloatArray, ell: FloatArray, a0: FloatArray) -> FloatArray:
@@ -156,6 +159,9 @@ class Sequential(DiagnosisMethod):
         self._k3 = 0.5 * (self.e0 + self.e1)
         self._terms: dict[int, tuple[FloatArray, FloatArray, FloatArray, FloatArray]] = {}
         self._leaks: dict[int, FloatArray] = {}
+        self._twins: dict[int, npt.NDArray[np.bool_]] = {}
+        # sensors of the current set whose parity column is parallel to another's
+        self._twinned: npt.NDArray[np.bool_] = np.zeros(n, dtype=bool)
         self._inv_sigma: FloatArray = 1.0 / context.sigma
         self._inv_sigma2: FloatArray = self._inv_sigma**2
         self._inv_h = 1.0 / self.h if self.h > 0.0 else math.inf
@@ -208,6 +214,25 @@ class Sequential(DiagnosisMethod):
             np.fill_diagonal(lsq, 0.0)
             self._leaks[geo.mask] = lsq
         return lsq
+
+    def _twins_of(self, geo: SubsetGeometry) -> npt.NDArray[np.bool_]:
+        """Sensors whose parity column is parallel to another sensor's in the set (cached).
+
+        An offset of such a sensor and an offset of its twin move the parity vector along the
+        same line: no parity test can tell the two apart.
+        """
+        twins = self._twins.get(geo.mask)
+        if twins is None:
+            d = np.sqrt(np.diag(geo.W))
+            covered = d > math.sqrt(COVER_TOLERANCE)
+            ds = np.where(covered, d, 1.0)
+            cos = np.abs(geo.W) / np.outer(ds, ds)
+            np.fill_diagonal(cos, 0.0)
+            cos[~covered, :] = 0.0
+            cos[:, ~covered] = 0.0
+            twins = (cos > 1.0 - _PARALLEL_TOLERANCE).any(axis=1)
+            self._twins[geo.mask] = twins
+        return twins
 
     # -- per sample -------------------------------------------------------------------------
 
@@ -264,6 +289,7 @@ class Sequential(DiagnosisMethod):
         window = self._window_detects and bool(self._window_flags(st[0], st[1], st[2], st[9]).any())
         if gmax <= self.h and not window:
             return Verdict(gmax, self.h, evidence)
+        self._twinned = self._twins_of(geo)
         return self._isolate(g, gmax, evidence)
 
     def _window_flags(
@@ -331,7 +357,7 @@ class Sequential(DiagnosisMethod):
         decisive = self._window_flags(st[0], st[1], st[2], st[9]) & self._window_detects
         held = self._latched
         if held >= 0:
-            rivals = np.concatenate([np.delete(glr, held), np.delete(glr_bias, held)])
+            rivals = np.concatenate([np.delete(glr, held), self._offset_rivals(glr_bias, held)])
             fired = g[held] > self.h or bool(decisive[held])
             if fired and glr[held] >= float(rivals.max(initial=0.0)):
                 # a culprit once named stays named while its own CUSUM stays above h (or its
@@ -344,7 +370,7 @@ class Sequential(DiagnosisMethod):
         best = float(glr[j])
         # competitors: a scale error, or an offset, of any other sensor beyond the healthy band
         # (an offset of j itself names the same culprit; its type is the classifier's business)
-        others = np.concatenate([np.delete(glr, j), np.delete(glr_bias, j)])
+        others = np.concatenate([np.delete(glr, j), self._offset_rivals(glr_bias, j)])
         second = float(others.max()) if others.size else 0.0
         # the healthy errors of the other sensors (up to e0) can shift each GLR by a cross term
         # of about 2 e0 / |e_j| of itself: a culprit must win by more than that
@@ -364,6 +390,20 @@ class Sequential(DiagnosisMethod):
         else:
             self._candidate, self._streak = -1, 0
         return Verdict(gmax, self.h, evidence, True)
+
+    def _offset_rivals(self, glr_bias: FloatArray, j: int) -> FloatArray:
+        """The offset explanations that compete with a scale fault of sensor j.
+
+        Every other sensor's offset; and j's own offset when j's parity column is parallel to
+        another sensor's: then an offset seen along j's column may as well be its twin's, and
+        only the time course of u_j (a scale fault follows it, an offset does not) can name j.
+        Without this, an offset of a strongly excited sensor (its healthy band e0 |u| wide)
+        lost to a scale fault of its weakly excited twin: on `seed-6` without z, an offset of
+        S3 under a burn along x had S2 named "scale" and confirmed (issue 10.2).
+        """
+        if self._twinned[j]:
+            return glr_bias
+        return np.delete(glr_bias, j)
 
     # -- vectorised block -------------------------------------------------------------------
 

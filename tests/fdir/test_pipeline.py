@@ -255,8 +255,15 @@ def test_healthy_set_that_no_longer_spans_is_lost() -> None:
     # (single absent samples leave the status alone: y goes OFFLINE after 20 of them)
     assert modes == [("DEGRADED", 10.095), ("LOST", 25.0)]
     k_lost = sc.index_at(25.0)
-    assert res.valid[:k_lost].all()
-    assert not res.valid[k_lost:].any()
+    # from S1's first absent sample on, S2 is the only sensor left with a component along y:
+    # in no parity relation, its offset would pass unchecked, and the estimate, though it
+    # still spans, is no longer valid (issue 10.2)
+    k_blind = sc.index_at(20.0)
+    assert res.valid[:k_blind].all() and res.monitored[:k_blind].all()
+    assert not res.valid[k_blind:].any() and not res.monitored[k_blind:].any()
+    lost = [(e.t, e.detail) for e in res.events_of("monitoring")]
+    assert lost[0][0] == 20.0 and "on S2 would go undetected" in lost[0][1]
+    assert lost[1:] == [(25.0, "lost: the sensors in use do not span 3-D")]
     assert res.mode_is("LOST")[k_lost:].all()
     assert np.isnan(res.specific_force[k_lost:]).all()
 
