@@ -419,6 +419,8 @@ class Publisher:
         flags = set(estimate.flags)
         for name, signal in FLAG_SIGNALS.items():
             health[signal] = int(name in flags)
+        # not a sample flag but the estimate's state: its values are no longer checked
+        health["FlagUnmonitored"] = int(not estimate.monitored)
         unknown = flags - set(FLAG_SIGNALS)
         if unknown:
             logger.debug("flags without a Health bit: %s", ", ".join(sorted(unknown)))

@@ -253,6 +253,7 @@ class Gateway:
                 FlagBadValue=0,
                 FlagAbsent=0,
                 FlagCommonMode=0,
+                FlagUnmonitored=0,
             )
         )
         frames.append(

@@ -75,6 +75,26 @@ def make_estimate(n: int = 9, **over: Any) -> Estimate:
     return Estimate(**fields)
 
 
+def test_an_unmonitored_estimate_sets_the_health_flag_and_is_not_valid(
+    codec: Codec, plain: Any
+) -> None:
+    # three sensors left: the estimate is no longer checked (issue 10.2)
+    status = ("FAILED", "OK", "OK", "OK")
+    est = make_estimate(
+        n=4,
+        status=status,
+        used=np.array([0, 1, 1, 1], dtype=bool),
+        mode="DEGRADED",
+        valid=False,
+        monitored=False,
+        reconstructed=np.ones(4),
+        evidence=np.zeros(4),
+    )
+    decoded = dict(decode_all(plain, Publisher(codec).frames(est)))
+    assert decoded["Health"]["FlagUnmonitored"] == 1
+    assert all(str(decoded[name]["Valid"]) != "VALID" for name in PERIODIC[:3])
+
+
 def decode_all(db: Any, frames: list[can.Message]) -> list[tuple[str, dict[str, Any]]]:
     out = []
     for m in frames:
@@ -118,6 +138,7 @@ def test_frames_decode_with_plain_cantools(codec: Codec, plain: Any) -> None:
     assert (health["FaultTolerance"], health["Detectable"]) == (1, 3)
     assert health["InEstimate"] == 0b111000001
     assert health["FlagAbsent"] == 1 and health["FlagBadValue"] == 0
+    assert health["FlagUnmonitored"] == 0
     assert diag["Statistic"] == struct.unpack("<f", struct.pack("<f", 3.75))[0]
     assert diag["Threshold"] == pytest.approx(47.6, abs=0.05)
     assert diag["Suspect"] == 8 and diag["SuspectEvidence"] == pytest.approx(0.4, abs=0.05)
