@@ -1146,7 +1146,8 @@ class Pipeline:
             self._mode_reported = mode
             self._events.append(Event("mode", -1, t, detail=MODE_NAMES[mode]))
         gap = self._hgap if geo is self._hgeo else self._gap_of(geo)
-        self._report_monitoring(t, gap)
+        if gap != self._gap_reported:
+            self._report_monitoring(t, gap)
         rc = self.recovery
         if rc is not None and rc.tracks:
             # continuous calibration: the OK sensors in use; shut while anything is blamed

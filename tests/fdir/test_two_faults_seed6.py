@@ -97,12 +97,12 @@ def _standard_flight(seed: int) -> tuple[Scenario, int, int]:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("first_seed", [0, 10])
+@pytest.mark.parametrize("first_seed", [0, 5, 10, 15])
 def test_two_offsets_in_standard_flights_blame_no_healthy_sensor(first_seed: int) -> None:
-    # 20 flights (two tests of 10); before the fix seed 14 confirmed S2 for an offset of S3
+    # 20 flights (four tests of 5); before the fix seed 14 confirmed S2 for an offset of S3
     # and left valid 1-s windows of 29 mm/s^2 (11x the healthy RMS)
     wrong, bad = [], []
-    for seed in range(first_seed, first_seed + 10):
+    for seed in range(first_seed, first_seed + 5):
         sc, first, second = _standard_flight(seed)
         res = Pipeline(ARRAY, sc.scale_factors, SIGMA, RATE).run(sc.t, sc.raw, sc.present)
         wrong += [
