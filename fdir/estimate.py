@@ -3,6 +3,9 @@
 The statuses, modes, flags and `Event` they carry are defined in `fdir.health` (the health
 model) and importable from here as well; `Estimate.calibration` is a
 `fdir.recovery.CalibrationStatus`.
+
+Monitoring (`Estimate.monitored`): whether the sensors in use would still detect an offset of the
+admissible error on any one of them; an estimate that is not monitored is not valid.
 """
 
 from __future__ import annotations
@@ -83,7 +86,8 @@ class Estimate:
         Corrected specific force (weighted least squares over the sensors in use), m/s^2;
         NaN when it cannot be formed.
     valid : bool
-        True when the mode is NOMINAL or DEGRADED and the sample was accepted.
+        True when the mode is NOMINAL or DEGRADED, the sample was accepted and the estimate is
+        ``monitored``.
     status : tuple of str, length n
         Each sensor's health (STATUS_NAMES).
     mode : str
@@ -114,6 +118,10 @@ class Estimate:
         The self-calibration's state (`fdir.recovery.CalibrationStatus`: the continuous
         calibration's estimate, per-sensor observability, the eq. 6 fits in progress) when the
         Pipeline has that recovery component; None otherwise.
+    monitored : bool
+        The sensors in use would still detect an offset of the admissible error on any one of
+        them (`fdir.pipeline.monitoring_gap`); False means the values are no longer checked by
+        any parity relation for at least one sensor (and ``valid`` is False).
     """
 
     t: float
@@ -133,6 +141,7 @@ class Estimate:
     flags: tuple[str, ...] = ()
     rejected: BoolArray = field(default_factory=lambda: np.zeros(0, dtype=bool))
     calibration: CalibrationStatus | None = None
+    monitored: bool = True
 
 
 class RunResult:
@@ -146,6 +155,7 @@ class RunResult:
     statistic, threshold : (N,) ; evidence : (N, n) float32
     fault_tolerance, detectable : (N,) int8 ; bases : (N,) int16
     flags : (N,) uint8 (bits, see FLAG_NAMES) ; rejected : (N, n) bool
+    monitored : (N,) bool
     events : list of Event
     """
 
@@ -165,6 +175,7 @@ class RunResult:
         self.bases: npt.NDArray[np.int16] = np.zeros(count, dtype=np.int16)
         self.flags: npt.NDArray[np.uint8] = np.zeros(count, dtype=np.uint8)
         self.rejected: BoolArray = np.zeros((count, n), dtype=bool)
+        self.monitored: BoolArray = np.zeros(count, dtype=bool)
         self.events: list[Event] = []
 
     def __len__(self) -> int:
@@ -190,6 +201,7 @@ class RunResult:
             events=tuple(e for e in self.events if e.t == tk),
             flags=flag_names(int(self.flags[k])),
             rejected=self.rejected[k].copy(),
+            monitored=bool(self.monitored[k]),
         )
 
     def events_of(self, kind: str, sensor: int | None = None) -> list[Event]:

@@ -126,6 +126,7 @@ EVENT_KINDS: tuple[str, ...] = (
     "observability",  # sensor: its scale factor became observable or not (detail = why)
     "rejected",  # module: a sample was rejected (detail = why)
     "common-mode",  # module: every channel absent, rejected or repeating at once (begins/ends)
+    "monitoring",  # module: `Estimate.monitored` changed (detail "lost: why" or "resumed")
 )
 
 #: The fault type a recalibration can repair.

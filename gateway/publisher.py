@@ -353,7 +353,13 @@ class Publisher:
         self._flag_places = [
             (name, at(where, HEALTH, signal)) for name, signal in FLAG_SIGNALS.items()
         ]
-        covered = {*self._status_places, *self._health_places, *(k for _, k in self._flag_places)}
+        self._unmonitored_place = at(where, HEALTH, "FlagUnmonitored")
+        covered = {
+            *self._status_places,
+            *self._health_places,
+            *(k for _, k in self._flag_places),
+            self._unmonitored_place,
+        }
         lacking = [name for name, k in where.items() if k not in covered]
         if lacking:  # a signal this module does not fill would fail every cycle
             raise PublishError(
@@ -490,6 +496,8 @@ class Publisher:
             unknown = set(flags) - set(FLAG_SIGNALS)
             if unknown:
                 logger.debug("flags without a Health bit: %s", ", ".join(sorted(unknown)))
+        # not a sample flag but the estimate's state: its values are no longer checked
+        health[self._unmonitored_place] = int(not estimate.monitored)
 
         stat = float(estimate.statistic)
         if math.isfinite(stat) and abs(stat) > _FLOAT32_MAX:
