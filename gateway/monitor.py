@@ -218,9 +218,11 @@ def render(
         body.append("waiting for the first report ...")
         return _fit(head, body, [footer], width, height)
     head[0] = _title_line(head[0], report, width)
+    # an estimate nothing checks any more says so beside its validity
+    unchecked = "  UNMONITORED" if report.get("monitored") is False else ""
     head.append(
-        f"mode {_text(report.get('mode'), 12)}  valid {_yes_no(report.get('valid'))}  "
-        f"tolerance {_text(report.get('fault_tolerance'), 4)}  "
+        f"mode {_text(report.get('mode'), 12)}  valid {_yes_no(report.get('valid'))}"
+        f"{unchecked}  tolerance {_text(report.get('fault_tolerance'), 4)}  "
         f"layout {_text(report.get('layout'))}  policy {_text(report.get('policy'), 12)}"
     )
     axes = _three_axes(report)
@@ -345,6 +347,7 @@ class BusModel:
         self._t: float | None = None
         self._mode: str | None = None
         self._tolerance: int | None = None
+        self._monitored: bool | None = None
         self._status: dict[int, str] = {}
         self._used: dict[int, bool] = {}
         self._force: dict[str, float | None] = {}
@@ -430,6 +433,7 @@ class BusModel:
             self._event("mode", None, detail=mode)
         self._mode = mode
         self._tolerance = int(values["FaultTolerance"])
+        self._monitored = values.get("FlagUnmonitored", 0) == 0
 
     def _diagnosis(self, values: Mapping[str, Any]) -> None:
         statistic, threshold = values["Statistic"], values["Threshold"]
@@ -514,6 +518,7 @@ class BusModel:
             "t": self._t,
             "mode": self._mode,
             "valid": len(self._valid) == 3 and all(self._valid.values()),
+            "monitored": self._monitored,
             "specific_force": axes,
             "statistic": self._statistic,
             "threshold": self._threshold,

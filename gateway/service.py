@@ -692,6 +692,7 @@ class GatewayService:
             "t": est.t if est is not None else None,
             "mode": pipe.mode,
             "valid": bool(est.valid) if est is not None else False,
+            "monitored": bool(est.monitored) if est is not None else None,
             "specific_force": [_finite(float(v)) for v in est.specific_force]
             if est is not None
             else None,

@@ -36,7 +36,7 @@ MAX_WINDOW_S = 86400.0
 #: Column headings of the sensor tables, by reply key; other keys head their own column.
 _HEADINGS = {"label": "sensor", "scale_factor": "K", "evidence": "statistic"}
 _STATUS_COLUMNS = ("label", "status", "fault", "scale_factor", "evidence")
-_STATUS_HEAD = ("mode", "valid", "samples", "t")
+_STATUS_HEAD = ("mode", "valid", "monitored", "samples", "t")
 _WATCH_HEAD = ("t", "mode", "valid", "samples")
 
 Show = Callable[[Mapping[str, Any], TextIO], None]

@@ -228,7 +228,13 @@ class Gateway:
         return self.codec.frame_id(name), data
 
     def sample(
-        self, statuses: list[str], mode: str, *, force: float = 9.81, suspect: int | str = "NONE"
+        self,
+        statuses: list[str],
+        mode: str,
+        *,
+        force: float = 9.81,
+        suspect: int | str = "NONE",
+        unmonitored: int = 0,
     ) -> list[tuple[int, bytes]]:
         frames = [
             self.frame(
@@ -253,7 +259,7 @@ class Gateway:
                 FlagBadValue=0,
                 FlagAbsent=0,
                 FlagCommonMode=0,
-                FlagUnmonitored=0,
+                FlagUnmonitored=unmonitored,
             )
         )
         frames.append(
@@ -262,6 +268,20 @@ class Gateway:
             )
         )
         return frames
+
+
+def test_an_unmonitored_estimate_is_said_on_the_screen_from_the_bus() -> None:
+    gateway, model = Gateway(), BusModel()
+    for frame_id, data in gateway.sample(["OK"] * 9, "NOMINAL"):
+        model.feed(frame_id, data, 1.0)
+    report = model.report()
+    assert report is not None and report["monitored"] is True
+    assert "UNMONITORED" not in render(report, 80, 24, title="bus")[1]
+    for frame_id, data in gateway.sample(["OK"] * 9, "DEGRADED", unmonitored=1):
+        model.feed(frame_id, data, 1.005)
+    report = model.report()
+    assert report is not None and report["monitored"] is False
+    assert "UNMONITORED" in render(report, 80, 24, title="bus")[1]
 
 
 def test_bus_model_folds_the_gateways_frames_into_a_report() -> None:
