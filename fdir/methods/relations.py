@@ -13,14 +13,20 @@ For the set G of sensors in use, `fdir.relations.select_relations` picks minimal
   (`fdir.thresholds.gaussian_combined` at ``P_I / K``: a sample raises an alarm when any
   relation exceeds its tolerance, so K tests at ``P_I`` each would spend up to K times the
   budget);
-- logical variable ``s_k = |r_k| > eps_k``; the syndrome is decoded with the diagnosis table
+- widened by the healthy scale errors' shift under the sample's axis readings
+  ``u = H a_hat``: ``eps_k(u) = eps_k + sqrt(sum_i (e0 c_ki u_i)^2)`` (e0 the thresholds'
+  healthy scale error, the allowance the GLT's tests carry; `Relations.tolerances`). In a
+  burn those errors shift the relations by a constant (two sensors on one axis 50 ppm apart
+  in a 3 g burn: one noise sigma of their relation), and the white-noise tolerance alone
+  spent several times the budget on fault-free flights; in a coast nothing changes;
+- logical variable ``s_k = |r_k| > eps_k(u)``; the syndrome is decoded with the diagnosis table
   (`fdir.relations.DiagnosisTable`, up to two faults): "isolated" names the culprits,
   "unisolated" and "inconsistent" raise an alarm without one;
 - beyond the document: a relation within a factor ``band`` of its tolerance is doubtful (noise,
   or two faults nearly cancelling in it, can put it on either side); the syndrome is decoded
   with each setting of the doubtful bits and a culprit named only when every setting agrees.
 
-The statistic reported is ``max_k |r_k| / eps_k`` (threshold 1); a sensor's evidence is the
+The statistic reported is ``max_k |r_k| / eps_k(u)`` (threshold 1); a sensor's evidence is the
 largest normalised residual among its relations.
 """
 
@@ -58,6 +64,9 @@ class RelationTest:
     ----------
     C : ndarray, shape (k, n)
         Coefficients over all n sensors (zero outside the set).
+    C2 : ndarray, shape (k, n)
+        ``(e0 C)^2``: the healthy scale errors' shift of each relation is at most about
+        ``sqrt(C2 @ u^2)`` under the axis readings u (`Relations.tolerances`).
     inv_eps : ndarray, shape (k,)
         ``1 / eps_k``.
     thresholds : tuple of Threshold
@@ -69,10 +78,17 @@ class RelationTest:
     """
 
     C: FloatArray
+    C2: FloatArray
     inv_eps: FloatArray
     thresholds: tuple[Threshold, ...]
     table: DiagnosisTable
     member: np.ndarray[Any, np.dtype[np.bool_]]
+
+    @property
+    def eps(self) -> FloatArray:
+        """The tolerances ``eps_k``."""
+        out: FloatArray = 1.0 / self.inv_eps
+        return out
 
 
 @register_method("relations")
@@ -141,15 +157,30 @@ class Relations(DiagnosisMethod):
                 eps = np.array([t.value for t in thresholds])
                 member = c != 0.0
                 table = DiagnosisTable(member, self.max_faults)
-                test = RelationTest(c, 1.0 / eps, tuple(thresholds), table, member)
+                c2 = (th.healthy_scale_error * c) ** 2
+                test = RelationTest(c, c2, 1.0 / eps, tuple(thresholds), table, member)
         self._tests[mask] = test
         return test
+
+    @staticmethod
+    def tolerances(test: RelationTest, u: FloatArray) -> FloatArray:
+        """Each relation's tolerance under the axis readings u, shape (k,) or (B, k).
+
+        ``eps_k + sqrt(sum_i (e0 c_ki u_i)^2)``: a healthy sensor's scale error ``e_i``
+        (up to e0) shifts relation k by ``sum_i c_ki e_i u_i``, constant over a burn (in a
+        3 g burn a 50 ppm difference between two sensors on one axis is one noise sigma of
+        their relation); widening the tolerance by the shift the fit tests of the GLT allow
+        (the same allowance, per relation) keeps the per-sample probability of a healthy
+        array's alarm at the white-noise value. Zero in a coast: nothing changes there.
+        """
+        out: FloatArray = test.eps + np.sqrt((u * u) @ test.C2.T)
+        return out
 
     def step(self, s: Sample) -> Verdict:
         test = self.test_for(s.geo.mask)
         if test is None:
             return Verdict(math.nan, math.nan)
-        ratio = np.abs(test.C @ s.m) * test.inv_eps
+        ratio = np.abs(test.C @ s.m) / self.tolerances(test, s.u)
         stat = float(ratio.max())
         evidence = (test.member * ratio[:, None]).max(axis=0)
         if stat <= 1.0:
@@ -199,7 +230,7 @@ class Relations(DiagnosisMethod):
         test = self.test_for(block.geo.mask)
         if test is None:
             return super().scan(block)
-        ratio = np.abs(block.m @ test.C.T) * test.inv_eps  # (B, k)
+        ratio = np.abs(block.m @ test.C.T) / self.tolerances(test, block.u)  # (B, k)
         stat = ratio.max(axis=1)
         over = np.flatnonzero(stat > 1.0)
         q = int(over[0]) if over.size else count
