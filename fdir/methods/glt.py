@@ -2,7 +2,10 @@
 
 On the whitened parity vector p (r = |G| - 3 components, unit variance when healthy):
 
-- detection: ``D = p . p`` against ``chi2_inv(1 - P_I, r)``, P_I per sample from the budget;
+- detection: ``D = p . p`` against ``chi2_inv(1 - P_I, r)``, P_I per sample from the budget,
+  widened by the parity the healthy scale errors may add under this sample's input
+  (`detection_threshold`: ``(sqrt(thr) + sqrt(A))^2``, ``A = sum_i w_ii (e0 u_i / sigma_i)^2``,
+  zero in a coast); the remainders of the single- and two-fault hypotheses likewise;
 - one fault: ``T_j = (v_j . p)^2 / w_jj`` (the likelihood ratio of "sensor j is off by an
   unknown amount"), culprit ``j = argmax T_j``, size ``b_j = sigma_j (v_j . p) / w_jj`` (m/s^2),
   which is also sensor j's leave-one-out residual ``m_j - h_j . a_hat_{G \\ j}``;
@@ -22,8 +25,9 @@ On the whitened parity vector p (r = |G| - 3 components, unit variance when heal
   double fault whose parity happens to lie near a third sensor's direction from that sensor's
   own fault; the sum over the window can, because its remainder does not average away. The
   Pipeline asks `confirmable` before it confirms a culprit, and the GLT agrees only once the
-  window is full, so a sensor is confirmed failed only on a hypothesis tested on
-  ``fit_samples`` samples;
+  window is full and a hypothesis blaming the sensor fits it then (and fits every sample since
+  the episode opened), so a sensor is confirmed failed only on a hypothesis tested on
+  ``fit_samples`` samples or more;
 - when no sample names a culprit, the full window may: a persistent fault too small for one
   sample (an offset at the admissible error, 5 sigma) stands out of the window's mean parity,
   ``D_win = |sum p_k|^2 / N`` against the same detection threshold, with the culprit, margin
@@ -37,6 +41,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from statistics import NormalDist
 from typing import Any
 
 import numpy as np
@@ -84,6 +89,7 @@ class GLT(DiagnosisMethod):
         self._quantiles: dict[int, FloatArray] = {}
         self._mean_limits: dict[tuple[int, int], tuple[float, float]] = {}
         self._fit = _FitWindow(self.fit_samples)
+        self._z_fit = _normal_isf(self.fit_level)
 
     @property
     def active(self) -> bool:
@@ -94,8 +100,26 @@ class GLT(DiagnosisMethod):
         self._fit.close()
 
     def confirmable(self, sensor: int) -> bool:
-        """May the Pipeline confirm ``sensor``? Not before the fit window has tested it."""
-        return sensor not in self._fit.named or self._fit.count >= self.fit_samples
+        """May the Pipeline confirm ``sensor``? Only on a hypothesis the full window fits now.
+
+        A culprit is named in a sample when its hypothesis fits the samples of the episode
+        seen so far, which early in the episode are few: a double fault whose parity lies a
+        few degrees from a third sensor's direction passes on three samples and fails on 40.
+        So the window must be full, and one hypothesis that blames ``sensor`` -- its own
+        single fault, a pair this episode named with it, or the window mean of this sample
+        -- must fit all of it at the time of confirmation, not only when it was named.
+        """
+        fit = self._fit
+        if sensor not in fit.named:
+            return True
+        if fit.count < self.fit_samples:
+            return False
+        if sensor in fit.window_now:
+            return True
+        dof = fit.dof
+        if self._fits(sensor, False, dof):
+            return True
+        return any(self._fits(q, True, dof) for q in fit.named_pairs.get(sensor, ()) if dof > 2)
 
     def _quantile(self, count: int, dof: int) -> float:
         """``chi2_inv(1 - fit_level, count dof)`` for count = 1 .. fit_samples (cached)."""
@@ -123,13 +147,34 @@ class GLT(DiagnosisMethod):
         return limits
 
     def _fits(self, column: int, pair: bool, dof: int) -> bool:
-        """Does hypothesis ``column`` (a sensor, or a pair's index) fit the episode window?"""
+        """Does hypothesis ``column`` (a sensor, or a pair's index) fit the episode?
+
+        Both on the window of the last ``fit_samples`` samples and on every sample since the
+        episode opened: a persistent misfit (a double fault whose parity lies a few degrees
+        from a third sensor's direction) that the coast showed plainly must not pass later
+        because a burn's healthy-error allowance grows as large as the misfit, nor because
+        the window forgot the samples that rejected it. A one-off misfit (a spike of another
+        sensor) is diluted as the episode goes on: the episode quantile grows with its length.
+        """
         fit = self._fit
         rest = dof - (2 if pair else 1)
         if rest <= 0:
             return True
         total = float(fit.total(pair)[column])
-        return total <= self._quantile(fit.count, rest) + fit.allowance()
+        if total > self._quantile(fit.count, rest) + fit.allowance():
+            return False
+        if fit.seen <= fit.count or self.fit_samples <= 1:
+            return True  # the window holds the whole episode (or the test is per sample)
+        episode = float((fit.episode_pairs if pair else fit.episode_single)[column])
+        if episode > _chi2_quantile(self._z_fit, fit.seen * rest) + fit.episode_allow:
+            return False
+        if fit.calm_seen < self.fit_samples or fit.calm_seen == fit.seen:
+            return True
+        # the calm samples alone (chosen by the input, not by the data: under the hypothesis
+        # their sum is chi-square as well): a burn's allowance, which grows by tens per
+        # sample, must not buy back a misfit the coast showed
+        calm = float((fit.calm_pairs if pair else fit.calm_single)[column])
+        return calm <= _chi2_quantile(self._z_fit, fit.calm_seen * rest) + fit.calm_allow
 
     def step(self, s: Sample) -> Verdict:
         geo = s.geo
@@ -141,26 +186,40 @@ class GLT(DiagnosisMethod):
         t = s.z * s.z * geo.inv_w
         evidence = t * self._inv_thr[dof]
         fit = self._fit
-        if d <= thr:
+        allow = float(np.dot(geo.w * self._allow_gain, s.u * s.u))
+        # the healthy scale errors' parity under this sample's input (zero in a coast)
+        limit = detection_threshold(thr, allow)
+        if d <= limit:
             if not fit.active:
-                return Verdict(d, thr, evidence)
-            self._remember(s, t, d, geo)
+                return Verdict(d, limit, evidence)
+            self._remember(s, t, d, geo, allow)
             v = self._window_verdict(geo, d, thr, evidence)
             if v is not None:
                 fit.quiet = 0
+                v.threshold = limit
                 return v
             fit.quiet += 1
             if fit.quiet >= self.fit_samples:
                 fit.close()
-            return Verdict(d, thr, evidence)
+            return Verdict(d, limit, evidence)
         if not fit.active or fit.mask != geo.mask:
             fit.open(geo.mask, self.context.n, int(geo.pair_i.shape[0]), dof)
         fit.quiet = 0
-        self._remember(s, t, d, geo)
-        v = self.isolate(s.z, d, geo, thr, evidence)
+        self._remember(s, t, d, geo, allow)
+        v = self.isolate(s.z, d, geo, limit, evidence, allow)
         if not v.isolated:
-            return self._window_verdict(geo, d, thr, evidence) or v
+            w = self._window_verdict(geo, d, thr, evidence)
+            if w is not None:
+                w.threshold = limit
+                return w
         return v
+
+    def block_thresholds(self, block: Block) -> FloatArray:
+        """The per-sample detection limit of every sample of a block (`detection_threshold`)."""
+        thr = float(self._thr[block.geo.dof])
+        allow = (block.u * block.u) @ (block.geo.w * self._allow_gain)
+        out: FloatArray = detection_threshold(thr, allow)
+        return out
 
     def _window_verdict(
         self, geo: SubsetGeometry, d: float, thr: float, evidence: FloatArray
@@ -204,11 +263,16 @@ class GLT(DiagnosisMethod):
             return None
         if scatter > scatter_limit + allowance:
             return None
+        if fit.seen > fit.count and not self._fits(j, False, dof):
+            return None  # the samples before the window rejected "j alone"
         fit.named.add(j)
+        fit.window_now.add(j)
         size = float(self.context.sigma[j] * zs[j] * geo.inv_w[j] / count)
         return Verdict(d, thr, evidence, True, (j,), (size,))
 
-    def _remember(self, s: Sample, t: FloatArray, d: float, geo: SubsetGeometry) -> None:
+    def _remember(
+        self, s: Sample, t: FloatArray, d: float, geo: SubsetGeometry, allow: float
+    ) -> None:
         """Push this sample's remainders of every hypothesis into the fit window."""
         if self._fit.mask != geo.mask:
             self._fit.open(geo.mask, self.context.n, int(geo.pair_i.shape[0]), geo.dof)
@@ -216,19 +280,29 @@ class GLT(DiagnosisMethod):
         zi, zj = z[geo.pair_i], z[geo.pair_j]
         g = geo.pair_g
         ds = g[:, 0] * zi * zi + 2.0 * g[:, 1] * zi * zj + g[:, 2] * zj * zj
-        allow = float(np.dot(geo.w * self._allow_gain, s.u * s.u))
         self._fit.push(d - t, d - ds, allow, s.p, z)
 
     def isolate(
-        self, z: FloatArray, d: float, geo: SubsetGeometry, thr: float, evidence: FloatArray
+        self,
+        z: FloatArray,
+        d: float,
+        geo: SubsetGeometry,
+        thr: float,
+        evidence: FloatArray,
+        allow: float = 0.0,
     ) -> Verdict:
-        """The isolation stage for a sample whose chi-square ``d`` exceeded ``thr``."""
+        """The isolation stage for a sample whose chi-square ``d`` exceeded ``thr``.
+
+        ``allow`` is the sample's healthy-error allowance: the remainders of the fault
+        hypotheses are tested against `detection_threshold` of their degrees of freedom, as
+        the detection was (the healthy sensors' errors stay in the remainder).
+        """
         dof = geo.dof
         sigma = self.context.sigma
         t = z * z * geo.inv_w
         j = int(np.argmax(t))
         tj = float(t[j])
-        single_fits = dof == 1 or d - tj <= self._thr[dof - 1]
+        single_fits = dof == 1 or d - tj <= detection_threshold(float(self._thr[dof - 1]), allow)
         if single_fits or self.max_faults < 2 or geo.pair_i.shape[0] == 0:
             others = np.delete(t, j)
             second = float(others.max()) if others.size else 0.0
@@ -243,12 +317,14 @@ class GLT(DiagnosisMethod):
         ds = g[:, 0] * zi * zi + 2.0 * g[:, 1] * zi * zj + g[:, 2] * zj * zj
         best = int(np.argmax(ds))
         dbest = float(ds[best])
-        rest_ok = dof == 2 or d - dbest <= self._thr[dof - 2]
+        rest_ok = dof == 2 or d - dbest <= detection_threshold(float(self._thr[dof - 2]), allow)
         ds[best] = -math.inf
         second = float(ds.max()) if ds.size > 1 else -math.inf
         if rest_ok and dof > 2 and dbest - second >= self.margin and self._fits(best, True, dof):
             a, b = int(geo.pair_i[best]), int(geo.pair_j[best])
             self._fit.named.update((a, b))
+            self._fit.named_pairs.setdefault(a, set()).add(best)
+            self._fit.named_pairs.setdefault(b, set()).add(best)
             # sizes: [b_a, b_b] = sigma * G^-1 [z_a, z_b]
             g11, g12, g22 = g[best]
             size_a = float(sigma[a] * (g11 * z[a] + g12 * z[b]))
@@ -267,15 +343,46 @@ class GLT(DiagnosisMethod):
             block.threshold[:] = math.nan
             block.evidence[:] = 0.0
             return count, None
-        thr = float(self._thr[dof])
-        over = np.flatnonzero(thr < block.D)
+        limit = self.block_thresholds(block)
+        over = np.flatnonzero(limit < block.D)
         q = int(over[0]) if over.size else count
         block.statistic[:q] = block.D[:q]
-        block.threshold[:q] = thr
+        block.threshold[:q] = limit[:q]
         block.evidence[:q] = block.z[:q] ** 2 * (block.geo.inv_w * self._inv_thr[dof])
         if q == count:
             return q, None
         return q, self.step_row(block, q)
+
+
+#: A sample whose healthy-error allowance is at most this (in units of the noise variance) is
+#: calm: the healthy errors' parity is below one noise sigma there. The episode fit tests the
+#: calm samples on their own as well (`GLT._fits`).
+CALM_ALLOWANCE = 1.0
+
+
+def detection_threshold(threshold: Any, allowance: Any) -> Any:
+    """The per-sample limit on ``D`` once healthy scale errors may add a parity of energy
+    ``allowance``: ``(sqrt(threshold) + sqrt(allowance))^2`` (float or array).
+
+    A healthy array's parity is ``p = n + q``, white noise n plus the systematic ``q`` of
+    its scale-factor errors under the input (``|q|^2`` up to the allowance
+    ``sum_i w_ii (e0 u_i / sigma_i)^2``; zero in a coast). Whatever the direction of q,
+    ``|p| > sqrt(threshold) + |q|`` needs ``|n| > sqrt(threshold)``, which white noise does
+    with the budget's probability: in a 3 g burn a 50 ppm error is a constant 0.75 sigma on
+    an axial sensor, and the white-noise threshold alone spent many times the budget there.
+    """
+    return (np.sqrt(threshold) + np.sqrt(allowance)) ** 2
+
+
+def _normal_isf(p: float) -> float:
+    """The standard normal quantile ``z`` with ``P(Z > z) = p`` (no scipy at construction)."""
+    return -NormalDist().inv_cdf(p)
+
+
+def _chi2_quantile(z: float, k: int) -> float:
+    """Wilson-Hilferty: the chi-square(k) quantile at normal quantile z (k > 40: < 0.1 %)."""
+    c = 2.0 / (9.0 * k)
+    return k * (1.0 - c + z * math.sqrt(c)) ** 3
 
 
 class _FitWindow:
@@ -283,7 +390,9 @@ class _FitWindow:
 
     ``single`` (size, n) holds ``D - T_j``, ``pairs`` (size, q) ``D - D_S``, ``allow`` (size,)
     the healthy-error allowance of each sample, ``parity`` (size, r) and ``z`` (size, n) the
-    samples' p and z; ``named`` the sensors the episode blamed.
+    samples' p and z; ``named`` the sensors the episode blamed, ``named_pairs`` the pairs
+    (indices into the set's pair list) it named each of them with, ``window_now`` the sensors
+    the window mean named in the latest sample; ``dof`` the parity dimensions of the set.
     """
 
     def __init__(self, size: int) -> None:
@@ -293,7 +402,20 @@ class _FitWindow:
         self.count = 0
         self.quiet = 0
         self.named: set[int] = set()
+        self.named_pairs: dict[int, set[int]] = {}
+        self.window_now: set[int] = set()
+        self.dof = 0
         self._next = 0
+        # sums over every sample since the episode opened (seen of them)
+        self.seen = 0
+        self.episode_single: FloatArray = np.zeros(0)
+        self.episode_pairs: FloatArray = np.zeros(0)
+        self.episode_allow = 0.0
+        # the same over the calm samples (allowance below CALM_ALLOWANCE)
+        self.calm_seen = 0
+        self.calm_single: FloatArray = np.zeros(0)
+        self.calm_pairs: FloatArray = np.zeros(0)
+        self.calm_allow = 0.0
         self.single: FloatArray = np.zeros((size, 0))
         self.pairs: FloatArray = np.zeros((size, 0))
         self.parity: FloatArray = np.zeros((size, 0))
@@ -307,6 +429,17 @@ class _FitWindow:
         self.quiet = 0
         self._next = 0
         self.named = set()
+        self.named_pairs = {}
+        self.window_now = set()
+        self.dof = dof
+        self.seen = 0
+        self.episode_single = np.zeros(n)
+        self.episode_pairs = np.zeros(pairs)
+        self.episode_allow = 0.0
+        self.calm_seen = 0
+        self.calm_single = np.zeros(n)
+        self.calm_pairs = np.zeros(pairs)
+        self.calm_allow = 0.0
         if self.single.shape[1] != n:
             self.single = np.zeros((self.size, n))
             self.z = np.zeros((self.size, n))
@@ -322,11 +455,14 @@ class _FitWindow:
         self.count = 0
         self.quiet = 0
         self.named = set()
+        self.named_pairs = {}
+        self.window_now = set()
 
     def push(
         self, single: FloatArray, pairs: FloatArray, allow: float, p: FloatArray, z: FloatArray
     ) -> None:
         k = self._next
+        self.window_now = set()
         self.single[k] = single
         self.pairs[k] = pairs
         self.allow[k] = allow
@@ -334,6 +470,15 @@ class _FitWindow:
         self.z[k] = z
         self._next = (k + 1) % self.size
         self.count = min(self.count + 1, self.size)
+        self.seen += 1
+        self.episode_single += single
+        self.episode_pairs += pairs
+        self.episode_allow += allow
+        if allow <= CALM_ALLOWANCE:
+            self.calm_seen += 1
+            self.calm_single += single
+            self.calm_pairs += pairs
+            self.calm_allow += allow
 
     def total(self, pair: bool) -> FloatArray:
         rows = (self.pairs if pair else self.single)[: self.count]

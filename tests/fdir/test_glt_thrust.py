@@ -1,5 +1,6 @@
 """No healthy sensor confirmed in thrust (issue 10.1): the GLT's window-mean test carries the
-same allowance for healthy scale-factor errors as its fit tests.
+same allowance for healthy scale-factor errors as its fit tests, and so does its per-sample
+detection (`fdir.methods.glt.detection_threshold`): fault-free burns raise no unisolated alarm.
 
 Healthy sensors here have the documented spreads (`fdir.scenario.ErrorModel`: 50 ppm scale,
 1e-4 m/s^2 offset, up to 100 ppm/h drift). Under a 3 g burn a 50 ppm error is a constant
@@ -12,6 +13,8 @@ import numpy as np
 import pytest
 
 from fdir import Pipeline, Scenario, SensorArray
+from fdir.methods.base import Block
+from fdir.methods.glt import GLT, detection_threshold
 from fdir.profile import GRAVITY, FlightProfile, Segment
 
 SIGMA = 2e-3
@@ -66,5 +69,47 @@ def test_fault_free_3g_burns_confirm_nothing(layout: str) -> None:
     # 5 confirmations in the 15 h (2, 2 and 1 on seed-7, -8 and -9); at that rate (0.33/h)
     # the four runs together show none with probability exp(-5) < 0.01, one layout's 3.75 h
     # with probability exp(-1.25) = 0.29 (each test alone is weak; the four are not).
-    confirmed, _detected, _over = _fault_free_burns(layout, flights=45, seconds=300.0)
+    #
+    # The same 15 h also count unisolated alarms (the module's "detected, culprit unknown",
+    # a false alarm of the campaign's scoring), with the same budget: before the per-sample
+    # test carried the healthy-error allowance they raised 4 (1, 2 and 1 on seed-7, -8 and
+    # -9: 0.27 per hour), from 8 samples over the white-noise threshold.
+    confirmed, detected, _over = _fault_free_burns(layout, flights=45, seconds=300.0)
     assert confirmed == 0
+    assert detected == 0
+
+
+def _burn_sample_block(errors: np.ndarray, force: np.ndarray) -> tuple[GLT, Block]:
+    """A GLT on seed-9 and a block of 2000 noise-free samples m = H a (1 + e) under ``force``."""
+    array = SensorArray.preset("seed-9")
+    pipe = Pipeline(array, noise_sigma=SIGMA, rate_hz=RATE, method="glt")
+    glt = pipe.method
+    assert isinstance(glt, GLT)
+    geo = pipe.geometry.get(pipe.geometry.full_mask)
+    a = np.tile(force, (2000, 1))
+    m = (a @ array.H.T) * (1.0 + errors)
+    t = np.arange(m.shape[0]) / RATE
+    return glt, Block.from_stack(t, m, np.ones(array.n, dtype=bool), geo, m @ geo.stack.T)
+
+
+def test_per_sample_detection_leaves_room_for_healthy_scale_errors_under_thrust() -> None:
+    # healthy errors at the bound the thresholds assume (e0 = 300 ppm) on every sensor with
+    # alternating signs, in a 3 g burn along x: without noise the parity alone lies beyond the
+    # white-noise threshold, which no healthy array may cross on its own
+    glt, blk = _burn_sample_block(
+        3e-4 * np.array([1, -1, 1, -1, 1, -1, 1, -1, 1.0]), np.array([3.0 * GRAVITY, 0.0, 0.0])
+    )
+    white = float(glt.context.thresholds.chi2_value(blk.geo.dof))
+    assert float(blk.D[0]) > white
+    assert np.all(glt.block_thresholds(blk) >= blk.D)
+    assert glt.scan(blk) == (2000, None)
+
+
+def test_per_sample_detection_is_unchanged_in_a_coast() -> None:
+    # no input: no allowance, the limit is the white-noise threshold itself
+    glt, blk = _burn_sample_block(np.zeros(9), np.zeros(3))
+    white = float(glt.context.thresholds.chi2_value(blk.geo.dof))
+    np.testing.assert_array_equal(glt.block_thresholds(blk), np.full(2000, white))
+    assert detection_threshold(white, 0.0) == pytest.approx(white, rel=1e-15)
+    # and the limit is the worst case of |n + q| over the direction of q: sqrt adds up
+    assert detection_threshold(16.0, 9.0) == pytest.approx(49.0)
