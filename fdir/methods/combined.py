@@ -110,8 +110,7 @@ class Combined(DiagnosisMethod):
             # (an open GLT episode takes every sample into its fit window, one by one)
             return super().scan(block)
         thr = float(self.glt._thr[block.geo.dof])
-        limit = self.glt.block_thresholds(block)
-        over = np.flatnonzero(limit < block.D)
+        over = np.flatnonzero(thr < block.D)
         q1 = int(over[0]) if over.size else count
         ev_glt = block.z[:q1] ** 2 * (block.geo.inv_w / thr)
         sub = replace(
@@ -132,11 +131,11 @@ class Combined(DiagnosisMethod):
         last = q2 + 1 if vs is not None else q2
         np.maximum(block.evidence[:last], ev_glt[:last], out=block.evidence[:last])
         block.statistic[:last] = block.D[:last]
-        block.threshold[:last] = limit[:last]
+        block.threshold[:last] = thr
         if vs is not None:
             # sample q2: the GLT was quiet there
             self._count += q2 + 1
-            quiet = Verdict(float(block.D[q2]), float(limit[q2]), ev_glt[q2].copy())
+            quiet = Verdict(float(block.D[q2]), thr, ev_glt[q2].copy())
             v = self._merge(quiet, vs)
             if v.evidence is not None:
                 block.evidence[q2] = v.evidence

@@ -2,10 +2,11 @@
 
 On the whitened parity vector p (r = |G| - 3 components, unit variance when healthy):
 
-- detection: ``D = p . p`` against ``chi2_inv(1 - P_I, r)``, P_I per sample from the budget,
-  widened by the parity the healthy scale errors may add under this sample's input
-  (`detection_threshold`: ``(sqrt(thr) + sqrt(A))^2``, ``A = sum_i w_ii (e0 u_i / sigma_i)^2``,
-  zero in a coast); the remainders of the single- and two-fault hypotheses likewise;
+- detection: ``D = p . p`` against ``chi2_inv(1 - P_I, r)``, P_I per sample from the budget;
+  a sample over it that names no culprit raises an alarm only beyond what the healthy scale
+  errors may add under this sample's input (`detection_threshold`: ``(sqrt(thr) +
+  sqrt(A))^2``, ``A = sum_i w_ii (e0 u_i / sigma_i)^2``, zero in a coast): a named culprit
+  still has its episode fit (with the same allowance) to pass before it is confirmed;
 - one fault: ``T_j = (v_j . p)^2 / w_jj`` (the likelihood ratio of "sensor j is off by an
   unknown amount"), culprit ``j = argmax T_j``, size ``b_j = sigma_j (v_j . p) / w_jj`` (m/s^2),
   which is also sensor j's leave-one-out residual ``m_j - h_j . a_hat_{G \\ j}``;
@@ -187,39 +188,51 @@ class GLT(DiagnosisMethod):
         evidence = t * self._inv_thr[dof]
         fit = self._fit
         allow = float(np.dot(geo.w * self._allow_gain, s.u * s.u))
-        # the healthy scale errors' parity under this sample's input (zero in a coast)
-        limit = detection_threshold(thr, allow)
-        if d <= limit:
+        if d <= thr:
             if not fit.active:
-                return Verdict(d, limit, evidence)
-            self._remember(s, t, d, geo, allow)
-            v = self._window_verdict(geo, d, thr, evidence)
-            if v is not None:
-                fit.quiet = 0
-                v.threshold = limit
-                return v
-            fit.quiet += 1
-            if fit.quiet >= self.fit_samples:
-                fit.close()
-            return Verdict(d, limit, evidence)
+                return Verdict(d, thr, evidence)
+            return self._quiet(s, t, d, geo, allow, thr, evidence)
         if not fit.active or fit.mask != geo.mask:
             fit.open(geo.mask, self.context.n, int(geo.pair_i.shape[0]), dof)
         fit.quiet = 0
         self._remember(s, t, d, geo, allow)
-        v = self.isolate(s.z, d, geo, limit, evidence, allow)
-        if not v.isolated:
-            w = self._window_verdict(geo, d, thr, evidence)
-            if w is not None:
-                w.threshold = limit
-                return w
+        v = self.isolate(s.z, d, geo, thr, evidence)
+        if v.isolated:
+            return v
+        w = self._window_verdict(geo, d, thr, evidence)
+        if w is not None:
+            return w
+        limit = float(detection_threshold(thr, allow))
+        if d <= limit:
+            # over the white-noise threshold but within what the healthy scale errors may add
+            # under this input, and nobody to blame: no evidence of a fault (in a coast the
+            # limit is the threshold itself)
+            fit.quiet += 1
+            return Verdict(d, limit, evidence)
+        v.threshold = limit
         return v
 
-    def block_thresholds(self, block: Block) -> FloatArray:
-        """The per-sample detection limit of every sample of a block (`detection_threshold`)."""
-        thr = float(self._thr[block.geo.dof])
-        allow = (block.u * block.u) @ (block.geo.w * self._allow_gain)
-        out: FloatArray = detection_threshold(thr, allow)
-        return out
+    def _quiet(
+        self,
+        s: Sample,
+        t: FloatArray,
+        d: float,
+        geo: SubsetGeometry,
+        allow: float,
+        thr: float,
+        evidence: FloatArray,
+    ) -> Verdict:
+        """A sample under the threshold while an episode is open: into the window."""
+        fit = self._fit
+        self._remember(s, t, d, geo, allow)
+        v = self._window_verdict(geo, d, thr, evidence)
+        if v is not None:
+            fit.quiet = 0
+            return v
+        fit.quiet += 1
+        if fit.quiet >= self.fit_samples:
+            fit.close()
+        return Verdict(d, thr, evidence)
 
     def _window_verdict(
         self, geo: SubsetGeometry, d: float, thr: float, evidence: FloatArray
@@ -283,26 +296,15 @@ class GLT(DiagnosisMethod):
         self._fit.push(d - t, d - ds, allow, s.p, z)
 
     def isolate(
-        self,
-        z: FloatArray,
-        d: float,
-        geo: SubsetGeometry,
-        thr: float,
-        evidence: FloatArray,
-        allow: float = 0.0,
+        self, z: FloatArray, d: float, geo: SubsetGeometry, thr: float, evidence: FloatArray
     ) -> Verdict:
-        """The isolation stage for a sample whose chi-square ``d`` exceeded ``thr``.
-
-        ``allow`` is the sample's healthy-error allowance: the remainders of the fault
-        hypotheses are tested against `detection_threshold` of their degrees of freedom, as
-        the detection was (the healthy sensors' errors stay in the remainder).
-        """
+        """The isolation stage for a sample whose chi-square ``d`` exceeded ``thr``."""
         dof = geo.dof
         sigma = self.context.sigma
         t = z * z * geo.inv_w
         j = int(np.argmax(t))
         tj = float(t[j])
-        single_fits = dof == 1 or d - tj <= detection_threshold(float(self._thr[dof - 1]), allow)
+        single_fits = dof == 1 or d - tj <= self._thr[dof - 1]
         if single_fits or self.max_faults < 2 or geo.pair_i.shape[0] == 0:
             others = np.delete(t, j)
             second = float(others.max()) if others.size else 0.0
@@ -317,7 +319,7 @@ class GLT(DiagnosisMethod):
         ds = g[:, 0] * zi * zi + 2.0 * g[:, 1] * zi * zj + g[:, 2] * zj * zj
         best = int(np.argmax(ds))
         dbest = float(ds[best])
-        rest_ok = dof == 2 or d - dbest <= detection_threshold(float(self._thr[dof - 2]), allow)
+        rest_ok = dof == 2 or d - dbest <= self._thr[dof - 2]
         ds[best] = -math.inf
         second = float(ds.max()) if ds.size > 1 else -math.inf
         if rest_ok and dof > 2 and dbest - second >= self.margin and self._fits(best, True, dof):
@@ -343,11 +345,11 @@ class GLT(DiagnosisMethod):
             block.threshold[:] = math.nan
             block.evidence[:] = 0.0
             return count, None
-        limit = self.block_thresholds(block)
-        over = np.flatnonzero(limit < block.D)
+        thr = float(self._thr[dof])
+        over = np.flatnonzero(thr < block.D)
         q = int(over[0]) if over.size else count
         block.statistic[:q] = block.D[:q]
-        block.threshold[:q] = limit[:q]
+        block.threshold[:q] = thr
         block.evidence[:q] = block.z[:q] ** 2 * (block.geo.inv_w * self._inv_thr[dof])
         if q == count:
             return q, None

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from fdir import Pipeline, Scenario, SensorArray
-from fdir.methods.base import Block
+from fdir.methods.base import Sample
 from fdir.methods.glt import GLT, detection_threshold
 from fdir.profile import GRAVITY, FlightProfile, Segment
 
@@ -79,37 +79,44 @@ def test_fault_free_3g_burns_confirm_nothing(layout: str) -> None:
     assert detected == 0
 
 
-def _burn_sample_block(errors: np.ndarray, force: np.ndarray) -> tuple[GLT, Block]:
-    """A GLT on seed-9 and a block of 2000 noise-free samples m = H a (1 + e) under ``force``."""
+def _burn_sample(errors: np.ndarray, force: np.ndarray) -> tuple[GLT, Sample]:
+    """A GLT on seed-9 and one noise-free sample m = H a (1 + e) under ``force``."""
     array = SensorArray.preset("seed-9")
     pipe = Pipeline(array, noise_sigma=SIGMA, rate_hz=RATE, method="glt")
     glt = pipe.method
     assert isinstance(glt, GLT)
     geo = pipe.geometry.get(pipe.geometry.full_mask)
-    a = np.tile(force, (2000, 1))
-    m = (a @ array.H.T) * (1.0 + errors)
-    t = np.arange(m.shape[0]) / RATE
-    return glt, Block.from_stack(t, m, np.ones(array.n, dtype=bool), geo, m @ geo.stack.T)
+    m = (array.H @ force) * (1.0 + errors)
+    return glt, Sample.from_measurements(geo, m)
 
 
-def test_per_sample_detection_leaves_room_for_healthy_scale_errors_under_thrust() -> None:
-    # healthy errors at the bound the thresholds assume (e0 = 300 ppm) on every sensor with
-    # alternating signs, in a 3 g burn along x: without noise the parity alone lies beyond the
-    # white-noise threshold, which no healthy array may cross on its own
-    glt, blk = _burn_sample_block(
-        3e-4 * np.array([1, -1, 1, -1, 1, -1, 1, -1, 1.0]), np.array([3.0 * GRAVITY, 0.0, 0.0])
-    )
-    white = float(glt.context.thresholds.chi2_value(blk.geo.dof))
-    assert float(blk.D[0]) > white
-    assert np.all(glt.block_thresholds(blk) >= blk.D)
-    assert glt.scan(blk) == (2000, None)
+#: Healthy scale errors at the bound the thresholds assume (e0 = 300 ppm), signs chosen so
+#: that under a 3 g burn along x their parity crosses the white-noise threshold and lies
+#: along no single sensor's direction.
+AT_THE_BOUND = 3e-4 * np.array([1, -1, 1, 1, 1, 1, 1, 1, -1.0])
 
 
-def test_per_sample_detection_is_unchanged_in_a_coast() -> None:
-    # no input: no allowance, the limit is the white-noise threshold itself
-    glt, blk = _burn_sample_block(np.zeros(9), np.zeros(3))
-    white = float(glt.context.thresholds.chi2_value(blk.geo.dof))
-    np.testing.assert_array_equal(glt.block_thresholds(blk), np.full(2000, white))
+def test_healthy_scale_errors_under_thrust_raise_no_unisolated_alarm() -> None:
+    glt, s = _burn_sample(AT_THE_BOUND, np.array([3.0 * GRAVITY, 0.0, 0.0]))
+    white = float(glt.context.thresholds.chi2_value(s.geo.dof))
+    chi2 = s.D
+    assert chi2 > white
+    v = glt.step(s)
+    # before, an alarm without a culprit: the module UNISOLATED on a healthy array
+    assert not v.alarm and not v.isolated
+    assert chi2 <= v.threshold
+
+
+def test_the_same_parity_in_a_coast_is_an_alarm() -> None:
+    # the same measurements' parity without the input that explains it: beyond the
+    # threshold, and the limit in a coast is the white-noise threshold itself
+    glt, burn = _burn_sample(AT_THE_BOUND, np.array([3.0 * GRAVITY, 0.0, 0.0]))
+    white = float(glt.context.thresholds.chi2_value(burn.geo.dof))
+    coast = Sample.from_measurements(burn.geo, burn.m - burn.u)  # parity kept, u = 0
+    chi2_burn, chi2_coast = burn.D, coast.D
+    assert chi2_coast == pytest.approx(chi2_burn, rel=1e-9)
+    v = glt.step(coast)
+    assert v.alarm and v.threshold == pytest.approx(white, rel=1e-9)
     assert detection_threshold(white, 0.0) == pytest.approx(white, rel=1e-15)
-    # and the limit is the worst case of |n + q| over the direction of q: sqrt adds up
+    # the limit is the worst case of |n + q| over the direction of q: square roots add
     assert detection_threshold(16.0, 9.0) == pytest.approx(49.0)

@@ -203,13 +203,8 @@ def test_ramp_drift_detected_before_error_exceeds_admissible_by_half() -> None:
     assert first is not None
     assert (first.t - onset) / over * reach <= 1.5 * reach
     assert blamed(res) == {1}
-    confirmed = res.first("confirmed", 1)
-    assert confirmed is not None
-    # valid throughout but for the moment between the first alarm and x''s confirmation
-    # (detected, culprit not yet named: under the burn the per-sample test leaves room for
-    # the healthy sensors' scale errors, and the sequential test names x' within a second)
-    invalid = sc.t[~res.valid]
-    assert invalid.size == 0 or (invalid.max() <= confirmed.t and np.ptp(invalid) < 1.0)
+    assert res.first("confirmed", 1) is not None
+    assert res.valid.all()
 
 
 # -- stuck, dead, noisy; LOST ------------------------------------------------------------------
