@@ -187,10 +187,10 @@ class GLT(DiagnosisMethod):
         t = s.z * s.z * geo.inv_w
         evidence = t * self._inv_thr[dof]
         fit = self._fit
+        if d <= thr and not fit.active:
+            return Verdict(d, thr, evidence)  # the common case: nothing more to compute
         allow = float(np.dot(geo.w * self._allow_gain, s.u * s.u))
         if d <= thr:
-            if not fit.active:
-                return Verdict(d, thr, evidence)
             return self._quiet(s, t, d, geo, allow, thr, evidence)
         if not fit.active or fit.mask != geo.mask:
             fit.open(geo.mask, self.context.n, int(geo.pair_i.shape[0]), dof)
