@@ -1,5 +1,6 @@
 """No healthy sensor confirmed in thrust (issue 10.1): the GLT's window-mean test carries the
-same allowance for healthy scale-factor errors as its fit tests.
+same allowance for healthy scale-factor errors as its fit tests, and so does its per-sample
+detection (`fdir.methods.glt.detection_threshold`): fault-free burns raise no unisolated alarm.
 
 Healthy sensors here have the documented spreads (`fdir.scenario.ErrorModel`: 50 ppm scale,
 1e-4 m/s^2 offset, up to 100 ppm/h drift). Under a 3 g burn a 50 ppm error is a constant
@@ -12,6 +13,8 @@ import numpy as np
 import pytest
 
 from fdir import Pipeline, Scenario, SensorArray
+from fdir.methods.base import Sample
+from fdir.methods.glt import GLT, detection_threshold
 from fdir.profile import GRAVITY, FlightProfile, Segment
 
 SIGMA = 2e-3
@@ -66,5 +69,54 @@ def test_fault_free_3g_burns_confirm_nothing(layout: str) -> None:
     # 5 confirmations in the 15 h (2, 2 and 1 on seed-7, -8 and -9); at that rate (0.33/h)
     # the four runs together show none with probability exp(-5) < 0.01, one layout's 3.75 h
     # with probability exp(-1.25) = 0.29 (each test alone is weak; the four are not).
-    confirmed, _detected, _over = _fault_free_burns(layout, flights=45, seconds=300.0)
+    #
+    # The same 15 h also count unisolated alarms (the module's "detected, culprit unknown",
+    # a false alarm of the campaign's scoring), with the same budget: before the per-sample
+    # test carried the healthy-error allowance they raised 4 (1, 2 and 1 on seed-7, -8 and
+    # -9: 0.27 per hour), from 8 samples over the white-noise threshold.
+    confirmed, detected, _over = _fault_free_burns(layout, flights=45, seconds=300.0)
     assert confirmed == 0
+    assert detected == 0
+
+
+def _burn_sample(errors: np.ndarray, force: np.ndarray) -> tuple[GLT, Sample]:
+    """A GLT on seed-9 and one noise-free sample m = H a (1 + e) under ``force``."""
+    array = SensorArray.preset("seed-9")
+    pipe = Pipeline(array, noise_sigma=SIGMA, rate_hz=RATE, method="glt")
+    glt = pipe.method
+    assert isinstance(glt, GLT)
+    geo = pipe.geometry.get(pipe.geometry.full_mask)
+    m = (array.H @ force) * (1.0 + errors)
+    return glt, Sample.from_measurements(geo, m)
+
+
+#: Healthy scale errors at the bound the thresholds assume (e0 = 300 ppm), signs chosen so
+#: that under a 3 g burn along x their parity crosses the white-noise threshold and lies
+#: along no single sensor's direction.
+AT_THE_BOUND = 3e-4 * np.array([1, -1, 1, 1, 1, 1, 1, 1, -1.0])
+
+
+def test_healthy_scale_errors_under_thrust_raise_no_unisolated_alarm() -> None:
+    glt, s = _burn_sample(AT_THE_BOUND, np.array([3.0 * GRAVITY, 0.0, 0.0]))
+    white = float(glt.context.thresholds.chi2_value(s.geo.dof))
+    chi2 = s.D
+    assert chi2 > white
+    v = glt.step(s)
+    # before, an alarm without a culprit: the module UNISOLATED on a healthy array
+    assert not v.alarm and not v.isolated
+    assert chi2 <= v.threshold
+
+
+def test_the_same_parity_in_a_coast_is_an_alarm() -> None:
+    # the same measurements' parity without the input that explains it: beyond the
+    # threshold, and the limit in a coast is the white-noise threshold itself
+    glt, burn = _burn_sample(AT_THE_BOUND, np.array([3.0 * GRAVITY, 0.0, 0.0]))
+    white = float(glt.context.thresholds.chi2_value(burn.geo.dof))
+    coast = Sample.from_measurements(burn.geo, burn.m - burn.u)  # parity kept, u = 0
+    chi2_burn, chi2_coast = burn.D, coast.D
+    assert chi2_coast == pytest.approx(chi2_burn, rel=1e-9)
+    v = glt.step(coast)
+    assert v.alarm and v.threshold == pytest.approx(white, rel=1e-9)
+    assert detection_threshold(white, 0.0) == pytest.approx(white, rel=1e-15)
+    # the limit is the worst case of |n + q| over the direction of q: square roots add
+    assert detection_threshold(16.0, 9.0) == pytest.approx(49.0)
