@@ -296,7 +296,11 @@ def test_rig_on_a_virtual_bus_in_this_process_is_set_up_and_closed(tmp_path: Pat
 
 
 def _virtual_source(channel: str, rate_hz: float) -> CanopenSource:
-    config = SourceConfig(sync_rate_hz=rate_hz, sample_queue=100_000, require_all_nodes=True)
+    # the simulated nodes are threads of this process: on a machine whose cores are all busy
+    # an SDO answer can take longer than the default 0.1 s (a real node answers in ms)
+    config = SourceConfig(
+        sync_rate_hz=rate_hz, sample_queue=100_000, require_all_nodes=True, sdo_timeout_s=2.0
+    )
     return CanopenSource.open("virtual", channel, config, receive_own_messages=False)
 
 
