@@ -198,6 +198,8 @@ class GatewayService:
         self._written: dict[int, float] = {}
         self._t0: float | None = None
         self._cycle_thread: int | None = None
+        # the source's counters of set-aside frames at the last status (see _log_bus_anomalies)
+        self._bus_seen: tuple[tuple[int, ...], int, int] | None = None
         self._next_status = 0.0
         self._next_watchdog = 0.0
         self._watchdog_s = watchdog_interval_s()
@@ -441,7 +443,52 @@ class GatewayService:
             text = self.summary()
             self.notifier.status(text)
             logger.info("status: %s", text)
+            self._log_bus_anomalies()
             self._next_status = now + self.config.service.status_interval_s
+
+    def bus_counters(self) -> dict[str, Any] | None:
+        """Frames the CANopen source set aside, for the status reply (None: not CANopen).
+
+        ``malformed`` is per channel (a wrong length, a non-finite value, an echo of a SYNC
+        counter never sent); ``foreign_sync`` counts SYNC frames of another producer while
+        this daemon produces SYNC, ``bad_sync`` SYNC frames longer than one byte.
+        """
+        if not isinstance(self.source, CanopenSource):
+            return None
+        counts = self.source.counters()
+        return {
+            "malformed": list(counts.malformed),
+            "late": sum(counts.late),
+            "missing": sum(counts.missing),
+            "duplicate": sum(counts.duplicate),
+            "foreign_sync": counts.foreign_sync,
+            "bad_sync": counts.bad_sync,
+            "error_frames": counts.error_frames,
+            "bus_errors": counts.bus_errors,
+        }
+
+    def _log_bus_anomalies(self) -> None:
+        """One warning per status interval in which frames were set aside (what, how many)."""
+        bus = self.bus_counters()
+        if bus is None:
+            return
+        seen = (tuple(bus["malformed"]), bus["foreign_sync"], bus["bad_sync"])
+        before = self._bus_seen or ((0,) * len(seen[0]), 0, 0)
+        self._bus_seen = seen
+        new_malformed = {
+            self.array.labels[j]: now - then
+            for j, (now, then) in enumerate(zip(seen[0], before[0], strict=True))
+            if now > then
+        }
+        foreign, bad = seen[1] - before[1], seen[2] - before[2]
+        if new_malformed or foreign or bad:
+            logger.warning(
+                "bus: set aside since the last status: malformed frames %s; "
+                "SYNC of another producer %d; SYNC longer than 1 byte %d",
+                " ".join(f"{label}={n}" for label, n in new_malformed.items()) or "0",
+                foreign,
+                bad,
+            )
 
     def _record(self, event: Event) -> None:
         self.events.append(event)
@@ -691,6 +738,7 @@ class GatewayService:
                 for j, (k, s, why) in self.proposals.items()
             },
             "counters": dataclasses.asdict(self.counters),
+            "bus": self.bus_counters(),
             "events": [_event_dict(self.array.labels, e) for e in list(self.events)[-10:]],
         }
 
