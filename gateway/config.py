@@ -156,6 +156,11 @@ class SourceConfig:
         "heartbeat period written to every node; 0: no supervision",
         _number(0, 10_000, integer=True),
     )
+    sdo_timeout_s: float = _key(
+        0.1,
+        "how long to wait for each SDO answer (3 attempts); longer on a slow bus or node, s",
+        _number(0.001, 10.0),
+    )
     ready_nodes: int = _key(
         9, "nodes that must answer before the service says READY", _number(0, 32, integer=True)
     )

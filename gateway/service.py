@@ -61,6 +61,10 @@ __all__ = ["COMMANDS", "GatewayService", "ServiceError"]
 
 logger = logging.getLogger(__name__)
 
+#: python-can interfaces that hand a process its own frames back (udp_multicast loops every
+#: datagram back to its sender), so the source counts the daemon's own SYNC as foreign there.
+_ECHOING_INTERFACES = frozenset({"udp_multicast"})
+
 T = TypeVar("T")
 
 #: Control commands and whether each needs write permission.
@@ -288,6 +292,7 @@ class GatewayService:
                 sync_producer=cfg.sync_producer,
                 deadline_s=cfg.deadline_s or None,
                 heartbeat_ms=cfg.heartbeat_ms or None,
+                sdo_timeout_s=cfg.sdo_timeout_s,
                 sample_queue=max(64, int(4 * cfg.sync_rate_hz)),
             )
             extra: dict[str, Any] = {"bitrate": cfg.bitrate} if cfg.bitrate else {}
@@ -451,7 +456,8 @@ class GatewayService:
 
         ``malformed`` is per channel (a wrong length, a non-finite value, an echo of a SYNC
         counter never sent); ``foreign_sync`` counts SYNC frames of another producer while
-        this daemon produces SYNC, ``bad_sync`` SYNC frames longer than one byte.
+        this daemon produces SYNC (on udp_multicast also its own, which that interface hands
+        back), ``bad_sync`` SYNC frames longer than one byte.
         """
         if not isinstance(self.source, CanopenSource):
             return None
@@ -481,6 +487,8 @@ class GatewayService:
             if now > then
         }
         foreign, bad = seen[1] - before[1], seen[2] - before[2]
+        if self.config.source.interface in _ECHOING_INTERFACES:
+            foreign = 0  # the daemon's own SYNC frames, handed back by the interface
         if new_malformed or foreign or bad:
             logger.warning(
                 "bus: set aside since the last status: malformed frames %s; "
