@@ -6,6 +6,10 @@ random seeds, no deadline. Pick one with pytest's ``--hypothesis-profile=long`` 
 per-test timeout of 300 s still applies; add ``--timeout=0`` for longer sessions). A test that
 sets ``max_examples`` itself keeps it in the short profiles; the fuzz tests in
 ``tests/drivers/test_fuzz.py`` take theirs from the profile.
+
+``--interface`` and ``--channel`` choose the bus of the cross-process tier (tests/multiprocess):
+by default each test has a udp_multicast group of its own; ``--interface socketcan --channel
+can0`` runs the same tests on a real bus (docs/testing.md, "On a bench rig").
 """
 
 from __future__ import annotations
@@ -29,6 +33,21 @@ settings.register_profile(
     deadline=None,
     suppress_health_check=[HealthCheck.too_slow],
 )
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    group = parser.getgroup("accelgw", "the bus of the cross-process tier (tests/multiprocess)")
+    group.addoption(
+        "--interface",
+        default="udp_multicast",
+        help="python-can interface of the rig, the daemon and the monitor (udp_multicast: "
+        "a group and port of each test's own; socketcan, pcan, ...: a real or virtual bus)",
+    )
+    group.addoption(
+        "--channel",
+        default="",
+        help="channel on --interface (can0, vcan0, PCAN_USBBUS1; udp_multicast: a group)",
+    )
 
 
 def pytest_configure(config: pytest.Config) -> None:

@@ -18,11 +18,12 @@ if _ROOT not in sys.path:
     sys.path.insert(0, _ROOT)
 
 from tests.multiprocess.harness import (  # noqa: E402
-    PROCESSES_KEY,
+    add_process_logs,
     bus_address,
     monitor,
     processes,
     scale,
+    scale_header,
 )
 
 __all__ = ["bus_address", "monitor", "processes", "scale"]
@@ -34,7 +35,8 @@ def pytest_runtest_makereport(
 ) -> Iterator[None]:  # a hookwrapper: what it yields is given the outcome back
     """A failing test's report carries the stdout and stderr of every process it started."""
     outcome: Any = yield
-    report = outcome.get_result()
-    procs = item.stash.get(PROCESSES_KEY, None)
-    if report.failed and procs is not None:
-        report.sections.append(("process logs", procs.logs()))
+    add_process_logs(item, outcome.get_result())
+
+
+def pytest_report_header(config: pytest.Config) -> str:
+    return scale_header()

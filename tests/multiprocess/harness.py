@@ -1,11 +1,13 @@
-"""Helpers and fixtures of the cross-process tier (tests/multiprocess).
+"""Helpers and fixtures of the cross-process tiers (tests/multiprocess and tests/vcan).
 
 The rig, the daemon, the operator CLI and a bus monitor, each in its own process.
 
-python-can's ``udp_multicast`` interface joins processes on one host without SocketCAN. Every
-test gets its own multicast group and UDP port (a socket bound to a port hears every group on
-that port, so the port is what keeps concurrent tests apart) and hop limit 0, so nothing
-leaves the host.
+By default python-can's ``udp_multicast`` interface joins processes on one host without
+SocketCAN. Every test gets its own multicast group and UDP port (a socket bound to a port
+hears every group on that port, so the port is what keeps concurrent tests apart) and hop
+limit 0, so nothing leaves the host. pytest's ``--interface`` and ``--channel`` options
+(tests/conftest.py) put the same tests on another bus, a real one on a bench or ``vcan0``;
+the SocketCAN tier (tests/vcan) uses these helpers on ``vcan0``.
 
 Each process started here writes its stdout and stderr to files under the test's ``tmp_path``;
 when a test fails, those logs are added to its report.
@@ -18,6 +20,7 @@ so that a loaded machine gives slow passes rather than failures.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -50,7 +53,8 @@ CLI_BOOTSTRAP = "from gateway.cli import main; import sys; sys.exit(main(sys.arg
 
 #: Seconds a fixed pure-Python workload takes on an idle development machine.
 _REFERENCE_WORK_S = 0.02
-_SCALE_LIMITS = (1.0, 20.0)
+#: A loaded two-core host measures up to about 8; a VM under software emulation on it, 40.
+_SCALE_LIMITS = (1.0, 60.0)
 
 _PORT_RANGE = (20000, 60000)
 _used_ports: set[int] = set()
@@ -59,7 +63,14 @@ _used_ports: set[int] = set()
 RATE_HZ = 200.0
 
 
-def _measure_scale() -> float:
+@functools.cache
+def timeout_scale() -> float:
+    """The factor every deadline of the cross-process tiers is multiplied by.
+
+    ``ACCELGW_TEST_TIMEOUT_SCALE`` when set (a number >= 1); else measured once per process:
+    the median time of a fixed pure-Python workload divided by what it takes on an idle
+    development machine, clamped to ``_SCALE_LIMITS``.
+    """
     raw = os.environ.get("ACCELGW_TEST_TIMEOUT_SCALE", "").strip()
     if raw:
         try:
@@ -84,8 +95,15 @@ def _measure_scale() -> float:
 
 @pytest.fixture(scope="session")
 def scale() -> float:
-    """The factor every deadline of this tier is multiplied by."""
-    return _measure_scale()
+    """The factor every deadline of this tier is multiplied by (see `timeout_scale`)."""
+    return timeout_scale()
+
+
+def scale_header() -> str:
+    """The line pytest's header shows: the factor and where it came from."""
+    given = os.environ.get("ACCELGW_TEST_TIMEOUT_SCALE", "").strip()
+    origin = "ACCELGW_TEST_TIMEOUT_SCALE" if given else "measured"
+    return f"accelgw: timeouts scaled by {timeout_scale():.2f} ({origin})"
 
 
 def wait_for(
@@ -229,13 +247,27 @@ class Processes:
 
     def start(self, name: str, args: Sequence[str], env: dict[str, str] | None = None) -> Process:
         """``accelgw ARGS`` in a new process, its output in ``NAME-N.out`` / ``.err``."""
+        return self.start_command(name, [sys.executable, "-c", CLI_BOOTSTRAP, *args], env)
+
+    def start_command(
+        self,
+        name: str,
+        argv: Sequence[str],
+        env: dict[str, str] | None = None,
+        pipe: bool = False,
+    ) -> Process:
+        """Any command (candump, a client script) in a new process, logged like `start`.
+
+        ``pipe``: its stdin is a pipe this process holds open (closed when this process ends),
+        else /dev/null.
+        """
         out, err = self._logs(name)
         with out.open("wb") as stdout, err.open("wb") as stderr:
             popen = subprocess.Popen(
-                [sys.executable, "-c", CLI_BOOTSTRAP, *args],
+                list(argv),
                 cwd=REPO_ROOT,
                 env=self.environment(env),
-                stdin=subprocess.DEVNULL,
+                stdin=subprocess.PIPE if pipe else subprocess.DEVNULL,
                 stdout=stdout,
                 stderr=stderr,
             )
@@ -269,14 +301,34 @@ class Processes:
 
     def cli(self, *args: str, timeout: float = 60.0) -> tuple[int, str, str]:
         """Run one operator command to its end: exit code, stdout, stderr."""
-        process = self.start(args[0], args)
+        return self.finish(self.start(args[0], args), timeout)
+
+    def run_command(self, name: str, *argv: str, timeout: float = 60.0) -> tuple[int, str, str]:
+        """Run any command to its end (`start_command`): exit code, stdout, stderr."""
+        return self.finish(self.start_command(name, argv), timeout)
+
+    def finish(self, process: Process, timeout: float) -> tuple[int, str, str]:
+        """Wait ``timeout`` (times the factor) for ``process`` to end; killed if it does not."""
         try:
             code = process.wait(timeout * self.scale)
         except subprocess.TimeoutExpired:
             process.popen.kill()
             process.wait(30)
-            raise AssertionError(f"accelgw {' '.join(args)} did not finish") from None
+            command = " ".join(map(str, process.popen.args))[-200:]  # type: ignore[arg-type]
+            raise AssertionError(f"{process.name} did not finish: {command}") from None
         return code, process.output(), process.errors()
+
+    def stop(self, process: Process | ForkedProcess) -> int:
+        """SIGTERM to one process and wait (SIGKILL after a deadline); its exit code."""
+        process.signal(signal.SIGTERM)
+        try:
+            return process.wait(20 * self.scale)
+        except subprocess.TimeoutExpired:
+            process.signal(signal.SIGKILL)
+            return process.wait(30)
+        finally:
+            if isinstance(process, Process) and process.popen.stdin is not None:
+                process.popen.stdin.close()
 
     def stop_all(self) -> None:
         """SIGTERM to every process, then wait, last started first (the fork server's
@@ -292,13 +344,15 @@ class Processes:
             except subprocess.TimeoutExpired:
                 process.signal(signal.SIGKILL)
                 process.wait(30)
+            if isinstance(process, Process) and process.popen.stdin is not None:
+                process.popen.stdin.close()
 
     def logs(self) -> str:
         parts = []
         for process in self.started:
             code = process.returncode
             # the daemon and the rig in full (their last lines), a CLI command's reply briefly
-            keep = 20000 if process.name in ("run", "simulate") else 600
+            keep = 20000 if process.name in ("run", "simulate", "rig") else 600
             parts.append(f"==== {process.name} (pid {process.pid}, exit {code}): {process.stdout}")
             parts.append(process.output()[-keep:])
             parts.append(f"---- stderr {process.stderr}")
@@ -308,6 +362,14 @@ class Processes:
 
 #: Where a test keeps its processes, for the report of a failure (conftest.py).
 PROCESSES_KEY = pytest.StashKey[Processes]()
+
+
+def add_process_logs(item: pytest.Item, report: pytest.TestReport) -> None:
+    """A failing test's report gets the stdout and stderr of every process it started
+    (called from the tiers' ``pytest_runtest_makereport`` hook wrappers)."""
+    procs = item.stash.get(PROCESSES_KEY, None)
+    if report.failed and procs is not None:
+        report.sections.append(("process logs", procs.logs()))
 
 
 @pytest.fixture
@@ -324,17 +386,54 @@ def processes(request: pytest.FixtureRequest, tmp_path: Path, scale: float) -> I
 
 @dataclass(frozen=True)
 class BusAddress:
-    """A udp_multicast group and port of one test's own."""
+    """The bus a test's processes meet on: python-can interface and channel.
 
-    group: str
-    port: int
+    For ``udp_multicast``, a group and a UDP port of the test's own (hop limit 0); any other
+    interface is shared by whatever else is on it (a bench's bus, ``vcan0``).
+    """
+
+    interface: str
+    channel: str
+    port: int = 0
+
+    @property
+    def multicast(self) -> bool:
+        return self.interface == "udp_multicast"
 
     def rig_args(self) -> list[str]:
-        return ["--interface", "udp_multicast", "--channel", self.group, "--port", str(self.port)]
+        """The bus options of ``accelgw simulate``."""
+        args = ["--interface", self.interface, "--channel", self.channel]
+        if self.multicast:
+            args += ["--port", str(self.port), "--hop-limit", "0"]
+        return args
+
+    def source_toml(self) -> str:
+        """The bus keys of the daemon's ``[source]`` table."""
+        text = f'interface = "{self.interface}"\nchannel = "{self.channel}"\n'
+        if self.multicast:
+            text += f"multicast_port = {self.port}\nmulticast_hop_limit = 0\n"
+        return text
+
+    def open(self) -> can.BusABC:
+        """A bus of the test process's own on the same channel (a monitor, a second station)."""
+        if self.multicast:
+            return can.Bus(
+                interface="udp_multicast",
+                channel=self.channel,
+                port=self.port,
+                hop_limit=0,
+                receive_own_messages=False,
+            )
+        return can.Bus(
+            interface=self.interface,
+            channel=self.channel,
+            receive_own_messages=False,
+            ignore_config=True,
+        )
 
 
-@pytest.fixture
-def bus_address() -> BusAddress:
+def multicast_address() -> BusAddress:
+    """A udp_multicast group and port no other test of this session uses."""
     # not seeded: concurrent test runs on one host must not pick the same port
     chooser = random.SystemRandom()
     while True:
@@ -343,7 +442,21 @@ def bus_address() -> BusAddress:
             _used_ports.add(port)
             break
     group = f"239.{chooser.randint(1, 254)}.{chooser.randint(0, 255)}.{chooser.randint(1, 254)}"
-    return BusAddress(group, port)
+    return BusAddress("udp_multicast", group, port)
+
+
+@pytest.fixture
+def bus_address(request: pytest.FixtureRequest) -> BusAddress:
+    """The test's bus: from ``--interface`` and ``--channel``, else its own multicast group."""
+    interface = str(request.config.getoption("--interface", default="udp_multicast"))
+    channel = str(request.config.getoption("--channel", default="") or "")
+    if interface == "udp_multicast" and not channel:
+        return multicast_address()
+    if not channel:
+        raise pytest.UsageError(f"--channel: empty for --interface {interface}; give one (can0)")
+    if interface == "udp_multicast":
+        return BusAddress(interface, channel, multicast_address().port)
+    return BusAddress(interface, channel)
 
 
 def daemon_config(
@@ -354,16 +467,19 @@ def daemon_config(
     policy: str = "auto",
     fdir: str = "",
     ready_timeout_s: float = 20.0,
+    rate_hz: float = RATE_HZ,
+    source: str = "",
     extra: str = "",
 ) -> Path:
-    """A configuration file for ``accelgw run`` on the test's bus, with its own state files."""
+    """A configuration file for ``accelgw run`` on the test's bus, with its own state files.
+
+    ``source`` is added to its ``[source]`` table, ``extra`` at its end (whole tables).
+    """
     text = (
         "[source]\n"
-        'interface = "udp_multicast"\n'
-        f'channel = "{bus.group}"\n'
-        f"multicast_port = {bus.port}\n"
-        "multicast_hop_limit = 0\n"
-        f"sync_rate_hz = {RATE_HZ}\n"
+        f"{bus.source_toml()}"
+        f"{source}"
+        f"sync_rate_hz = {rate_hz:g}\n"
         f"ready_timeout_s = {ready_timeout_s * scale:g}\n"
         "[fdir]\n"
         f"{fdir}"
@@ -397,15 +513,14 @@ def start_rig(
     bus: BusAddress,
     faults: Sequence[str] = (),
     duration: float = 60.0,
+    rate_hz: float = RATE_HZ,
 ) -> Process:
     """``accelgw simulate --loop`` on the test's bus; returns once it said it is ready."""
     args = [
         "simulate",
         *bus.rig_args(),
-        "--hop-limit",
-        "0",
         "--rate",
-        f"{RATE_HZ:g}",
+        f"{rate_hz:g}",
         "--duration",
         f"{duration:g}",
         "--nvm",
@@ -502,13 +617,7 @@ class FrameMonitor(can.Listener):
         self.scale_events: list[dict[str, Any]] = []
         self.bad: list[str] = []
         self._lock = threading.Lock()
-        self._bus = can.Bus(
-            interface="udp_multicast",
-            channel=bus.group,
-            port=bus.port,
-            hop_limit=0,
-            receive_own_messages=False,
-        )
+        self._bus = bus.open()
         self._notifier = can.Notifier(self._bus, [self], timeout=0.1)
 
     def on_message_received(self, msg: can.Message) -> None:
