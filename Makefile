@@ -34,20 +34,27 @@ test: lint typecheck unit test-vcan
 test-vcan: install vcan-tools
 	tests/vcan/run-tier.sh
 
-# Tools for the vcan VM (qemu, a distribution kernel, virtme-ng in its own venv). Needs root
-# for apt-get; does nothing when everything is already there.
+# Tools of the vcan tier: can-utils (candump, cansend: the product test's independent
+# clients), and where the kernel lacks SocketCAN the VM (qemu, a distribution kernel,
+# virtme-ng in its own venv). Needs root for apt-get; does nothing when everything is there.
 vcan-tools:
-	@if [ -d /sys/module/can ] || modprobe -q vcan 2>/dev/null; then exit 0; fi; \
-	if ! command -v qemu-system-x86_64 >/dev/null || ! ls /boot/vmlinuz-* >/dev/null 2>&1; then \
+	@packages=""; \
+	if ! command -v candump >/dev/null || ! command -v cansend >/dev/null; then \
+		packages="can-utils"; \
+	fi; \
+	vm=1; if [ -d /sys/module/can ] || modprobe -q vcan 2>/dev/null; then vm=0; fi; \
+	if [ $$vm = 1 ] && { ! command -v qemu-system-x86_64 >/dev/null || ! ls /boot/vmlinuz-* >/dev/null 2>&1; }; then \
+		packages="$$packages qemu-system-x86 linux-image-amd64 busybox-static iproute2"; \
+	fi; \
+	if [ -n "$$packages" ]; then \
 		if [ "$$(id -u)" != 0 ]; then \
-			echo "vcan-tools: not root, so no qemu or kernel image installed; the vcan tier will be skipped (run 'sudo make vcan-tools' to enable it)"; \
+			echo "vcan-tools: not root, so $${packages# } not installed; the vcan tier will be skipped (run 'sudo make vcan-tools' to enable it)"; \
 			exit 0; \
 		fi; \
-		echo "installing qemu and a kernel image for the vcan VM"; \
-		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq \
-			qemu-system-x86 linux-image-amd64 busybox-static iproute2 >/dev/null; \
+		echo "installing $${packages# } for the vcan tier"; \
+		apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$packages >/dev/null; \
 	fi; \
-	if ! command -v vng >/dev/null && [ ! -x .venv-vcan/bin/vng ]; then \
+	if [ $$vm = 1 ] && ! command -v vng >/dev/null && [ ! -x .venv-vcan/bin/vng ]; then \
 		$(PYTHON) -m venv .venv-vcan && .venv-vcan/bin/python -m pip install --quiet virtme-ng; \
 	fi
 
