@@ -1,7 +1,13 @@
-"""The vcan tier: real SocketCAN (vcan0), the rig and the observers in separate processes.
+"""The vcan tier: real SocketCAN (vcan0), the rig, the daemon and the clients in separate processes.
 
 Run by ``tests/vcan/run-tier.sh`` (``make test-vcan``), which provides vcan0, in a throwaway VM
 when this kernel has no SocketCAN.
+
+The product's processes (test_vcan_product.py) are started and logged by the cross-process
+tier's helpers (tests/multiprocess/harness.py): each one's stdout and stderr go to files,
+added to the report of a failing test, and every deadline of theirs, pytest-timeout's
+per-test limit included, is multiplied by the factor `harness.timeout_scale` measures once
+at the start of the session (a VM under software emulation measures 10 or more).
 """
 
 from __future__ import annotations
@@ -12,16 +18,53 @@ import subprocess
 import sys
 from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import pytest
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent.parent
+# `pytest` run as a script (not `python -m pytest`) does not put the checkout on sys.path
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+from tests.multiprocess.harness import (  # noqa: E402
+    BusAddress,
+    add_process_logs,
+    processes,
+    scale,
+    scale_header,
+    timeout_scale,
+)
+
+__all__ = ["processes", "scale"]
+
 CHANNEL = os.environ.get("ACCELGW_VCAN", "vcan0")
 
 
 def _vcan_present() -> bool:
     return Path("/sys/class/net", CHANNEL).exists()
+
+
+def pytest_report_header(config: pytest.Config) -> str:
+    return scale_header()
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """pytest-timeout's per-test limit (pyproject.toml) times the factor, for every test here."""
+    limit = float(config.getini("timeout") or 300.0) * timeout_scale()
+    for item in items:
+        if Path(str(item.path)).is_relative_to(HERE):
+            item.add_marker(pytest.mark.timeout(limit))
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(
+    item: pytest.Item, call: pytest.CallInfo[None]
+) -> Iterator[None]:  # a hookwrapper: what it yields is given the outcome back
+    """A failing test's report carries the stdout and stderr of every process it started."""
+    outcome: Any = yield
+    add_process_logs(item, outcome.get_result())
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -50,6 +93,12 @@ def stream() -> Callable[[int, int], float]:
 @pytest.fixture(scope="session")
 def vcan_channel() -> str:
     return CHANNEL
+
+
+@pytest.fixture(scope="session")
+def vcan_bus() -> BusAddress:
+    """vcan0 as the cross-process helpers name a bus."""
+    return BusAddress("socketcan", CHANNEL)
 
 
 class RigProcess:
