@@ -64,6 +64,10 @@ __all__ = ["COMMANDS", "GatewayService", "ServiceError"]
 
 logger = logging.getLogger(__name__)
 
+#: python-can interfaces that hand a process its own frames back (udp_multicast loops every
+#: datagram back to its sender), so the source counts the daemon's own SYNC as foreign there.
+_ECHOING_INTERFACES = frozenset({"udp_multicast"})
+
 T = TypeVar("T")
 
 #: Control commands and whether each needs write permission.
@@ -200,6 +204,8 @@ class GatewayService:
         self._written: dict[int, float] = {}
         self._t0: float | None = None
         self._cycle_thread: int | None = None
+        # the source's counters of set-aside frames at the last status (see _log_bus_anomalies)
+        self._bus_seen: tuple[tuple[int, ...], int, int] | None = None
         self._next_status = 0.0
         self._next_watchdog = 0.0
         self._watchdog_s = watchdog_interval_s()
@@ -315,6 +321,7 @@ class GatewayService:
                 sync_producer=cfg.sync_producer,
                 deadline_s=cfg.deadline_s or None,
                 heartbeat_ms=cfg.heartbeat_ms or None,
+                sdo_timeout_s=cfg.sdo_timeout_s,
                 sample_queue=max(64, int(4 * cfg.sync_rate_hz)),
             )
             extra: dict[str, Any] = {"bitrate": cfg.bitrate} if cfg.bitrate else {}
@@ -460,7 +467,55 @@ class GatewayService:
             text = self.summary()
             self.notifier.status(text)
             logger.info("status: %s", text)
+            self._log_bus_anomalies()
             self._next_status = now + self.config.service.status_interval_s
+
+    def bus_counters(self) -> dict[str, Any] | None:
+        """Frames the CANopen source set aside, for the status reply (None: not CANopen).
+
+        ``malformed`` is per channel (a wrong length, a non-finite value, an echo of a SYNC
+        counter never sent); ``foreign_sync`` counts SYNC frames of another producer while
+        this daemon produces SYNC (on udp_multicast also its own, which that interface hands
+        back), ``bad_sync`` SYNC frames longer than one byte.
+        """
+        if not isinstance(self.source, CanopenSource):
+            return None
+        counts = self.source.counters()
+        return {
+            "malformed": list(counts.malformed),
+            "late": sum(counts.late),
+            "missing": sum(counts.missing),
+            "duplicate": sum(counts.duplicate),
+            "foreign_sync": counts.foreign_sync,
+            "bad_sync": counts.bad_sync,
+            "error_frames": counts.error_frames,
+            "bus_errors": counts.bus_errors,
+        }
+
+    def _log_bus_anomalies(self) -> None:
+        """One warning per status interval in which frames were set aside (what, how many)."""
+        bus = self.bus_counters()
+        if bus is None:
+            return
+        seen = (tuple(bus["malformed"]), bus["foreign_sync"], bus["bad_sync"])
+        before = self._bus_seen or ((0,) * len(seen[0]), 0, 0)
+        self._bus_seen = seen
+        new_malformed = {
+            self.array.labels[j]: now - then
+            for j, (now, then) in enumerate(zip(seen[0], before[0], strict=True))
+            if now > then
+        }
+        foreign, bad = seen[1] - before[1], seen[2] - before[2]
+        if self.config.source.interface in _ECHOING_INTERFACES:
+            foreign = 0  # the daemon's own SYNC frames, handed back by the interface
+        if new_malformed or foreign or bad:
+            logger.warning(
+                "bus: set aside since the last status: malformed frames %s; "
+                "SYNC of another producer %d; SYNC longer than 1 byte %d",
+                " ".join(f"{label}={n}" for label, n in new_malformed.items()) or "0",
+                foreign,
+                bad,
+            )
 
     def _record(self, event: Event) -> None:
         self.events.append(event)
@@ -710,6 +765,7 @@ class GatewayService:
             },
             "counters": dataclasses.asdict(self.counters),
             "source": self._source_counters(),
+            "bus": self.bus_counters(),
             "events": [_event_dict(self.array.labels, e) for e in list(self.events)[-10:]],
         }
 
