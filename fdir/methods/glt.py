@@ -202,7 +202,11 @@ class GLT(DiagnosisMethod):
         w = self._window_verdict(geo, d, thr, evidence)
         if w is not None:
             return w
-        limit = float(detection_threshold(thr, allow))
+        # Only where the set can isolate: there a culprit-less alarm in thrust is the healthy
+        # errors' doing. A set that cannot isolate (four sensors) names no culprit for any
+        # fault, so its alarm costs only validity, never a blame; widening it would keep the
+        # estimate of a growing fault valid (a seed-4 ramp: 5.9x the healthy error).
+        limit = float(detection_threshold(thr, allow)) if geo.isolable >= 1 else thr
         if d <= limit:
             # over the white-noise threshold but within what the healthy scale errors may add
             # under this input, and nobody to blame: no evidence of a fault (in a coast the
