@@ -31,7 +31,16 @@ fi
 if [ -n "${ACCELGW_TEST_TIMEOUT_SCALE:-}" ]; then
     env_vars="$env_vars ACCELGW_TEST_TIMEOUT_SCALE=$ACCELGW_TEST_TIMEOUT_SCALE"
 fi
-pytest_cmd="$env_vars $python -m pytest -p no:cacheprovider -q tests/vcan $*"
+# The product tests (the daemon, the rig and candump in separate processes on vcan0, cansend,
+# a canopen RemoteNode) take about 8 minutes under software emulation, which `make test` cannot
+# afford within CI's 20 minutes; they run with ACCELGW_VCAN_PRODUCT=1 (or when a real SocketCAN
+# kernel runs the tier), and the tier says so when it leaves them out.
+select="tests/vcan"
+if [ "${ACCELGW_VCAN_PRODUCT:-0}" != 1 ] && ! [ -d /sys/module/can ]; then
+    select="tests/vcan --ignore=tests/vcan/test_vcan_product.py"
+    echo "vcan tier: the product tests (tests/vcan/test_vcan_product.py, about 8 min in the VM) are left out; run them with ACCELGW_VCAN_PRODUCT=1 tests/vcan/run-tier.sh"
+fi
+pytest_cmd="$env_vars $python -m pytest -p no:cacheprovider -q $select $*"
 setup_vcan='modprobe vcan 2>/dev/null || true; ip link show vcan0 >/dev/null 2>&1 || ip link add dev vcan0 type vcan; ip link set up vcan0'
 
 unavailable() {  # $1: why the tier cannot run here
