@@ -24,7 +24,7 @@ import numpy.typing as npt
 from fdir.estimate import MODE_NAMES, STATUS_NAMES
 from gateway.replay import ReplayResult
 
-__all__ = ["MAX_POINTS", "PLOTS", "write_report"]
+__all__ = ["MAX_POINTS", "PLOTS", "residuals", "write_report"]
 
 #: Points per curve at most (buckets of samples beyond).
 MAX_POINTS = 4000
@@ -34,6 +34,7 @@ PLOTS: tuple[tuple[str, str], ...] = (
     ("health.png", "Health timeline"),
     ("force.png", "Specific force (grey: sample not valid)"),
     ("scale.png", "Scale factors and the self-calibration's estimates"),
+    ("residuals.png", "Residual per sensor: its output / K - its axis . estimate (band: 3 sigma)"),
 )
 _STATUS_COLOURS = ("#4caf50", "#ffc107", "#f44336", "#2196f3", "#9e9e9e", "#000000")
 _MODE_COLOURS = ("#4caf50", "#ffc107", "#f44336", "#000000")
@@ -73,7 +74,7 @@ def write_report(result: ReplayResult, directory: Path) -> Path:
 
     directory.mkdir(exist_ok=True)
     step = _buckets(max(result.samples, 1))
-    drawers = (_statistic, _health, _force, _scale)
+    drawers = (_statistic, _health, _force, _scale, _residuals)
     for (name, title), draw in zip(PLOTS, drawers, strict=True):
         figure = draw(plt, result, step)
         figure.suptitle(title)
@@ -167,6 +168,49 @@ def _force(plt: Any, result: ReplayResult, step: int) -> Any:
             ax.set_ylim(low, high)
         ax.set_ylabel(f"f{axis} [m/s^2]")
     axes[-1].set_xlabel("t [s]")
+    return figure
+
+
+def residuals(result: ReplayResult) -> npt.NDArray[np.float64]:
+    """Each sensor's residual against the estimate, m/s^2, shape (N, n).
+
+    ``raw_j / K_j - h_j . a_hat`` with the scale factor the pipeline believed at that sample
+    (the start's, then each "recalibrated" or "restored" event's new one): what a fault on
+    sensor j adds to its own output, beside the noise of its healthy peers. NaN where the
+    output is absent or no estimate was formed.
+    """
+    run = result.run
+    scale = np.tile(np.asarray(result.scale_factors, dtype=np.float64), (result.samples, 1))
+    for event in run.events:
+        if event.kind in ("recalibrated", "restored") and event.sensor >= 0:
+            since = int(np.searchsorted(result.t, event.t))
+            scale[since:, event.sensor] = event.new
+    h = np.asarray(result.setup.array.H, dtype=np.float64)
+    raw = np.where(result.present, result.raw, np.nan)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out: npt.NDArray[np.float64] = raw / scale - run.specific_force @ h.T
+    return out
+
+
+def _residuals(plt: Any, result: ReplayResult, step: int) -> Any:
+    n = len(result.labels)
+    columns = 3
+    rows = math.ceil(n / columns)
+    figure, axes = plt.subplots(rows, columns, figsize=(12, 2.4 * rows), sharex=True, squeeze=False)
+    t = _time(result, step)
+    r = _reduce(residuals(result), step, "first")
+    band = 3.0 * float(result.setup.fdir.noise_sigma)
+    for j, label in enumerate(result.labels):
+        ax = axes[j // columns][j % columns]
+        ax.plot(t, r[:, j], lw=0.6, color="#1565c0")
+        ax.axhspan(-band, band, color="#c8e6c9", alpha=0.6, lw=0)
+        ax.set_title(label, fontsize=9)
+    for k in range(n, rows * columns):
+        axes[k // columns][k % columns].set_visible(False)
+    for ax in axes[-1]:
+        ax.set_xlabel("t [s]")
+    for row in axes:
+        row[0].set_ylabel("m/s^2")
     return figure
 
 

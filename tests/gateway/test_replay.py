@@ -21,6 +21,7 @@ from fdir import SensorArray
 from gateway import cli
 from gateway.config import GatewayConfig, load_config
 from gateway.replay import ReplaySetup, replay_log
+from gateway.replay_report import residuals
 from gateway.service import load_layout
 
 DATA = Path(__file__).resolve().parents[1] / "data"
@@ -102,10 +103,23 @@ def test_the_report_has_its_page_and_plots(
     )
     assert code == 0, capsys.readouterr().err
     page = (report / "index.html").read_text(encoding="utf-8")
-    for name in ("statistic.png", "health.png", "force.png", "scale.png"):
+    for name in ("statistic.png", "health.png", "force.png", "scale.png", "residuals.png"):
         assert (report / name).stat().st_size > 1000
         assert f"src='{name}'" in page
     assert "Live run against the replay" in page and "isolated" in page
+
+
+def test_the_residuals_show_the_stuck_sensor_and_leave_the_healthy_in_the_noise() -> None:
+    result = replay_log(CAPTURE, capture_setup())
+    r = residuals(result)
+    assert r.shape == (result.samples, len(result.labels))
+    stuck = result.labels.index("z'")
+    after = (result.t > 5.0) & (result.t < 10.0)  # z' stuck from 3 s, the flight ends at 10 s
+    typical = np.nanmedian(np.abs(r[after]), axis=0)
+    sigma = 2e-3
+    assert typical[stuck] > 20 * sigma
+    healthy = [j for j in range(len(result.labels)) if j != stuck]
+    assert (typical[healthy] < sigma).all()
 
 
 def test_without_matplotlib_the_report_is_a_one_line_error(
