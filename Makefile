@@ -25,8 +25,18 @@ lint: install
 typecheck: install
 	$(BIN)/mypy fdir drivers dbc gateway evaluation
 
+# Two pytest processes side by side, one per core: the pure computation of tests/fdir and
+# tests/evaluation (about two thirds of the CPU) and everything else, whose timing-dependent
+# tests thereby run, as they must pass, on a machine whose cores are busy. The fdir half's
+# report follows the other's; the target fails when either half fails.
 unit: install
-	$(BIN)/python -m pytest -q --ignore=tests/vcan
+	@$(BIN)/python -m pytest -q -p no:cacheprovider tests/fdir tests/evaluation \
+		> .unit-fdir.log 2>&1 & computation=$$!; \
+	$(BIN)/python -m pytest -q -p no:cacheprovider --ignore=tests/vcan --ignore=tests/fdir \
+		--ignore=tests/evaluation; others=$$?; \
+	wait $$computation; pure=$$?; \
+	echo "== tests/fdir tests/evaluation"; cat .unit-fdir.log; rm -f .unit-fdir.log; \
+	test $$others = 0 && test $$pure = 0
 
 test: lint typecheck unit test-vcan
 
