@@ -23,6 +23,7 @@ summary = result.summary()          # what --json writes
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import struct
 from array import array
@@ -437,23 +438,17 @@ class ReplayResult:
     def counters(self) -> dict[str, Any]:
         """The counters of the summary: the assembly's per sensor, the log's, the frames'."""
         a = self.assembly
+        # the assembly's own counters, as it defines them: per sensor (tuples), then totals
+        assembly = dataclasses.asdict(a)
         per_sensor = {
-            name: dict(zip(self.labels, getattr(a, name), strict=True))
-            for name in (
-                "received",
-                "late",
-                "missing",
-                "malformed",
-                "device_fault",
-                "unawaited",
-                "duplicate",
-            )
+            name: dict(zip(self.labels, value, strict=True))
+            for name, value in assembly.items()
+            if isinstance(value, tuple)
         }
+        totals = {name: value for name, value in assembly.items() if not isinstance(value, tuple)}
         return {
             **per_sensor,
-            "cycles": a.cycles,
-            "complete": a.complete,
-            "bad_sync": a.bad_sync,
+            **totals,
             "valid": int(np.count_nonzero(self.run.valid)),
             "frames": self.log_counts.frames,
             "ignored_frames": self.log_counts.ignored,
