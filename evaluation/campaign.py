@@ -187,6 +187,45 @@ def fa_table(fa: Sequence[TrialResult], plan: Plan) -> list[dict[str, Any]]:
     return out
 
 
+def wrong_blame_costs(
+    fa: Sequence[TrialResult], trials: Sequence[TrialResult], plan: Plan
+) -> list[dict[str, Any]]:
+    """What healthy sensors blamed cost, per experiment, layout and method.
+
+    A wrong blame costs a scale factor written to a healthy sensor (it outlives the flight
+    in the device), a healthy sensor still out of use at the end of the flight (redundancy
+    lost), and the time healthy sensors spent blamed.
+    """
+    groups: dict[tuple[str, str, str], list[TrialResult]] = {}
+    for experiment, results in (("fa", fa), ("faults", trials)):
+        for r in results:
+            groups.setdefault((experiment, r.layout, r.method), []).append(r)
+    out: list[dict[str, Any]] = []
+    for (experiment, layout, method), rs in sorted(
+        groups.items(),
+        key=lambda kv: (kv[0][0], plan.layouts.index(kv[0][1]), plan.methods.index(kv[0][2])),
+    ):
+        written = [rec for r in rs for rec in r.healthy_recalibrations]
+        ppm = sorted(abs(float(e)) for _s, _t, e in written if e is not None)
+        out.append(
+            {
+                "experiment": experiment,
+                "layout": layout,
+                "method": method,
+                "flights": len(rs),
+                "flights_with_healthy_blamed": sum(
+                    1 for r in rs if r.healthy_blamed_s > 0 or r.healthy_recalibrations
+                ),
+                "healthy_recalibrations": len(written),
+                "healthy_recal_abs_ppm_median": ppm[len(ppm) // 2] if ppm else None,
+                "healthy_recal_abs_ppm_max": ppm[-1] if ppm else None,
+                "healthy_out_at_end": sum(len(r.healthy_out_at_end) for r in rs),
+                "healthy_blamed_hours": math.fsum(r.healthy_blamed_s for r in rs) / 3600.0,
+            }
+        )
+    return out
+
+
 def comparisons(trials: Sequence[TrialResult], plan: Plan) -> list[dict[str, Any]]:
     """The default method against each peer, per cell, paired on the same flights."""
     out: list[dict[str, Any]] = []
@@ -273,6 +312,16 @@ def acceptance(
             "p_correct": k / n if n else 0.0,
             "holds": n > 0 and k / n >= 0.99,
         }
+    ours = [c for c in cells if c["method"] == PROJECT_METHOD and c["fault"] != "none"]
+    if ours:
+        n = sum(c["trials"] for c in ours)
+        wrong = sum(c["counts"].get("wrong", 0) for c in ours)
+        out["wrong_isolations_le_0p5pct"] = {
+            "trials": n,
+            "wrong": wrong,
+            "p_wrong": wrong / n if n else 0.0,
+            "holds": n > 0 and wrong / n <= 0.005,
+        }
     if comps:
         wins = [c for c in comps if c["peer_better"]]
         out["default_never_worse_than_peers"] = {
@@ -307,5 +356,6 @@ def build_document(
         "cells": cells,
         "comparisons": comps,
         "acceptance": acceptance(limits, fa_rows, cells, comps, plan),
+        "wrong_blame_costs": wrong_blame_costs(fa, trials, plan),
         "trials": [r.to_dict() for r in trials],
     }

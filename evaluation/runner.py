@@ -184,6 +184,11 @@ class TrialRunner:
         k_true: FloatArray | None,
     ) -> TrialResult:
         recal = [(e.sensor, e.t, e.new) for e in res.events if e.kind == "recalibrated"]
+        faulty = {f.sensor for f in truth}
+        # the truth behind a scale factor written to a healthy sensor, computed only then
+        k_healthy = k_true
+        if k_healthy is None and any(s not in faulty for s, _t, _k in recal):
+            k_healthy = true_scale_factors(sc)
         return score_trial(
             key,
             t=sc.t,
@@ -197,6 +202,7 @@ class TrialRunner:
             sigma=self.cfg.noise_sigma,
             recalibrations=recal,
             true_scale_factors=k_true,
+            healthy_scale_factors=k_healthy,
         )
 
     # -- false alarms ---------------------------------------------------------------------

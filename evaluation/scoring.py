@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -63,6 +63,13 @@ class TrialResult:
     valid_fraction: float | None
     recal_ppm: float | None
     recal_time_s: float | None
+    #: What wrong blames cost (docs/evaluation.md, "What a wrong blame costs"): each scale
+    #: factor written to a healthy sensor as ``[sensor, t, error_ppm]`` (error against its true
+    #: value, None when the truth was not given), the healthy sensors still out of use at the
+    #: end of the flight, and the sensor-seconds healthy sensors spent blamed.
+    healthy_recalibrations: list[list[float | None]] = field(default_factory=list)
+    healthy_out_at_end: list[int] = field(default_factory=list)
+    healthy_blamed_s: float = 0.0
 
     @property
     def key(self) -> TrialKey:
@@ -113,6 +120,7 @@ def score_trial(
     sigma: float,
     recalibrations: Sequence[tuple[int, float, float]] = (),
     true_scale_factors: npt.ArrayLike | None = None,
+    healthy_scale_factors: npt.ArrayLike | None = None,
 ) -> TrialResult:
     """Score one diagnosed flight against its ground truth.
 
@@ -139,6 +147,10 @@ def score_trial(
         "recalibrated" events.
     true_scale_factors : array_like, shape (N, n) or (n,), optional
         True scale factors (for the error after recalibration, ppm).
+    healthy_scale_factors : array_like, shape (N, n) or (n,), optional
+        True scale factors for the error of what was written to healthy sensors (ppm); the
+        caller passes them when a healthy sensor was recalibrated (``true_scale_factors``
+        serves when this is not given).
     """
     tt = np.asarray(t, dtype=np.float64).reshape(-1)
     n_samples = tt.size
@@ -245,6 +257,12 @@ def score_trial(
             recal_ppm = max(errs)
             recal_time = max(times)
 
+    k_healthy = healthy_scale_factors if healthy_scale_factors is not None else true_scale_factors
+    wrong_recal = _healthy_recalibrations(recalibrations, healthy, tt, k_healthy)
+    blamed_now = np.isin(st, BLAMED_CODES)
+    out_at_end = [j for j in healthy if bool(blamed_now[-1, j])]
+    blamed_s = float(blamed_now[:, healthy].sum() * dt) if healthy else 0.0
+
     return TrialResult(
         layout=key.layout,
         fault=key.fault,
@@ -265,4 +283,28 @@ def score_trial(
         valid_fraction=valid_fraction,
         recal_ppm=recal_ppm,
         recal_time_s=recal_time,
+        healthy_recalibrations=wrong_recal,
+        healthy_out_at_end=out_at_end,
+        healthy_blamed_s=blamed_s,
     )
+
+
+def _healthy_recalibrations(
+    recalibrations: Sequence[tuple[int, float, float]],
+    healthy: Sequence[int],
+    t: npt.NDArray[np.float64],
+    true_scale_factors: npt.ArrayLike | None,
+) -> list[list[float | None]]:
+    """``[sensor, t, error_ppm]`` of every scale factor written to a healthy sensor."""
+    k_true = None if true_scale_factors is None else np.asarray(true_scale_factors, np.float64)
+    out: list[list[float | None]] = []
+    for s, tr, k_new in recalibrations:
+        if s not in healthy:
+            continue
+        ppm: float | None = None
+        if k_true is not None:
+            idx = int(np.clip(np.searchsorted(t, tr), 0, t.size - 1))
+            kt = float(k_true[idx, s] if k_true.ndim == 2 else k_true[s])
+            ppm = (float(k_new) / kt - 1.0) * 1e6
+        out.append([int(s), float(tr), ppm])
+    return out

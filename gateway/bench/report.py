@@ -100,6 +100,7 @@ def markdown(doc: dict[str, Any], command: str) -> str:
         _limit_section,
         _false_alarm_section,
         _fault_trial_section,
+        _wrong_blame_section,
         _peer_section,
         _cost_section,
     ):
@@ -409,6 +410,54 @@ def _peer_section(doc: dict[str, Any]) -> list[str]:
     else:
         out += [f"No cell where a peer baseline isolates better than {PROJECT_METHOD}.", ""]
 
+    return out
+
+
+def _wrong_blame_section(doc: dict[str, Any]) -> list[str]:
+    """What the healthy sensors that were blamed cost: scale factors written, redundancy lost."""
+    rows = [r for r in doc.get("wrong_blame_costs", []) if r["flights_with_healthy_blamed"]]
+    if not doc.get("wrong_blame_costs"):
+        return []
+    out: list[str] = ["## What a wrong blame costs", ""]
+    out += [
+        "Rows with at least one flight where a healthy sensor was blamed (FAILED, CALIBRATING, "
+        "EXCLUDED or OFFLINE, or recalibrated); every other experiment, layout and method "
+        "blamed no healthy sensor. `written` counts scale factors written to healthy sensors, "
+        "with their error against the true value; `out at end`, healthy sensors still out of "
+        "use when the flight ended; `blamed h`, sensor-hours healthy sensors spent blamed.",
+        "",
+    ]
+    if not rows:
+        return [*out, "No healthy sensor was blamed in any flight.", ""]
+    out += _table(
+        [
+            "experiment",
+            "layout",
+            "method",
+            "flights",
+            "with a healthy blamed",
+            "written",
+            "|error| median ppm",
+            "|error| max ppm",
+            "out at end",
+            "blamed h",
+        ],
+        [
+            [
+                r["experiment"],
+                r["layout"],
+                r["method"],
+                str(r["flights"]),
+                str(r["flights_with_healthy_blamed"]),
+                str(r["healthy_recalibrations"]),
+                _fmt(r["healthy_recal_abs_ppm_median"]),
+                _fmt(r["healthy_recal_abs_ppm_max"]),
+                str(r["healthy_out_at_end"]),
+                _fmt(r["healthy_blamed_hours"]),
+            ]
+            for r in rows
+        ],
+    )
     return out
 
 

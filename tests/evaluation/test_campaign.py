@@ -2,8 +2,16 @@
 
 from __future__ import annotations
 
-from evaluation.campaign import Plan, plan_units, run_unit, sort_results
+from evaluation.campaign import (
+    Plan,
+    acceptance,
+    plan_units,
+    run_unit,
+    sort_results,
+    wrong_blame_costs,
+)
 from evaluation.runner import TrialRunner
+from evaluation.scoring import TrialResult
 from evaluation.trials import CampaignConfig
 
 
@@ -58,3 +66,107 @@ def test_results_come_out_in_one_order_whatever_order_the_units_ran() -> None:
         (0, "px4"),
         (1, "px4"),
     ]
+
+
+def _result(method: str, layout: str, trial: int, **score: object) -> TrialResult:
+    base: dict[str, object] = dict(
+        layout=layout,
+        fault="bias",
+        size=10.0,
+        method=method,
+        trial=trial,
+        outcome="correct",
+        faulty=[4],
+        blamed=[4],
+        flight_s=100.0,
+        fault_s=50.0,
+        detection_delay_s=0.1,
+        isolation_delay_s=0.2,
+        false_alarms=0,
+        suspects=0,
+        sf_rms=None,
+        sf_rms_optimum=None,
+        valid_fraction=None,
+        recal_ppm=None,
+        recal_time_s=None,
+    )
+    base.update(score)
+    return TrialResult(**base)  # type: ignore[arg-type]
+
+
+def test_wrong_blame_costs_sum_per_layout_and_method() -> None:
+    plan = _plan()
+    trials = [
+        _result(
+            "glt",
+            "seed-9",
+            0,
+            outcome="wrong",
+            blamed=[2, 4],
+            healthy_recalibrations=[[2, 10.0, -300.0]],
+            healthy_blamed_s=36.0,
+        ),
+        _result(
+            "glt",
+            "seed-9",
+            1,
+            outcome="wrong",
+            blamed=[4, 7],
+            healthy_recalibrations=[[7, 20.0, 120.0], [7, 40.0, None]],
+            healthy_out_at_end=[7],
+            healthy_blamed_s=72.0,
+        ),
+        _result("glt", "seed-9", 2),
+        _result("px4", "seed-6", 0),
+    ]
+    fa = [_result("px4", "seed-9", 0, fault="fa", faulty=[], blamed=[], outcome="clean")]
+    rows = {
+        (r["experiment"], r["layout"], r["method"]): r for r in wrong_blame_costs(fa, trials, plan)
+    }
+    assert set(rows) == {
+        ("fa", "seed-9", "px4"),
+        ("faults", "seed-9", "glt"),
+        ("faults", "seed-6", "px4"),
+    }
+    ours = rows[("faults", "seed-9", "glt")]
+    assert ours["flights"] == 3 and ours["flights_with_healthy_blamed"] == 2
+    assert ours["healthy_recalibrations"] == 3  # the write of unknown error counts too
+    assert ours["healthy_recal_abs_ppm_max"] == 300.0
+    assert ours["healthy_recal_abs_ppm_median"] == 300.0  # of 120 and 300: the upper middle
+    assert ours["healthy_out_at_end"] == 1
+    assert ours["healthy_blamed_hours"] == 108.0 / 3600.0
+    assert rows[("faults", "seed-6", "px4")]["flights_with_healthy_blamed"] == 0
+
+
+def test_wrong_isolation_acceptance_counts_the_default_on_fault_cells() -> None:
+    plan = _plan(methods=("combined", "px4"))
+    cells = [
+        {
+            "layout": "seed-9",
+            "fault": "bias",
+            "size": 10.0,
+            "method": "combined",
+            "trials": 300,
+            "counts": {"correct": 299, "wrong": 1},
+        },
+        {
+            "layout": "seed-9",
+            "fault": "bias",
+            "size": 10.0,
+            "method": "px4",
+            "trials": 300,
+            "counts": {"wrong": 50},
+        },
+        {
+            "layout": "seed-9",
+            "fault": "none",
+            "size": 0.0,
+            "method": "combined",
+            "trials": 100,
+            "counts": {"clean": 100},
+        },
+    ]
+    point = acceptance([], [], cells, [], plan)["wrong_isolations_le_0p5pct"]
+    assert (point["trials"], point["wrong"], point["holds"]) == (300, 1, True)  # 0.33 %
+    cells[0].update(trials=400, counts={"correct": 397, "wrong": 3})  # 0.75 %
+    assert acceptance([], [], cells, [], plan)["wrong_isolations_le_0p5pct"]["holds"] is False

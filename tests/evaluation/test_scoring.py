@@ -108,6 +108,29 @@ def test_recalibration_error_in_ppm() -> None:
     assert r.recal_time_s == pytest.approx(900 / RATE - 2.0)
 
 
+def test_what_a_wrong_blame_costs() -> None:
+    f = _flight()
+    f["status"][500:900, 2] = CALIBRATING  # healthy 2 blamed for 400 samples, then back
+    f["status"][1500:, 6] = EXCLUDED  # healthy 6 out of use to the end: 500 samples
+    f["status"][800:, 4] = FAILED  # the faulty one
+    k_true = np.ones((2000, N))
+    k_true[:, 2] = 1.0 + 30e-6  # its healthy error, which the written value is compared with
+    recal = [(2, 900 / RATE, (1.0 + 30e-6) * (1.0 - 250e-6)), (4, 950 / RATE, 1.0)]
+    r = _score(f, [FaultRecord(4, "bias", 3.0)], recalibrations=recal, healthy_scale_factors=k_true)
+    assert r.outcome == "wrong" and r.blamed == [2, 4, 6]
+    ((sensor, t, ppm),) = r.healthy_recalibrations
+    assert (sensor, t) == (2, 900 / RATE)
+    assert ppm == pytest.approx(-250.0, rel=1e-6)
+    assert r.healthy_out_at_end == [6]
+    assert r.healthy_blamed_s == pytest.approx((400 + 500) / RATE)
+    # without the truth the write is still counted, its error unknown
+    plain = _score(f, [FaultRecord(4, "bias", 3.0)], recalibrations=recal)
+    assert plain.healthy_recalibrations == [[2, 900 / RATE, None]]
+    clean = _score(_flight(), [FaultRecord(4, "bias", 3.0)])
+    assert (clean.healthy_recalibrations, clean.healthy_out_at_end) == ([], [])
+    assert clean.healthy_blamed_s == 0.0
+
+
 def test_score_rejects_bad_shapes() -> None:
     f = _flight()
     f["status"] = f["status"][:, :5]

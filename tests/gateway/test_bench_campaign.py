@@ -18,7 +18,7 @@ from evaluation.runner import TrialRunner
 from evaluation.statistics import summarise
 from evaluation.trials import CampaignConfig
 from gateway import cli
-from gateway.bench import TARGETS, campaign
+from gateway.bench import TARGETS, campaign, report
 
 TINY = [
     "--layouts", "seed-6",
@@ -144,3 +144,25 @@ def test_progress_lines_when_not_a_terminal() -> None:
     lines = stream.getvalue().splitlines()
     assert len(lines) == 11  # 0 %, 10 %, ..., 100 %
     assert lines[-1].startswith("bench fdir [") and "20/20" in lines[-1]
+
+
+def test_report_says_what_wrong_blames_cost() -> None:
+    row = {
+        "experiment": "faults",
+        "layout": "seed-6",
+        "method": "combined",
+        "flights": 40,
+        "flights_with_healthy_blamed": 2,
+        "healthy_recalibrations": 1,
+        "healthy_recal_abs_ppm_median": 115.0,
+        "healthy_recal_abs_ppm_max": 115.0,
+        "healthy_out_at_end": 1,
+        "healthy_blamed_hours": 0.25,
+    }
+    clean = dict(row, layout="seed-9", flights_with_healthy_blamed=0, healthy_recalibrations=0)
+    text = report._wrong_blame_section({"wrong_blame_costs": [row, clean]})
+    table = [line for line in text if line.startswith("| faults")]
+    assert table == ["| faults | seed-6 | combined | 40 | 2 | 1 | 115 | 115 | 1 | 0.25 |"]
+    none = report._wrong_blame_section({"wrong_blame_costs": [clean]})
+    assert none[-2] == "No healthy sensor was blamed in any flight."
+    assert report._wrong_blame_section({}) == []
