@@ -33,8 +33,10 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-# scipy is imported inside the functions that use it: loading it takes longer than most
-# commands' own work (accelgw --help, accelgw analyze), and not every caller needs it
+# scipy is imported inside the one function that uses it (the evaluation campaign's curve):
+# loading it takes longer than most commands' own work; the quantile and the non-centrality
+# solve that `accelgw analyze` prints come from fdir.chi2 instead
+from fdir import chi2
 from fdir.errors import ConfigurationError
 from fdir.geometry import FloatArray, SensorArray
 from fdir.parity import projector
@@ -94,11 +96,9 @@ def false_alarms_per_hour(p_fa: float, rate_hz: float) -> float:
 
 
 def chi2_threshold(p_fa: float, dof: int) -> float:
-    """Threshold of the chi-square test: ``chi2_inv(1 - P_FA, dof)``."""
-    from scipy import stats
-
+    """Threshold of the chi-square test: ``chi2_inv(1 - P_FA, dof)`` (fdir.chi2)."""
     p = _check_probability("p_fa", p_fa)
-    return float(stats.chi2.isf(p, _check_dof(dof)))
+    return chi2.chi2_isf(p, _check_dof(dof))
 
 
 def noncentrality(bias_sigma: npt.ArrayLike, w_jj: float) -> FloatArray:
@@ -154,6 +154,8 @@ def detection_at_threshold(
     For tests whose threshold is not the Neyman-Pearson quantile (e.g. the larger of it and
     the document's minimum-error value).
     """
+    # still scipy's ncx2: the evaluation campaign records these values, and its JSON must stay
+    # the same to the last digit (fdir.chi2 agrees to about 1e-13, not bit for bit)
     from scipy import stats
 
     d = _check_dof(dof)
@@ -169,24 +171,12 @@ def detection_at_threshold(
 def required_noncentrality(dof: int, p_fa: float, p_md: float) -> float:
     """Non-centrality at which the test detects with probability ``1 - P_MD``.
 
-    Solves ``ncx2.sf(chi2_inv(1 - P_FA, dof), dof, lambda) = 1 - P_MD`` for lambda.
+    Solves ``ncx2.cdf(chi2_inv(1 - P_FA, dof), dof, lambda) = P_MD`` for lambda
+    (`fdir.chi2.noncentrality_for_miss`; 0 when the central test already detects that often).
     """
-    from scipy import optimize, stats
-
     d = _check_dof(dof)
     p_miss = _check_probability("p_md", p_md)
-    t = chi2_threshold(p_fa, d)
-    target = 1.0 - p_miss
-    if float(stats.chi2.sf(t, d)) >= target:
-        return 0.0
-
-    def gap(lam: float) -> float:
-        return float(stats.ncx2.sf(t, d, lam)) - target
-
-    hi = max(1.0, t)
-    while gap(hi) < 0.0:
-        hi *= 2.0
-    return float(optimize.brentq(gap, 1e-12, hi, xtol=1e-12, rtol=1e-12))
+    return chi2.noncentrality_for_miss(chi2_threshold(p_fa, d), d, p_miss)
 
 
 def minimum_detectable_bias(w_jj: float, dof: int, p_fa: float, p_md: float) -> float:

@@ -1,4 +1,5 @@
-"""Start-up cost: scipy loads only when a function needs it, a Pipeline loads only its method.
+"""Start-up cost: scipy loads only when a function needs it, a Pipeline loads only its method,
+and `accelgw analyze` loads no scipy at all.
 
 Each check runs in a fresh interpreter, since this test process has imported everything.
 """
@@ -17,6 +18,7 @@ import pytest
 _MODULES = (
     "fdir",
     "fdir.analysis",
+    "fdir.chi2",
     "evaluation.campaign",
     "fdir.pipeline",
     "fdir.selfcal",
@@ -56,6 +58,18 @@ def _loaded_after(code: str) -> dict[str, list[str]]:
 
 def test_importing_fdir_modules_loads_no_scipy() -> None:
     loaded = _loaded_after("\n".join(f"import {m}" for m in _MODULES))
+    assert loaded["scipy"] == []
+
+
+@pytest.mark.parametrize("options", [(), ("--json",), ("--relations",)])
+def test_accelgw_analyze_loads_no_scipy(options: tuple[str, ...]) -> None:
+    # every preset (one to six spare sensors), as the command runs them
+    loaded = _loaded_after(
+        "import contextlib, io\n"
+        "from gateway.cli import main\n"
+        "with contextlib.redirect_stdout(io.StringIO()):\n"
+        f"    assert main(['analyze', *{list(options)!r}]) == 0\n"
+    )
     assert loaded["scipy"] == []
 
 

@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 import pytest
-from scipy import stats
+from scipy import optimize, stats
 
 from fdir import theory
 from fdir.errors import ConfigurationError
@@ -123,6 +123,31 @@ def test_required_noncentrality_solves_its_equation() -> None:
         t = theory.chi2_threshold(1e-5, dof)
         assert float(stats.ncx2.sf(t, dof, lam)) == pytest.approx(0.99, abs=1e-9)
     assert theory.minimum_detectable_bias(0.0, 1, 1e-3, 1e-3) == math.inf
+
+
+def _scipy_required_noncentrality(dof: int, p_fa: float, p_md: float) -> float:
+    """The solve as fdir.theory did it with scipy before fdir.chi2 (same tolerances)."""
+    t = float(stats.chi2.isf(p_fa, dof))
+
+    def gap(lam: float) -> float:
+        return float(stats.ncx2.sf(t, dof, lam)) - (1.0 - p_md)
+
+    hi = max(1.0, t)
+    while gap(hi) < 0.0:
+        hi *= 2.0
+    return float(optimize.brentq(gap, 1e-12, hi, xtol=1e-12, rtol=1e-12))
+
+
+@pytest.mark.parametrize("dof", range(1, 18))
+def test_minimum_detectable_biases_agree_with_the_scipy_solve(dof: int) -> None:
+    # every dof `accelgw analyze` meets (n = 4..20) at its three false-alarm probabilities:
+    # equal well beyond the digits it prints (scipy's root is itself good to about 1e-12)
+    for p_fa in (1e-3, 1e-5, 1e-7):
+        assert theory.chi2_threshold(p_fa, dof) == pytest.approx(
+            float(stats.chi2.isf(p_fa, dof)), rel=1e-13
+        )
+        want = _scipy_required_noncentrality(dof, p_fa, 1e-3)
+        assert theory.required_noncentrality(dof, p_fa, 1e-3) == pytest.approx(want, rel=1e-11)
 
 
 def test_scale_factor_noncentrality() -> None:
