@@ -24,14 +24,16 @@ upper incomplete gamma function ``Q(a, y)`` and the distribution function ``cdf 
   bound on everything left out is below 1e-17 of the sum: ``sum_{i>J} w_i <= w_(J+1) /
   (1 - mu / (J + 2))`` (the weights fall faster than a geometric series past the mode), and the
   left-out central factors are at most 1 (upper tail) or at most the last one (lower tail,
-  which falls with j). Whichever tail is below one half is summed; the other is its complement.
+  which falls with j). The tail on the far side of the mean ``dof + lambda`` from x is summed
+  (the upper one for x beyond the mean), and the other is its complement.
 - Quantiles and the non-centrality solve: a bracketing root finder (Brent's method: inverse
   quadratic or secant steps, falling back to bisection whenever a step leaves the bracket or
   shrinks it too slowly) on the logarithm of the relevant tail, run to a bracket of a few units
   in the last place.
 
-Accuracy: about 1e-13 relative or better for dof 1..8 and non-centralities 0..400 against
-scipy.stats (tests/fdir/test_chi2.py), down to tail probabilities of 1e-300.
+Accuracy: tests/fdir/test_chi2.py holds every function to 1e-12 relative of scipy.stats for
+dof 1..8, non-centralities 0..400 and both tails at probabilities 1e-9..0.5 (the largest
+difference there is about 5e-14), and to closed forms for one and two degrees of freedom.
 """
 
 from __future__ import annotations
@@ -47,7 +49,7 @@ MAX_DOF = 200
 #: sums a few hundred terms at most.
 MAX_NONCENTRALITY = 1000.0
 #: Above this half-argument ``e^-y`` approaches the smallest double, so terms are formed in
-#: logarithms instead (a little less accurate, and only where the tails are below 1e-300).
+#: logarithms instead (a little less accurate: the exponent's rounding error grows with y).
 _LOG_FORM_ABOVE = 700.0
 #: Logarithm of the smallest positive double (a tail that underflowed).
 _LOG_TINY = math.log(5e-324)
@@ -60,28 +62,36 @@ _MAX_ITERATIONS = 200
 # -- input checks ------------------------------------------------------------------------------
 
 
+def _as_float(name: str, value: float) -> float:
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        raise ConfigurationError(f"{name}: {value!r} is not a number") from None
+
+
 def _check_dof(dof: int) -> int:
-    if isinstance(dof, bool) or int(dof) != dof or not 1 <= dof <= MAX_DOF:
+    v = _as_float("dof", dof)
+    if isinstance(dof, bool) or not v.is_integer() or not 1 <= v <= MAX_DOF:
         raise ConfigurationError(f"dof: {dof!r} must be an integer in 1..{MAX_DOF}")
-    return int(dof)
+    return int(v)
 
 
 def _check_x(x: float) -> float:
-    v = float(x)
+    v = _as_float("x", x)
     if math.isnan(v) or v == -math.inf:
         raise ConfigurationError(f"x: {x!r} must be a number > -inf (the chi-square argument)")
     return v
 
 
 def _check_noncentrality(nc: float) -> float:
-    v = float(nc)
+    v = _as_float("noncentrality", nc)
     if not math.isfinite(v) or not 0.0 <= v <= MAX_NONCENTRALITY:
         raise ConfigurationError(f"noncentrality: {nc!r} must lie in [0, {MAX_NONCENTRALITY:g}]")
     return v
 
 
 def _check_probability(name: str, p: float) -> float:
-    v = float(p)
+    v = _as_float(name, p)
     if not math.isfinite(v) or not 0.0 < v < 1.0:
         raise ConfigurationError(f"{name}: {p!r} must be a probability in (0, 1)")
     return v
@@ -362,7 +372,7 @@ def noncentrality_for_miss(threshold: float, dof: int, p_miss: float) -> float:
         For bad input, or when the answer exceeds MAX_NONCENTRALITY.
     """
     k = _check_dof(dof)
-    t = float(threshold)
+    t = _as_float("threshold", threshold)
     if not math.isfinite(t) or t <= 0.0:
         raise ConfigurationError(f"threshold: {threshold!r} must be finite and > 0")
     miss = _check_probability("p_miss", p_miss)

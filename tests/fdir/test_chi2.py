@@ -128,6 +128,8 @@ def test_far_tails_use_logarithms_without_losing_accuracy() -> None:
         (lambda: chi2.chi2_sf(1.0, chi2.MAX_DOF + 1), f"dof: {chi2.MAX_DOF + 1}"),
         (lambda: chi2.chi2_cdf(1.0, 2.5), "dof: 2.5"),  # type: ignore[arg-type]
         (lambda: chi2.chi2_sf(math.nan, 2), "x: nan"),
+        (lambda: chi2.chi2_sf("a lot", 2), "x: 'a lot' is not a number"),  # type: ignore[arg-type]
+        (lambda: chi2.chi2_sf(1.0, math.nan), "dof: nan"),  # type: ignore[arg-type]
         (lambda: chi2.ncx2_sf(1.0, 2, -1.0), "noncentrality: -1.0"),
         (lambda: chi2.ncx2_cdf(1.0, 2, 2e3), "noncentrality: 2000.0"),
         (lambda: chi2.chi2_isf(0.0, 2), "p: 0.0"),
