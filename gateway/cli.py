@@ -19,9 +19,8 @@ import signal
 import sys
 from collections.abc import Iterator, MutableMapping, Sequence
 from contextlib import contextmanager
-from importlib import metadata
 from types import FrameType
-from typing import NoReturn
+from typing import Any, NoReturn
 
 from gateway.errors import UsageError as UsageError  # re-exported: the subcommands' error
 from gateway.logsetup import DEFAULT_LEVEL, LEVEL_NAMES, LoggingSetup
@@ -162,10 +161,31 @@ def stop_signals_interrupt() -> Iterator[None]:
 
 def package_version() -> str:
     """The installed accelgw distribution's version (package metadata)."""
+    # importlib.metadata takes about 0.1 s to load and read: only `--version` pays for it
+    from importlib import metadata
+
     try:
         return metadata.version("accelgw")
     except metadata.PackageNotFoundError:  # run from a source tree that was never installed
         return "unknown (not installed)"
+
+
+class _VersionAction(argparse.Action):
+    """``--version``: the package's version, looked up only when the option is given."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str, **kwargs: Any) -> None:
+        kwargs.setdefault("help", "show the program's version and exit")
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
+
+    def __call__(
+        self,
+        parser: argparse.ArgumentParser,
+        namespace: argparse.Namespace,
+        values: object,
+        option_string: str | None = None,
+    ) -> None:
+        sys.stdout.write(f"accelgw {package_version()}\n")  # on stdout, as argparse's own
+        parser.exit()
 
 
 class _Parser(argparse.ArgumentParser):
@@ -188,7 +208,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         # _chosen_command (and would change meaning when an option is added)
         allow_abbrev=False,
     )
-    parser.add_argument("--version", action="version", version=f"accelgw {package_version()}")
+    parser.add_argument("--version", action=_VersionAction)
     parser.add_argument(
         "--log-level",
         type=str.lower,
