@@ -4,7 +4,7 @@ Modules, one job each:
 
 - ``sample``: the :class:`~drivers.sample.Sample` record every source delivers,
   ``Sample(t, raw[n], present[n], seq, status)``.
-- ``profile`` and ``accelerometer.eds``: the accelerometer's CANopen device profile.
+- ``device_profile`` and ``accelerometer.eds``: the accelerometer's CANopen device profile.
 - ``assembly``: the cycle assembly, pure (SYNC and TPDO1 frames in, samples out: counter
   echo, deadlines, late, missing and duplicate answers), used live and by ``accelgw replay``.
 - ``canopen_source``: nine channels over CANopen on any python-can bus (SYNC producer or

@@ -44,7 +44,7 @@ from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass
 
-from drivers import profile as P
+from drivers import device_profile as P
 from drivers.errors import DriverConfigError
 from drivers.sample import Sample
 

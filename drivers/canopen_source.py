@@ -4,7 +4,7 @@ Works on any python-can bus (socketcan, slcan, virtual, ...). One cycle per SYNC
 
 1. the source sends SYNC (producer mode, default 200 Hz) or sees someone else's (follower);
    the SYNC carries a counter byte 1..``sync_counter_max`` (CiA 301) unless that is 0;
-2. each node answers with TPDO1 ``<raw REAL32, status, SYNC echo>`` (see drivers.profile);
+2. each node answers with TPDO1 ``<raw REAL32, status, SYNC echo>`` (see drivers.device_profile);
    the receive thread hands it to the cycle assembly (:class:`drivers.assembly.CycleAssembler`,
    the pure part of this module's job, also used by ``accelgw replay``), which decodes it with
    one ``struct.unpack`` and files it in the open cycle when
@@ -46,7 +46,7 @@ from typing import Any, cast
 import can
 import canopen
 
-from drivers import profile as P
+from drivers import device_profile as P
 from drivers.assembly import ChannelState, ClosedCycle, CycleAssembler, EventKind
 from drivers.calibration import Calibration
 from drivers.errors import DeviceError, DriverConfigError, SourceStateError

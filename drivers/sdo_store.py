@@ -27,7 +27,7 @@ import can
 from canopen.sdo.client import SdoClient as _SdoClient
 from canopen.sdo.exceptions import SdoAbortedError, SdoCommunicationError
 
-from drivers import profile as P
+from drivers import device_profile as P
 from drivers.calibration import Calibration
 from drivers.errors import (
     DeviceTimeoutError,

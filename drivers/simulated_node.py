@@ -30,7 +30,7 @@ import can
 import canopen
 from canopen.sdo.exceptions import SdoAbortedError
 
-from drivers import profile as P
+from drivers import device_profile as P
 from drivers.atomic import atomic_write_text
 from drivers.errors import DriverConfigError, SourceStateError, StoreFileError
 from drivers.lifecycle import Lifecycle

@@ -37,7 +37,7 @@ import numpy.typing as npt
 
 from dbc import HEALTH, Codec
 from dbc.e2e import E2EChecker
-from drivers import profile as P
+from drivers import device_profile as P
 from drivers.assembly import AssemblyCounters, ClosedCycle, CycleAssembler
 from drivers.canopen_source import SourceConfig
 from fdir import Pipeline, SensorArray

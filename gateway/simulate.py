@@ -29,7 +29,7 @@ from typing import Any, TextIO
 import can
 import numpy as np
 
-from drivers import profile as P
+from drivers import device_profile as P
 from drivers.canopen_source import open_bus
 from drivers.lifecycle import Lifecycle
 from drivers.simulated_node import SimulatedRig

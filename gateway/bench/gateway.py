@@ -142,7 +142,7 @@ class BusLimit:
 def cycle_frames() -> tuple[tuple[str, int, int], ...]:
     """The frames of one SYNC cycle, from the profile and the DBC: name, DLC, count."""
     from dbc import Codec
-    from drivers import profile as P
+    from drivers import device_profile as P
     from gateway.publisher import PERIODIC
 
     codec = Codec()

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers import profile as P
+from drivers import device_profile as P
 from fdir.geometry import SensorArray
 from fdir.scenario import Scenario
 from gateway.config import GatewayConfig

@@ -16,7 +16,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from drivers import profile as P
+from drivers import device_profile as P
 from drivers.assembly import ChannelState, CycleAssembler, EventKind
 from drivers.canopen_source import CanopenSource, SourceConfig, SourceEvent
 from drivers.errors import DriverConfigError

@@ -16,7 +16,7 @@ import can
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from drivers import profile as P
+from drivers import device_profile as P
 from drivers.canopen_source import CanopenSource, SourceConfig
 
 NODES = P.DEFAULT_NODE_IDS

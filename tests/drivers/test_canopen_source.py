@@ -13,7 +13,7 @@ from typing import Any
 import can
 import pytest
 
-from drivers import profile as P
+from drivers import device_profile as P
 from drivers.canopen_source import (
     CanopenSource,
     ChannelState,

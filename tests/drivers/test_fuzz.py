@@ -21,7 +21,7 @@ import serial
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from drivers import profile as P
+from drivers import device_profile as P
 from drivers.canopen_source import CanopenSource, SourceConfig
 from drivers.serial_protocol import FRAME_SIZE, SYNC_WORD, FrameDecoder, encode_frame
 from drivers.serial_source import SerialSource

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from drivers import profile as P
+from drivers import device_profile as P
 from drivers.calibration import Calibration
 from drivers.errors import (
     DeviceError,

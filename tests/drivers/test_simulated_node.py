@@ -13,7 +13,7 @@ from typing import Any
 import canopen
 import pytest
 
-from drivers import profile as P
+from drivers import device_profile as P
 from drivers.errors import DeviceTimeoutError, DriverConfigError, SdoAbortError
 from drivers.sdo_store import SdoScaleStore
 from drivers.simulated_node import SimulatedNode, SimulatedRig

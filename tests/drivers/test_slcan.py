@@ -11,7 +11,7 @@ from collections.abc import Callable, Iterator
 import can
 import pytest
 
-from drivers import profile as P
+from drivers import device_profile as P
 from drivers.canopen_source import CanopenSource, SourceConfig, recover_interface
 from drivers.errors import DriverConfigError
 from drivers.sample import Sample

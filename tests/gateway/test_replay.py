@@ -16,7 +16,7 @@ import can
 import numpy as np
 import pytest
 
-from drivers import profile as P
+from drivers import device_profile as P
 from fdir import SensorArray
 from gateway import cli
 from gateway.config import GatewayConfig, load_config

@@ -10,7 +10,7 @@ from pathlib import Path
 import can
 import pytest
 
-from drivers import profile as P
+from drivers import device_profile as P
 from gateway import cli
 
 NODES = P.DEFAULT_NODE_IDS

@@ -26,7 +26,7 @@ import can
 import canopen
 import pytest
 
-from drivers import profile as P
+from drivers import device_profile as P
 from drivers.calibration import Calibration
 from drivers.errors import (
     DeviceTimeoutError,

@@ -12,7 +12,7 @@ import time
 import can
 import pytest
 
-from drivers import profile as P
+from drivers import device_profile as P
 from drivers.canopen_source import CanopenSource, SourceConfig
 from drivers.sample import Sample
 from drivers.simulated_node import SimulatedRig

@@ -18,7 +18,7 @@ import can
 import pytest
 
 from drivers.canopen_source import CanopenSource, SourceConfig
-from drivers.profile import float32
+from drivers.device_profile import float32
 from drivers.sample import Sample
 
 Stream = Callable[[int, int], float]
