@@ -1,4 +1,4 @@
-"""The nine-channel source over CANopen: SYNC, TPDO1 decoding, heartbeat supervision.
+"""The nine-channel source over CANopen: the composition of bus, receive path, SYNC and set-up.
 
 Works on any python-can bus (socketcan, slcan, virtual, ...). One cycle per SYNC:
 
@@ -15,18 +15,21 @@ Works on any python-can bus (socketcan, slcan, virtual, ...). One cycle per SYNC
    deadline is judged on each frame's arrival time stamp, not on when the receive thread got
    round to it, so a stall of the gateway's own process does not turn on-time answers late;
    several cycles can be open at once, matched by their SYNC counter;
-4. one :class:`drivers.sample.Sample` per cycle goes to a bounded queue (oldest dropped and
-   counted when the reader falls behind) and to an optional callback.
+4. one :class:`drivers.sample.Sample` per cycle goes to the bounded queue of
+   :class:`drivers.source.SampleSource` (oldest dropped and counted when the reader falls
+   behind) and to an optional callback.
 
 Supervision: a channel goes OFFLINE after ``offline_after_misses`` consecutive absent cycles or
-when its heartbeat is not seen for ``heartbeat_timeout_s``; it comes back ONLINE with its next
+when its heartbeat is not seen for ``heartbeat_timeout_s`` (the heartbeats and NMT states are
+watched by :class:`drivers.supervision.NodeSupervisor`); it comes back ONLINE with its next
 answer that is on time (before its cycle's deadline). Answers after the deadline never change
 the state, so a node that is late every cycle stays OFFLINE instead of flapping, and a LATE
 event says so once per episode (an episode ends after ``offline_after_misses`` answers on time
 in a row). A second answer to the same SYNC is a duplicate, also after its cycle has closed.
 A boot-up message makes a worker thread re-read that node's calibration over SDO and start it
 again (NMT); every such change is a :class:`SourceEvent` in a bounded queue and
-to an optional callback. Nothing on the bus makes the source raise: bad frames are counted.
+to an optional callback. Nothing on the bus makes the source raise: bad frames are counted
+(:mod:`drivers.canopen_counters`). The configuration is :mod:`drivers.canopen_config`'s.
 """
 
 from __future__ import annotations
@@ -34,13 +37,12 @@ from __future__ import annotations
 import contextlib
 import functools
 import logging
-import math
 import queue
 import struct
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, cast
 
 import can
@@ -49,17 +51,20 @@ import canopen
 from drivers import device_profile as P
 from drivers.assembly import ChannelState, ClosedCycle, CycleAssembler, EventKind
 from drivers.calibration import Calibration
+from drivers.canopen_config import SourceConfig
+from drivers.canopen_counters import CanopenCounters, CanopenTally
 from drivers.errors import DeviceError, DriverConfigError, SourceStateError
-from drivers.lifecycle import Lifecycle
 from drivers.sample import Sample
 from drivers.sdo_store import SdoScaleStore
+from drivers.source import DropOldestQueue, SampleSource, check_timeout
+from drivers.supervision import HeartbeatVerdict, NodeSupervisor
 
 __all__ = [
+    "CanopenCounters",
     "CanopenSource",
     "ChannelState",
     "EventKind",
     "SourceConfig",
-    "SourceCounters",
     "SourceEvent",
     "open_bus",
     "recover_interface",
@@ -68,12 +73,6 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 _monotonic = time.monotonic
-_NMT_NAMES = {
-    P.NMT_BOOTUP: "BOOT-UP",
-    P.NMT_STOPPED: "STOPPED",
-    P.NMT_OPERATIONAL: "OPERATIONAL",
-    P.NMT_PRE_OPERATIONAL: "PRE-OPERATIONAL",
-}
 
 
 def open_bus(interface: str, channel: str, **kwargs: Any) -> can.BusABC:
@@ -109,148 +108,6 @@ _RECOVER_BACKOFF_FIRST_S = 0.05
 _RECOVER_BACKOFF_MAX_S = 2.0
 
 
-@dataclass(frozen=True)
-class SourceConfig:
-    """Everything the CANopen source can be told.
-
-    Attributes
-    ----------
-    node_ids : tuple of int
-        Node ID of each channel, channel 0 first.
-    sync_rate_hz : float
-        SYNC rate in producer mode; the expected rate in follower mode.
-    sync_producer : bool
-        True: send SYNC. False: follow an external SYNC producer.
-    sync_counter_max : int
-        SYNC counter overflow value (2..240); 0 sends SYNC without a counter, so answers
-        cannot be matched to their SYNC (late ones are then caught only by timing).
-    deadline_s : float or None
-        Time after the SYNC by which answers must be in; two periods when None. It may exceed
-        the period: answers are matched to their SYNC by the counter echo, so several cycles
-        can be open at once (samples still come out in SYNC order).
-    offline_after_misses : int
-        Consecutive absent cycles that make a channel OFFLINE.
-    heartbeat_ms : int or None
-        Producer heartbeat time written to every node (0x1017) at start; None leaves it.
-    heartbeat_timeout_s : float or None
-        Heartbeat silence that makes a channel OFFLINE; 3 heartbeat periods when None and
-        heartbeat_ms is set, otherwise no heartbeat supervision.
-    read_calibration : bool
-        Read scale factor and bias of every node at start and after every boot-up.
-    check_mapping : bool
-        Verify at start that each node's TPDO1 has the profile's mapping and transmission type.
-    start_nodes : bool
-        Send NMT start to the nodes at start and after their boot-up.
-    require_all_nodes : bool
-        Make :meth:`CanopenSource.start` fail when a node does not answer; otherwise such a
-        node begins OFFLINE and is picked up when it boots.
-    sample_queue : int
-        Bound of the sample queue.
-    event_queue : int
-        Bound of the event queue.
-    sdo_timeout_s, sdo_attempts :
-        SDO answer timeout and attempts (see drivers.sdo_store).
-    bus_recover_after : int
-        Receive errors in a row after which the source tries to recover the interface (see
-        :func:`recover_interface`); further attempts follow with a backoff doubling from
-        50 ms to 2 s while the errors go on.
-    """
-
-    node_ids: tuple[int, ...] = P.DEFAULT_NODE_IDS
-    sync_rate_hz: float = 200.0
-    sync_producer: bool = True
-    sync_counter_max: int = 240
-    deadline_s: float | None = None
-    offline_after_misses: int = 20
-    heartbeat_ms: int | None = 100
-    heartbeat_timeout_s: float | None = None
-    read_calibration: bool = True
-    check_mapping: bool = True
-    start_nodes: bool = True
-    require_all_nodes: bool = False
-    sample_queue: int = 64
-    event_queue: int = 256
-    sdo_timeout_s: float = 0.1
-    sdo_attempts: int = 3
-    bus_recover_after: int = 3
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "node_ids", P.check_node_ids(list(self.node_ids)))
-        _in_range("sync_rate_hz", self.sync_rate_hz, 0.1, 2000.0)
-        if self.sync_counter_max != 0:
-            _in_range("sync_counter_max", self.sync_counter_max, 2, 240, integer=True)
-        if self.deadline_s is not None:
-            _in_range("deadline_s", self.deadline_s, 1e-4, 10.0)
-        _in_range("offline_after_misses", self.offline_after_misses, 1, 1_000_000, integer=True)
-        if self.heartbeat_ms is not None:
-            _in_range("heartbeat_ms", self.heartbeat_ms, 0, 65535, integer=True)
-        if self.heartbeat_timeout_s is not None:
-            _in_range("heartbeat_timeout_s", self.heartbeat_timeout_s, 0.001, 3600.0)
-        _in_range("sample_queue", self.sample_queue, 1, 1_000_000, integer=True)
-        _in_range("event_queue", self.event_queue, 1, 1_000_000, integer=True)
-        _in_range("sdo_timeout_s", self.sdo_timeout_s, 0.001, 10.0)
-        _in_range("sdo_attempts", self.sdo_attempts, 1, 10, integer=True)
-        _in_range("bus_recover_after", self.bus_recover_after, 1, 1000, integer=True)
-        if self.sync_counter_max and self.max_open_cycles > self.sync_counter_max // 2:
-            raise DriverConfigError(
-                f"deadline_s: value {self.deadline_s!r} keeps {self.max_open_cycles} SYNC "
-                f"cycles open; at most {self.sync_counter_max // 2} with sync_counter_max "
-                f"{self.sync_counter_max} at {self.sync_rate_hz:g} Hz"
-            )
-
-    @property
-    def period_s(self) -> float:
-        """SYNC period."""
-        return 1.0 / self.sync_rate_hz
-
-    @property
-    def deadline(self) -> float:
-        """The effective deadline after the SYNC (two periods when not given).
-
-        Without a SYNC counter answers cannot be matched to their SYNC, so a cycle must close
-        before the next SYNC: the deadline is then at most one period.
-        """
-        deadline = self.deadline_s if self.deadline_s is not None else 2.0 * self.period_s
-        return deadline if self.sync_counter_max else min(deadline, self.period_s)
-
-    @property
-    def close_grace_s(self) -> float:
-        """How long past its deadline a cycle waits for the receive thread to catch up.
-
-        Deadlines are judged on the frames' arrival time stamps, so a cycle normally closes
-        when the receive thread handles the first frame that arrived after its deadline (or
-        when it is complete). Only when nothing at all arrives does the scheduler close it,
-        ``close_grace_s`` after the deadline: max(deadline, 50 ms).
-        """
-        return max(self.deadline, 0.05)
-
-    @property
-    def max_open_cycles(self) -> int:
-        """How many SYNC cycles can be collecting answers at once."""
-        if not self.sync_counter_max:
-            return 1
-        return math.ceil((self.deadline + self.close_grace_s) / self.period_s - 1e-9) + 1
-
-    @property
-    def heartbeat_timeout(self) -> float | None:
-        """The effective heartbeat timeout (None: not supervised)."""
-        if self.heartbeat_timeout_s is not None:
-            return self.heartbeat_timeout_s
-        if self.heartbeat_ms:
-            return 3.0 * self.heartbeat_ms / 1000.0
-        return None
-
-
-def _in_range(name: str, value: Any, low: float, high: float, *, integer: bool = False) -> None:
-    kind = int if integer else (int, float)
-    if isinstance(value, bool) or not isinstance(value, kind):
-        raise DriverConfigError(
-            f"{name}: expected {'an integer' if integer else 'a number'}, got {value!r}"
-        )
-    if not low <= value <= high:
-        raise DriverConfigError(f"{name}: value {value!r} outside [{low}, {high}]")
-
-
 @dataclass(frozen=True, slots=True)
 class SourceEvent:
     """A change the source's user should know about."""
@@ -261,120 +118,6 @@ class SourceEvent:
     t: float
     detail: str = ""
     calibration: Calibration | None = None
-
-
-@dataclass(frozen=True, slots=True)
-class SourceCounters:
-    """Counters since start. Per-channel tuples have shape (n_channels,).
-
-    Attributes
-    ----------
-    received : accepted answers.
-    late : well-formed answers that came after their cycle closed (or echoed another SYNC).
-    missing : cycles in which the channel was absent.
-    malformed : answers with a wrong DLC, a non-finite value, or a SYNC echo without SYNC.
-    device_fault : answers with the device's fault bit set (channel absent).
-    unawaited : answers before their deadline to a cycle that had already closed without
-        waiting for them (the channel was OFFLINE, or the cycle was closed early to make room
-        for newer ones): not in a sample; an OFFLINE channel is ONLINE again with it.
-    duplicate : further answers to a SYNC the channel has already answered, whether its
-        cycle is still open or already closed (a station repeating the node's TPDOs).
-    boots : boot-up messages.
-    heartbeat_errors : heartbeats with a wrong DLC.
-    cycles, complete : cycles closed, and those with every channel present.
-    error_frames, bus_errors : CAN error frames seen, receive errors of the interface.
-    bus_error_episodes : runs of receive errors (a run ends with the next frame received).
-    bus_recoveries : attempts to recover the interface (flush or reopen) during such runs.
-    foreign_sync : SYNC frames from someone else while producing SYNC ourselves.
-    bad_sync : SYNC frames with DLC > 1.
-    sync_send_errors : SYNC frames the interface refused.
-    overruns : SYNC slots skipped because the scheduler woke up too late.
-    samples_dropped, events_dropped : items dropped from the bounded queues.
-    internal_errors : exceptions caught in the receive path (should stay 0).
-    """
-
-    received: tuple[int, ...]
-    late: tuple[int, ...]
-    missing: tuple[int, ...]
-    malformed: tuple[int, ...]
-    device_fault: tuple[int, ...]
-    unawaited: tuple[int, ...]
-    duplicate: tuple[int, ...]
-    boots: tuple[int, ...]
-    heartbeat_errors: tuple[int, ...]
-    cycles: int
-    complete: int
-    error_frames: int
-    bus_errors: int
-    bus_error_episodes: int
-    bus_recoveries: int
-    foreign_sync: int
-    bad_sync: int
-    sync_send_errors: int
-    overruns: int
-    samples_dropped: int
-    events_dropped: int
-    internal_errors: int
-
-
-@dataclass
-class _Counts:
-    """The source's own counters; the cycle counters are the assembly's (merged in snapshot)."""
-
-    n: int
-    boots: list[int] = field(default_factory=list)
-    heartbeat_errors: list[int] = field(default_factory=list)
-    error_frames: int = 0
-    bus_errors: int = 0
-    bus_error_episodes: int = 0
-    bus_recoveries: int = 0
-    foreign_sync: int = 0
-    sync_send_errors: int = 0
-    overruns: int = 0
-    samples_dropped: int = 0
-    events_dropped: int = 0
-    internal_errors: int = 0
-
-    def __post_init__(self) -> None:
-        for name in _PER_CHANNEL:
-            setattr(self, name, [0] * self.n)
-
-    def snapshot(self, assembly: CycleAssembler) -> SourceCounters:
-        values: dict[str, Any] = {name: tuple(getattr(self, name)) for name in _PER_CHANNEL}
-        for name in _GLOBAL:
-            values[name] = getattr(self, name)
-        cycle_counts = assembly.counters()
-        for name in _FROM_ASSEMBLY:
-            values[name] = getattr(cycle_counts, name)
-        return SourceCounters(**values)
-
-
-_PER_CHANNEL = ("boots", "heartbeat_errors")
-_GLOBAL = (
-    "error_frames",
-    "bus_errors",
-    "bus_error_episodes",
-    "bus_recoveries",
-    "foreign_sync",
-    "sync_send_errors",
-    "overruns",
-    "samples_dropped",
-    "events_dropped",
-    "internal_errors",
-)
-#: Counters kept by the cycle assembly.
-_FROM_ASSEMBLY = (
-    "received",
-    "late",
-    "missing",
-    "malformed",
-    "device_fault",
-    "unawaited",
-    "duplicate",
-    "cycles",
-    "complete",
-    "bad_sync",
-)
 
 
 class _Listener(can.Listener):
@@ -457,7 +200,7 @@ class _Listener(can.Listener):
         """Nothing to release."""
 
 
-class CanopenSource(Lifecycle):
+class CanopenSource(SampleSource):
     """Nine (or n) accelerometer channels over CANopen.
 
     Parameters
@@ -495,6 +238,9 @@ class CanopenSource(Lifecycle):
         recover_bus: Callable[[can.BusABC], None] | None = None,
     ) -> None:
         self.config = config or SourceConfig()
+        super().__init__(
+            queue_bound=self.config.sample_queue, name="CANopen source", queue_field="sample_queue"
+        )
         self._recover_bus = recover_bus or recover_interface
         cfg = self.config
         self._bus = bus
@@ -504,13 +250,12 @@ class CanopenSource(Lifecycle):
         self._ids = cfg.node_ids
         n = len(self._ids)
         self._n = n
-        self._counts = _Counts(n)
-        self._samples: queue.Queue[Sample] = queue.Queue(cfg.sample_queue)
-        self._events: queue.Queue[SourceEvent] = queue.Queue(cfg.event_queue)
-        self._network: Any = cast(Any, canopen.Network(bus))
-        self._network.NOTIFIER_CYCLE = 0.05
+        self._counts = CanopenTally()
+        self._events: DropOldestQueue[SourceEvent] = DropOldestQueue(
+            cfg.event_queue, name="event_queue"
+        )
         self._listener = _Listener(self)
-        self._network.listeners = [self._listener]  # replaces canopen's MessageListener
+        self._network = _network_on(bus, self._listener)
         self._store: SdoScaleStore | None = None
         self.calibrations: list[Calibration | None] = [None] * n
         # cycle assembly and channel states, guarded by _lock
@@ -522,11 +267,9 @@ class CanopenSource(Lifecycle):
             max_open_cycles=cfg.max_open_cycles,
             counter_max=cfg.sync_counter_max,
         )
-        # supervision state
-        self._last_heartbeat: list[float] = [0.0] * n
-        self._hb_state: list[int] = [-1] * n
-        self._hb_lost: list[bool] = [False] * n
-        self._restart_asked: list[float] = [0.0] * n
+        self._supervisor = NodeSupervisor(
+            n, timeout_s=cfg.heartbeat_timeout, restart_nodes=cfg.start_nodes
+        )
         # nodes whose set-up failed before their calibration was read, and when a read was
         # last asked for them
         self._uncalibrated: list[bool] = [False] * n
@@ -590,36 +333,23 @@ class CanopenSource(Lifecycle):
 
     def node_states(self) -> tuple[str | None, ...]:
         """NMT state of every node from its last heartbeat ("OPERATIONAL", ...; None: none yet)."""
-        return tuple(
-            None if state < 0 else _NMT_NAMES.get(state, f"0x{state:02X}")
-            for state in self._hb_state
+        return self._supervisor.node_states()
+
+    def counters(self) -> CanopenCounters:
+        """A snapshot of the counters."""
+        return self._counts.snapshot(
+            self._queue_counters(),
+            self._assembly.counters(),
+            self._supervisor,
+            self._events.dropped,
         )
 
-    def counters(self) -> SourceCounters:
-        """A snapshot of the counters."""
-        return self._counts.snapshot(self._assembly)
-
-    def read(self, timeout: float | None = None) -> Sample | None:
-        """The oldest undelivered sample, waiting up to ``timeout`` s (None: no wait)."""
-        if timeout is not None and not timeout >= 0:
-            raise DriverConfigError(f"timeout: value {timeout!r} must be >= 0")
-        try:
-            if timeout is None:
-                return self._samples.get_nowait()
-            return self._samples.get(timeout=timeout)
-        except queue.Empty:
-            return None
-
     def next_event(self, timeout: float | None = None) -> SourceEvent | None:
-        """The oldest undelivered event, waiting up to ``timeout`` s (None: no wait)."""
-        if timeout is not None and not timeout >= 0:
-            raise DriverConfigError(f"timeout: value {timeout!r} must be >= 0")
-        try:
-            if timeout is None:
-                return self._events.get_nowait()
-            return self._events.get(timeout=timeout)
-        except queue.Empty:
-            return None
+        """The oldest undelivered event, waiting up to ``timeout`` s (None or 0: no wait)."""
+        check_timeout(timeout)
+        if not timeout:
+            return self._events.get_nowait()
+        return self._events.get(timeout)
 
     def start(self) -> CanopenSource:
         """Connect, configure and start the nodes, then start the cycle.
@@ -637,9 +367,7 @@ class CanopenSource(Lifecycle):
         self._store = SdoScaleStore(
             self._network, self._ids, timeout_s=cfg.sdo_timeout_s, attempts=cfg.sdo_attempts
         )
-        now = _monotonic()
-        self._last_heartbeat = [now] * self._n
-        self._restart_asked = [now] * self._n  # set-up starts the nodes itself
+        self._supervisor.begin(_monotonic())  # set-up starts the nodes itself
         try:
             for channel in range(self._n):
                 self._set_up(channel)
@@ -658,6 +386,8 @@ class CanopenSource(Lifecycle):
         if self._closed:
             return
         self._closed = True
+        self._close_queue()
+        self._events.close()
         self._stop.set()
         with self._lock:
             self._wake.notify_all()
@@ -709,7 +439,7 @@ class CanopenSource(Lifecycle):
             self._emit(EventKind.OFFLINE, channel, f"set-up failed: {error}")
             return
         if cfg.start_nodes:
-            self._restart_asked[channel] = _monotonic()
+            self._supervisor.started(channel, _monotonic())
             self._nmt(P.NMT_CMD_START, node_id)
 
     def _check_mapping(self, channel: int) -> None:
@@ -763,27 +493,15 @@ class CanopenSource(Lifecycle):
             self._queue_job(channel, True)
 
     def _on_heartbeat(self, channel: int, data: bytearray, arrival: float) -> None:
-        if len(data) != 1:
-            self._counts.heartbeat_errors[channel] += 1
+        verdict = self._supervisor.heartbeat(channel, data, arrival)
+        if verdict is HeartbeatVerdict.MALFORMED:
             return
         self._want_calibration(channel, arrival)
-        state = data[0] & 0x7F
-        now = arrival
-        self._last_heartbeat[channel] = now
-        self._hb_state[channel] = state
-        self._hb_lost[channel] = False
-        if state == P.NMT_BOOTUP:
-            self._counts.boots[channel] += 1
+        if verdict is HeartbeatVerdict.BOOTED:
             self._emit(EventKind.BOOT, channel, "boot-up message")
-            self._restart_asked[channel] = now
             self._queue_job(channel, True)
-        elif (
-            self.config.start_nodes
-            and state in (P.NMT_PRE_OPERATIONAL, P.NMT_STOPPED)
-            and now - self._restart_asked[channel] > 1.0
-        ):
+        elif verdict is HeartbeatVerdict.NOT_RUNNING:
             # Not running although it should: it may have rebooted without us seeing it.
-            self._restart_asked[channel] = now
             self._queue_job(channel, False)
 
     def _on_sync(self, data: bytearray, arrival: float) -> None:
@@ -816,16 +534,7 @@ class CanopenSource(Lifecycle):
             self._delivery.release()
 
     def _deliver(self, sample: Sample) -> None:
-        try:
-            self._samples.put_nowait(sample)
-        except queue.Full:
-            with contextlib.suppress(queue.Empty):
-                self._samples.get_nowait()
-            self._counts.samples_dropped += 1
-            try:
-                self._samples.put_nowait(sample)
-            except queue.Full:
-                self._counts.samples_dropped += 1
+        self._queue_sample(sample)
         if self._on_sample is not None:
             try:
                 self._on_sample(sample)
@@ -838,16 +547,7 @@ class CanopenSource(Lifecycle):
     ) -> None:
         event = SourceEvent(kind, channel, self._ids[channel], _monotonic(), detail, calibration)
         logger.info("node %d (channel %d): %s %s", event.node_id, channel, kind.value, detail)
-        try:
-            self._events.put_nowait(event)
-        except queue.Full:
-            with contextlib.suppress(queue.Empty):
-                self._events.get_nowait()
-            self._counts.events_dropped += 1
-            try:
-                self._events.put_nowait(event)
-            except queue.Full:
-                self._counts.events_dropped += 1
+        self._events.put(event)
         if self._on_event is not None:
             try:
                 self._on_event(event)
@@ -926,20 +626,11 @@ class CanopenSource(Lifecycle):
             self._check_heartbeats(_monotonic() - grace)
 
     def _check_heartbeats(self, now: float) -> None:
-        timeout = self.config.heartbeat_timeout
-        if timeout is None:
-            return
-        lost = []
+        """OFFLINE for every node whose heartbeat stopped (once per loss, see NodeSupervisor)."""
         with self._lock:
-            for channel in range(self._n):
-                # Edge-triggered: one OFFLINE per loss; a node whose answers keep coming is
-                # ONLINE again with its next answer and is not flagged again until its
-                # heartbeat has come back and been lost anew.
-                if not self._hb_lost[channel] and now - self._last_heartbeat[channel] > timeout:
-                    self._hb_lost[channel] = True
-                    if self._assembly.set_offline(channel):
-                        lost.append(channel)
+            lost = [c for c in self._supervisor.lost(now) if self._assembly.set_offline(c)]
         for channel in lost:
+            timeout = self._supervisor.timeout_s
             self._emit(EventKind.OFFLINE, channel, f"no heartbeat for {timeout:g} s")
 
     def _queue_job(self, channel: int, reread: bool) -> None:
@@ -971,6 +662,14 @@ class CanopenSource(Lifecycle):
                     continue
             if self.config.start_nodes and not self._stop.is_set():
                 self._nmt(P.NMT_CMD_START, node_id)
+
+
+def _network_on(bus: can.BusABC, listener: can.Listener) -> Any:
+    """A canopen network on ``bus`` whose only listener is the source's receive path."""
+    network: Any = cast(Any, canopen.Network(bus))
+    network.NOTIFIER_CYCLE = 0.05
+    network.listeners = [listener]  # replaces canopen's MessageListener
+    return network
 
 
 def _ignore(data: bytearray, arrival: float) -> None:

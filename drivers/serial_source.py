@@ -8,16 +8,15 @@ from __future__ import annotations
 
 import logging
 import time
-from collections import deque
 from dataclasses import dataclass
 from typing import Any, Protocol
 
 import serial
 
-from drivers.errors import DeviceError, DriverConfigError, SourceStateError
-from drivers.lifecycle import Lifecycle
+from drivers.errors import DeviceError, DriverConfigError
 from drivers.sample import Sample
 from drivers.serial_protocol import BoardFrame, DecoderCounters, FrameDecoder
+from drivers.source import SampleSource, SourceCounters
 
 __all__ = ["SerialCounters", "SerialPort", "SerialSource"]
 
@@ -40,23 +39,22 @@ class SerialPort(Protocol):
 
 
 @dataclass(frozen=True, slots=True)
-class SerialCounters:
-    """Decoder counters plus the reader's own.
+class SerialCounters(SourceCounters):
+    """The common counters (``samples``, ``samples_dropped``) and the decoder's.
+
+    ``samples_dropped`` counts decoded frames dropped because the caller did not read them
+    fast enough (the pending queue is bounded).
 
     Attributes
     ----------
     decoder : DecoderCounters
         Frames, CRC and length errors, sequence gaps, bytes discarded.
-    overruns : int
-        Decoded frames dropped because the caller did not read them fast enough (the pending
-        queue is bounded).
     """
 
     decoder: DecoderCounters
-    overruns: int
 
 
-class SerialSource(Lifecycle):
+class SerialSource(SampleSource):
     """Samples from the serial board.
 
     Parameters
@@ -77,15 +75,11 @@ class SerialSource(Lifecycle):
     ) -> None:
         if not 0.0 < poll_s <= 1.0:
             raise DriverConfigError(f"poll_s: value {poll_s!r} outside (0, 1] s")
-        if pending < 1:
-            raise DriverConfigError(f"pending: value {pending!r} must be >= 1")
+        super().__init__(queue_bound=pending, name="serial source", queue_field="pending")
         self._port = port
         self._poll = poll_s
         self._port_timeout: float | None = None
         self._decoder = FrameDecoder()
-        self._pending: deque[Sample] = deque()
-        self._pending_max = pending
-        self._overruns = 0
         self._own_port = own_port
         self._closed = False
         self._set_port_timeout(poll_s)
@@ -106,6 +100,7 @@ class SerialSource(Lifecycle):
         if self._closed:
             return
         self._closed = True
+        self._close_queue()
         if self._own_port:
             try:
                 self._port.close()
@@ -114,20 +109,15 @@ class SerialSource(Lifecycle):
 
     def counters(self) -> SerialCounters:
         """A snapshot of the counters."""
-        return SerialCounters(self._decoder.counters(), self._overruns)
+        common = self._queue_counters()
+        return SerialCounters(common.samples, common.samples_dropped, self._decoder.counters())
 
-    def read(self, timeout: float) -> Sample | None:
-        """The next sample, or None when none completes within ``timeout`` seconds.
+    def _wait_for_sample(self, deadline: float) -> Sample | None:
+        """Read the port in the caller's thread until a frame decodes or ``deadline`` passes.
 
-        Returns at most ``timeout`` (plus scheduling jitter) after the call.
+        Returns by ``deadline`` (plus scheduling jitter): the port's own timeout is shortened
+        near it.
         """
-        if self._closed:
-            raise SourceStateError("serial source is closed")
-        if not timeout >= 0.0:
-            raise DriverConfigError(f"timeout: value {timeout!r} must be >= 0")
-        if self._pending:
-            return self._pending.popleft()
-        deadline = time.monotonic() + timeout
         while True:
             remaining = deadline - time.monotonic()
             if remaining <= 0.0:
@@ -144,15 +134,10 @@ class SerialSource(Lifecycle):
                 continue
             received = time.monotonic()
             for frame in self._decoder.feed(data):
-                self._push(_to_sample(frame, received))
-            if self._pending:
-                return self._pending.popleft()
-
-    def _push(self, sample: Sample) -> None:
-        if len(self._pending) >= self._pending_max:
-            self._pending.popleft()
-            self._overruns += 1
-        self._pending.append(sample)
+                self._queue_sample(_to_sample(frame, received))
+            sample = self._samples.get_nowait()
+            if sample is not None:
+                return sample
 
     def _set_port_timeout(self, value: float) -> None:
         try:

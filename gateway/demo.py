@@ -30,7 +30,7 @@ import numpy as np
 
 from dbc import COUNTER_SIGNAL, CRC_SIGNAL, SCALE_EVENT, Codec
 from dbc.e2e import E2EChecker, E2EStatus
-from drivers.canopen_source import CanopenSource, SourceConfig, SourceCounters
+from drivers.canopen_source import CanopenCounters, CanopenSource, SourceConfig
 from drivers.errors import DriverConfigError
 from drivers.sample import Sample
 from drivers.simulated_node import SimulatedRig
@@ -503,7 +503,7 @@ def _stored_writes(journal: str) -> list[tuple[int, float, float]]:
 def _summary(
     screen: _Printer,
     report: DemoReport,
-    counters: SourceCounters,
+    counters: CanopenCounters,
     scenario: Scenario,
     array: SensorArray,
     config: DemoConfig,

@@ -15,11 +15,11 @@ import pytest
 
 from drivers import device_profile as P
 from drivers.canopen_source import (
+    CanopenCounters,
     CanopenSource,
     ChannelState,
     EventKind,
     SourceConfig,
-    SourceCounters,
     SourceEvent,
 )
 from drivers.errors import DeviceTimeoutError, DriverConfigError, SourceStateError
@@ -297,7 +297,8 @@ def test_sample_queue_is_bounded(channel: str, until: Callable[..., bool]) -> No
     assert seqs == [s.seq for s in rec.samples[-4:]]  # the newest four were kept
     assert counters.samples_dropped >= 20
     assert counters.samples_dropped == counters.cycles - 4
-    assert source.read() is None  # drained: four were kept, the rest dropped and counted
+    with pytest.raises(SourceStateError, match="closed"):  # drained: four were kept
+        source.read()
 
 
 def test_bad_frames_and_callbacks_never_stop_the_source(
@@ -387,7 +388,7 @@ def test_third_station_echoing_tpdos_counts_duplicates_not_late(
                 can.Message(arbitration_id=can_id, data=bytes(data), is_extended_id=False)
             )
 
-    def counted(counters: SourceCounters) -> int:
+    def counted(counters: CanopenCounters) -> int:
         """Every TPDO1 of channel 0 the source has filed, whatever it made of it."""
         return sum(
             getattr(counters, name)[0]

@@ -124,7 +124,7 @@ def test_bounded_pending_queue_counts_overruns() -> None:
     with SerialSource(port, pending=3) as source:
         got = [source.read(0.5) for _ in range(3)]
         assert [s.seq for s in got if s is not None] == [7, 8, 9]
-        assert source.counters().overruns == 7
+        assert source.counters().samples_dropped == 7
 
 
 def test_bad_arguments_and_closed_source() -> None:
