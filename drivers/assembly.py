@@ -373,24 +373,7 @@ class CycleAssembler:
         if seen is not None and seen.present[channel]:
             self.duplicate[channel] += 1  # the same answer again (a repeating station)
         elif seen is None or cycle is None or t > seen.deadline_t:
-            if seen is None and (echo > self.counter_max or (echo == 0) != (self.counter_max == 0)):
-                self.malformed[channel] += 1  # echo of a counter never sent
-            elif seen is not None and t <= seen.deadline_t:
-                # On time, but its cycle closed without waiting for it (it was OFFLINE, or the
-                # cycle was closed early to make room): await it from now on.
-                self.unawaited[channel] += 1
-                if self.states[channel] is ChannelState.OFFLINE:
-                    back_online = self.mark_online(channel)
-            else:
-                self.late[channel] += 1
-                self._on_time[channel] = 0
-                if seen is not None and not self._late_reported[channel]:
-                    # Really late: it stays in its state (no ONLINE/OFFLINE flapping for a node
-                    # that is late every cycle), and says so once per episode.
-                    self._late_reported[channel] = True
-                    late_detail = (
-                        f"answer {t - seen.t:.3g} s after its SYNC; deadline {self.deadline_s:g} s"
-                    )
+            late_detail, back_online = self._outside_open_cycle(channel, echo, seen, t)
         elif status & P.STATUS_FAULT:
             self.device_fault[channel] += 1
         else:
@@ -416,6 +399,33 @@ class CycleAssembler:
         if late_detail or back_online:
             return late_detail, back_online
         return _QUIET
+
+    def _outside_open_cycle(
+        self, channel: int, echo: int, seen: _Cycle | None, t: float
+    ) -> tuple[str, bool]:
+        """An answer for no open cycle, or past its deadline: malformed, unawaited or late.
+
+        Returns the detail of a LATE notice ("" when none is due) and whether the channel came
+        back ONLINE.
+        """
+        if seen is None and (echo > self.counter_max or (echo == 0) != (self.counter_max == 0)):
+            self.malformed[channel] += 1  # echo of a counter never sent
+            return _QUIET
+        if seen is not None and t <= seen.deadline_t:
+            # On time, but its cycle closed without waiting for it (it was OFFLINE, or the
+            # cycle was closed early to make room): await it from now on.
+            self.unawaited[channel] += 1
+            if self.states[channel] is ChannelState.OFFLINE:
+                return "", self.mark_online(channel)
+            return _QUIET
+        self.late[channel] += 1
+        self._on_time[channel] = 0
+        if seen is None or self._late_reported[channel]:
+            return _QUIET
+        # Really late: it stays in its state (no ONLINE/OFFLINE flapping for a node that is
+        # late every cycle), and says so once per episode.
+        self._late_reported[channel] = True
+        return f"answer {t - seen.t:.3g} s after its SYNC; deadline {self.deadline_s:g} s", False
 
     def close_ready(self, now: float, out: list[ClosedCycle]) -> None:
         """Close, oldest first, every cycle that is complete or whose deadline is before ``now``."""

@@ -59,15 +59,7 @@ def atomic_write_text(path: Path, text: str) -> None:
         raise StoreFileError(f"{path}: cannot create a temporary file: {error}") from error
     handle = None
     try:
-        # mkstemp creates 0600: give the replacement the old file's metadata before it is
-        # visible, so no reader ever sees the file with the wrong mode or owner.
-        if existing is None:
-            os.fchmod(fd, 0o666 & ~_umask())
-        else:
-            os.fchmod(fd, stat.S_IMODE(existing.st_mode))
-            created = os.fstat(fd)  # its group may come from a set-group-ID directory
-            if (created.st_uid, created.st_gid) != (existing.st_uid, existing.st_gid):
-                os.fchown(fd, existing.st_uid, existing.st_gid)
+        _copy_metadata(fd, existing)
         handle = os.fdopen(fd, "w", encoding="utf-8")  # owns fd from here on
         with handle:
             handle.write(text)
@@ -81,6 +73,27 @@ def atomic_write_text(path: Path, text: str) -> None:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
         raise StoreFileError(f"{path}: cannot write: {error}") from error
+    _sync_directory(directory)
+    _remove_stale_temporaries(directory, path.name)
+
+
+def _copy_metadata(fd: int, existing: os.stat_result | None) -> None:
+    """Give the temporary file ``fd`` the mode (and owner) of the file it will replace.
+
+    mkstemp creates 0600: the replacement gets the old file's metadata before it is visible,
+    so no reader ever sees the file with the wrong mode or owner.
+    """
+    if existing is None:
+        os.fchmod(fd, 0o666 & ~_umask())
+        return
+    os.fchmod(fd, stat.S_IMODE(existing.st_mode))
+    created = os.fstat(fd)  # its group may come from a set-group-ID directory
+    if (created.st_uid, created.st_gid) != (existing.st_uid, existing.st_gid):
+        os.fchown(fd, existing.st_uid, existing.st_gid)
+
+
+def _sync_directory(directory: Path) -> None:
+    """fsync ``directory``, so that a rename in it is durable."""
     try:
         dir_fd = os.open(directory, os.O_RDONLY)
     except OSError as error:
@@ -91,7 +104,6 @@ def atomic_write_text(path: Path, text: str) -> None:
         raise StoreFileError(f"{directory}: cannot sync directory: {error}") from error
     finally:
         os.close(dir_fd)
-    _remove_stale_temporaries(directory, path.name)
 
 
 def _remove_stale_temporaries(directory: Path, name: str) -> None:
