@@ -38,12 +38,14 @@ import numpy as np
 
 from dbc import Codec
 from drivers.calibration import Calibration
+from drivers.canopen_counters import CanopenCounters
 from drivers.canopen_source import CanopenSource, ChannelState, open_bus
 from drivers.canopen_source import SourceConfig as CanopenConfig
 from drivers.errors import DeviceError, DriverConfigError, DriverError
 from drivers.file_store import FileScaleStore
 from drivers.sample import Sample
 from drivers.serial_source import SerialSource
+from drivers.source import SampleSource
 from fdir import Pipeline, SensorArray
 from fdir.errors import FdirError
 from fdir.estimate import Estimate, Event
@@ -185,7 +187,9 @@ class GatewayService:
                 f"{self.array.n} sensors of layout {self.array.name}"
             )
         self.counters = ServiceCounters()
-        self.source: CanopenSource | SerialSource | None = None
+        # Read and counted through SampleSource alone; only the bus, the node supervision and
+        # the bus counters are CANopen's.
+        self.source: SampleSource | None = None
         self.store: ScaleStore | None = None
         self.journal: Journal | None = None
         self.writeback: WriteBack | None = None
@@ -478,9 +482,11 @@ class GatewayService:
         this daemon produces SYNC (on udp_multicast also its own, which that interface hands
         back), ``bad_sync`` SYNC frames longer than one byte.
         """
-        if not isinstance(self.source, CanopenSource):
+        if self.source is None:
             return None
         counts = self.source.counters()
+        if not isinstance(counts, CanopenCounters):
+            return None
         return {
             "malformed": list(counts.malformed),
             "late": sum(counts.late),
