@@ -238,9 +238,7 @@ class CanopenSource(SampleSource):
         recover_bus: Callable[[can.BusABC], None] | None = None,
     ) -> None:
         self.config = config or SourceConfig()
-        super().__init__(
-            queue_bound=self.config.sample_queue, name="CANopen source", queue_field="sample_queue"
-        )
+        super().__init__(queue_bound=self.config.sample_queue, queue_field="sample_queue")
         self._recover_bus = recover_bus or recover_interface
         cfg = self.config
         self._bus = bus
@@ -627,10 +625,12 @@ class CanopenSource(SampleSource):
 
     def _check_heartbeats(self, now: float) -> None:
         """OFFLINE for every node whose heartbeat stopped (once per loss, see NodeSupervisor)."""
+        timeout = self._supervisor.timeout_s
+        if timeout is None:  # not supervised: spare the scheduler the lock
+            return
         with self._lock:
             lost = [c for c in self._supervisor.lost(now) if self._assembly.set_offline(c)]
         for channel in lost:
-            timeout = self._supervisor.timeout_s
             self._emit(EventKind.OFFLINE, channel, f"no heartbeat for {timeout:g} s")
 
     def _queue_job(self, channel: int, reread: bool) -> None:

@@ -75,7 +75,7 @@ class SerialSource(SampleSource):
     ) -> None:
         if not 0.0 < poll_s <= 1.0:
             raise DriverConfigError(f"poll_s: value {poll_s!r} outside (0, 1] s")
-        super().__init__(queue_bound=pending, name="serial source", queue_field="pending")
+        super().__init__(queue_bound=pending, queue_field="pending")
         self._port = port
         self._poll = poll_s
         self._port_timeout: float | None = None

@@ -17,7 +17,7 @@ from collections import deque
 from dataclasses import dataclass
 from typing import Generic, TypeVar
 
-from drivers.errors import DriverConfigError, SourceStateError
+from drivers.errors import DriverConfigError
 from drivers.lifecycle import Lifecycle
 from drivers.sample import Sample
 
@@ -133,15 +133,12 @@ class SampleSource(Lifecycle, ABC):
     ----------
     queue_bound : int
         Most samples held for the reader; the oldest is dropped (and counted) beyond it.
-    name : str
-        What the source is, for its error messages ("serial source", ...).
     queue_field : str
         The parameter that set ``queue_bound``, for the refusal of a bad one.
     """
 
-    def __init__(self, *, queue_bound: int, name: str, queue_field: str = "queue_bound") -> None:
+    def __init__(self, *, queue_bound: int, queue_field: str = "queue_bound") -> None:
         self._samples: DropOldestQueue[Sample] = DropOldestQueue(queue_bound, name=queue_field)
-        self._source_name = name
         self._reading_closed = False
 
     def read(self, timeout: float | None = None) -> Sample | None:
@@ -155,24 +152,19 @@ class SampleSource(Lifecycle, ABC):
         Returns
         -------
         Sample or None
-            None when no sample came in time, or when the source was closed while waiting.
-            Samples queued before :meth:`close` stay readable after it.
+            None when no sample came in time. After :meth:`close` the samples queued before it
+            stay readable, then None comes at once, whatever the timeout (a closed source
+            never makes its reader wait; one waiting when it closes gets None).
 
         Raises
         ------
         DriverConfigError
             For a negative, infinite or non-numeric timeout.
-        SourceStateError
-            When the source is closed and nothing it queued is left to read.
         """
         check_timeout(timeout)
         sample = self._samples.get_nowait()
-        if sample is not None:
+        if sample is not None or not timeout or self._reading_closed:
             return sample
-        if self._reading_closed:
-            raise SourceStateError(f"{self._source_name} is closed")
-        if not timeout:
-            return None
         return self._wait_for_sample(time.monotonic() + timeout)
 
     @abstractmethod
@@ -196,6 +188,6 @@ class SampleSource(Lifecycle, ABC):
         return SourceCounters(self._samples.put_count, self._samples.dropped)
 
     def _close_queue(self) -> None:
-        """Refuse reads once the queue is drained; wake a reader waiting in :meth:`read`."""
+        """No more waiting in :meth:`read`: wake a reader waiting there, return at once later."""
         self._reading_closed = True
         self._samples.close()

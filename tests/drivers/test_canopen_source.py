@@ -297,8 +297,7 @@ def test_sample_queue_is_bounded(channel: str, until: Callable[..., bool]) -> No
     assert seqs == [s.seq for s in rec.samples[-4:]]  # the newest four were kept
     assert counters.samples_dropped >= 20
     assert counters.samples_dropped == counters.cycles - 4
-    with pytest.raises(SourceStateError, match="closed"):  # drained: four were kept
-        source.read()
+    assert source.read() is None  # drained: four were kept, the rest dropped and counted
 
 
 def test_bad_frames_and_callbacks_never_stop_the_source(

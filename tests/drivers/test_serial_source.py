@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import serial
 
-from drivers.errors import DriverConfigError, SourceStateError
+from drivers.errors import DriverConfigError
 from drivers.sample import Sample
 from drivers.serial_protocol import encode_frame
 from drivers.serial_source import SerialSource
@@ -136,7 +136,6 @@ def test_bad_arguments_and_closed_source() -> None:
         source.read(-1)
     source.close()
     source.close()
-    with pytest.raises(SourceStateError, match="closed"):
-        source.read(0.1)
+    assert source.read(0.1) is None  # closed: nothing queued, and no wait
     with pytest.raises(DriverConfigError, match="rate_hz: value 0"):
         SimulatedBoard(lambda k: [0.0] * 9, rate_hz=0)

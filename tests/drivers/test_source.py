@@ -8,7 +8,7 @@ import time
 import pytest
 
 from drivers.canopen_counters import CanopenCounters
-from drivers.errors import DriverConfigError, SourceStateError
+from drivers.errors import DriverConfigError
 from drivers.sample import Sample
 from drivers.serial_source import SerialCounters
 from drivers.source import DropOldestQueue, SampleSource, SourceCounters
@@ -25,7 +25,7 @@ class _PushedSource(SampleSource):
     """A source whose samples are pushed by the test, as a driver's thread would."""
 
     def __init__(self, bound: int) -> None:
-        super().__init__(queue_bound=bound, name="test source", queue_field="bound")
+        super().__init__(queue_bound=bound, queue_field="bound")
 
     def push(self, seq: int) -> None:
         self._queue_sample(_sample(seq))
@@ -109,17 +109,16 @@ def test_close_wakes_a_waiting_reader_with_none() -> None:
     assert got == [None]
 
 
-def test_read_after_close_drains_then_refuses() -> None:
+def test_read_after_close_drains_then_returns_none_without_waiting() -> None:
     source = _PushedSource(bound=4)
     source.push(1)
     source.push(2)
     source.close()
-    first, second = source.read(), source.read(1.0)
+    first, second = source.read(), source.read(DEADLINE_S)
     assert first is not None and second is not None and (first.seq, second.seq) == (1, 2)
-    with pytest.raises(SourceStateError, match="test source is closed"):
-        source.read(1.0)
-    with pytest.raises(SourceStateError, match="test source is closed"):
-        source.read()
+    start = time.monotonic()
+    assert source.read(DEADLINE_S) is None
+    assert time.monotonic() - start < DEADLINE_S / 2  # did not wait out the timeout
 
 
 @pytest.mark.parametrize(

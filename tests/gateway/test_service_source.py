@@ -21,7 +21,7 @@ class _ListSource(SampleSource):
     """Samples of a still, level array, queued up front."""
 
     def __init__(self, raw: tuple[float, ...], count: int) -> None:
-        super().__init__(queue_bound=count, name="list source")
+        super().__init__(queue_bound=count)
         for seq in range(count):
             self._queue_sample(
                 Sample(t=seq / RATE_HZ, raw=raw, present=(True,) * len(raw), seq=seq)
