@@ -11,7 +11,8 @@ Modules, one job each:
   echo, deadlines, late, missing and duplicate answers), used live and by ``accelgw replay``.
 - ``canopen_source``: nine channels over CANopen on any python-can bus (SYNC producer or
   follower, the assembly under a lock, boot-up handling), with its ``canopen_config``,
-  ``canopen_counters`` and the heartbeat and NMT supervision of ``supervision``.
+  ``canopen_counters`` and the heartbeat and NMT supervision of ``supervision``; ``can_bus``
+  opens a python-can bus and recovers an interface.
 - ``sdo_store``: scale factor and bias in the nodes' object dictionaries over SDO.
 - ``simulated_node``: simulated nodes (canopen LocalNodes from the same EDS) and a rig of nine.
 - ``slcan``: the source over an slcan serial adapter, and a simulated adapter on a pty.

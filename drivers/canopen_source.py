@@ -51,6 +51,7 @@ import canopen
 from drivers import device_profile as P
 from drivers.assembly import ChannelState, ClosedCycle, CycleAssembler, EventKind
 from drivers.calibration import Calibration
+from drivers.can_bus import open_bus, recover_interface
 from drivers.canopen_config import SourceConfig
 from drivers.canopen_counters import CanopenCounters, CanopenTally
 from drivers.errors import DeviceError, DriverConfigError, SourceStateError
@@ -66,41 +67,11 @@ __all__ = [
     "EventKind",
     "SourceConfig",
     "SourceEvent",
-    "open_bus",
-    "recover_interface",
 ]
 
 logger = logging.getLogger(__name__)
 
 _monotonic = time.monotonic
-
-
-def open_bus(interface: str, channel: str, **kwargs: Any) -> can.BusABC:
-    """A python-can bus from explicit arguments only (no python-can config files or env vars)."""
-    if not interface:
-        raise DriverConfigError("interface: empty (socketcan, slcan, virtual, ...)")
-    try:
-        bus: can.BusABC = can.Bus(
-            interface=interface, channel=channel, ignore_config=True, **kwargs
-        )
-    except (can.CanError, ValueError, OSError, ImportError) as error:
-        raise DeviceError(f"CAN interface {interface!r} channel {channel!r}: {error}") from error
-    return bus
-
-
-def recover_interface(bus: can.BusABC) -> None:
-    """The default way to bring an interface back after repeated receive errors.
-
-    Calls the bus's ``recover()`` when it has one (the slcan bus of
-    :func:`drivers.slcan.open_slcan_bus`: flush, then reopen the port), else its ``flush()``
-    when it has one (python-can's slcan and serial buses: drop the half-read input that keeps
-    failing), else does nothing (socketcan recovers in the kernel).
-    """
-    for name in ("recover", "flush"):
-        method = getattr(bus, name, None)
-        if callable(method):
-            method()
-            return
 
 
 #: Backoff between recovery attempts while receive errors go on: first, then at most.

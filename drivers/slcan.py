@@ -26,7 +26,7 @@ never delivers a frame again. A line cut short (``t18``) raises ``IndexError`` o
 :func:`open_slcan_bus` returns (:class:`RecoveringSlcanBus`) drops such a line and raises one
 ``can.CanOperationError`` for it, so the next line is read normally; and it has a ``recover()``
 method, which :class:`drivers.canopen_source.CanopenSource` calls after a run of receive errors
-(:func:`drivers.canopen_source.recover_interface`): it drops the buffered input and, when the
+(:func:`drivers.can_bus.recover_interface`): it drops the buffered input and, when the
 port itself has failed, closes and reopens it and opens the CAN channel again.
 """
 

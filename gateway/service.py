@@ -38,8 +38,9 @@ import numpy as np
 
 from dbc import Codec
 from drivers.calibration import Calibration
+from drivers.can_bus import open_bus
 from drivers.canopen_counters import CanopenCounters
-from drivers.canopen_source import CanopenSource, ChannelState, open_bus
+from drivers.canopen_source import CanopenSource, ChannelState
 from drivers.canopen_source import SourceConfig as CanopenConfig
 from drivers.errors import DeviceError, DriverConfigError, DriverError
 from drivers.file_store import FileScaleStore

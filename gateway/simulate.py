@@ -30,7 +30,7 @@ import can
 import numpy as np
 
 from drivers import device_profile as P
-from drivers.canopen_source import open_bus
+from drivers.can_bus import open_bus
 from drivers.lifecycle import Lifecycle
 from drivers.simulated_node import SimulatedRig
 from fdir import Scenario, SensorArray

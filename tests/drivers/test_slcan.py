@@ -12,7 +12,8 @@ import can
 import pytest
 
 from drivers import device_profile as P
-from drivers.canopen_source import CanopenSource, SourceConfig, recover_interface
+from drivers.can_bus import recover_interface
+from drivers.canopen_source import CanopenSource, SourceConfig
 from drivers.errors import DriverConfigError
 from drivers.sample import Sample
 from drivers.simulated_node import SimulatedRig
