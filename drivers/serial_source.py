@@ -1,7 +1,9 @@
 """A nine-channel source reading the acquisition board over a serial port (pyserial).
 
 The reader never blocks past the timeout it is given, resynchronises after any garbage (see
-:class:`drivers.serial_protocol.FrameDecoder`) and counts what it rejected.
+:class:`drivers.serial_protocol.FrameDecoder`) and counts what it rejected. It reads the port in
+the caller's thread, inside :meth:`SerialSource.read` (the one of
+:class:`drivers.source.SampleSource`), and keeps decoded samples in the base's bounded queue.
 """
 
 from __future__ import annotations
