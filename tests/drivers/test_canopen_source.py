@@ -13,13 +13,13 @@ from typing import Any
 import can
 import pytest
 
-from drivers import profile as P
+from drivers import device_profile as P
 from drivers.canopen_source import (
+    CanopenCounters,
     CanopenSource,
     ChannelState,
     EventKind,
     SourceConfig,
-    SourceCounters,
     SourceEvent,
 )
 from drivers.errors import DeviceTimeoutError, DriverConfigError, SourceStateError
@@ -387,7 +387,7 @@ def test_third_station_echoing_tpdos_counts_duplicates_not_late(
                 can.Message(arbitration_id=can_id, data=bytes(data), is_extended_id=False)
             )
 
-    def counted(counters: SourceCounters) -> int:
+    def counted(counters: CanopenCounters) -> int:
         """Every TPDO1 of channel 0 the source has filed, whatever it made of it."""
         return sum(
             getattr(counters, name)[0]

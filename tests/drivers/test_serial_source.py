@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import serial
 
-from drivers.errors import DriverConfigError, SourceStateError
+from drivers.errors import DriverConfigError
 from drivers.sample import Sample
 from drivers.serial_protocol import encode_frame
 from drivers.serial_source import SerialSource
@@ -124,7 +124,7 @@ def test_bounded_pending_queue_counts_overruns() -> None:
     with SerialSource(port, pending=3) as source:
         got = [source.read(0.5) for _ in range(3)]
         assert [s.seq for s in got if s is not None] == [7, 8, 9]
-        assert source.counters().overruns == 7
+        assert source.counters().samples_dropped == 7
 
 
 def test_bad_arguments_and_closed_source() -> None:
@@ -136,7 +136,6 @@ def test_bad_arguments_and_closed_source() -> None:
         source.read(-1)
     source.close()
     source.close()
-    with pytest.raises(SourceStateError, match="closed"):
-        source.read(0.1)
+    assert source.read(0.1) is None  # closed: nothing queued, and no wait
     with pytest.raises(DriverConfigError, match="rate_hz: value 0"):
         SimulatedBoard(lambda k: [0.0] * 9, rate_hz=0)
