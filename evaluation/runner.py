@@ -30,10 +30,10 @@ from evaluation.trials import (
 )
 from fdir.errors import ConfigurationError
 from fdir.estimate import RunResult
+from fdir.flight_profile import FlightProfile
 from fdir.geometry import FloatArray, SensorArray
 from fdir.health import STATUS_NAMES
 from fdir.pipeline import Pipeline
-from fdir.profile import FlightProfile
 from fdir.scenario import ErrorModel, Fault, Scenario
 from fdir.selfcal import SelfCalibration
 from fdir.theory import binomial_halfwidth, detection_at_threshold

@@ -21,8 +21,8 @@ from typing import Any
 import numpy as np
 
 from fdir.errors import ConfigurationError
+from fdir.flight_profile import GRAVITY, FlightProfile, Segment
 from fdir.geometry import FloatArray
-from fdir.profile import GRAVITY, FlightProfile, Segment
 from fdir.scenario import Fault, Scenario
 
 #: Fault kinds the campaign injects; ``none`` is the fault-free flight.

@@ -86,7 +86,7 @@ from fdir.estimate import (
 from fdir.geometry import FloatArray, SensorArray
 from fdir.health import SCALE_KIND, ModuleMode
 from fdir.methods import DEFAULT_METHOD, method_class
-from fdir.methods.base import Block, DiagnosisMethod, MethodContext, Sample, Verdict
+from fdir.methods.base import Block, DiagnosisMethod, MethodContext, ParitySample, Verdict
 from fdir.reconstruction import COVER_TOLERANCE, GeometryTable, SubsetGeometry
 from fdir.recovery import Recovery, RecoveryAction, SelfCalResult, StepRecord
 from fdir.thresholds import ThresholdSet
@@ -476,7 +476,7 @@ class Pipeline:
         self._gap_reported = ""
         # samples in a row in which no channel delivered a fresh value (common-mode event)
         self._common_run = 0
-        self._sample = Sample(n, self.geometry.get(self._healthy_mask))
+        self._sample = ParitySample(n, self.geometry.get(self._healthy_mask))
         self._events: list[Event] = []
         self._refresh()
         self.method.reset()
@@ -1067,7 +1067,7 @@ class Pipeline:
 
     # -- persistence ------------------------------------------------------------------------
 
-    def _persistence(self, t: float, verdict: Verdict, s: Sample) -> None:
+    def _persistence(self, t: float, verdict: Verdict, s: ParitySample) -> None:
         blamed = verdict.isolated
         # module-level unisolated episode
         if verdict.alarm and not blamed:
@@ -1190,7 +1190,7 @@ class Pipeline:
         self._mode = self._mode_now(self._hgeo)
         return True
 
-    def _released(self, s: Sample) -> bool:
+    def _released(self, s: ParitySample) -> bool:
         """Does the evidence since the last alarm exclude an admissible fault on every sensor?
 
         Sums over the quiet samples since the last alarm of the set in use: per sensor j, the

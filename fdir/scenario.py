@@ -25,8 +25,8 @@ import numpy as np
 import numpy.typing as npt
 
 from fdir.errors import ConfigurationError
+from fdir.flight_profile import GRAVITY, FlightProfile, Segment
 from fdir.geometry import FloatArray, SensorArray
-from fdir.profile import GRAVITY, FlightProfile, Segment
 
 BoolArray = npt.NDArray[np.bool_]
 

@@ -36,8 +36,8 @@ from drivers.sample import Sample
 from drivers.simulated_node import SimulatedRig
 from fdir import Scenario, SensorArray
 from fdir.estimate import Estimate, Event
+from fdir.flight_profile import GRAVITY, FlightProfile, Segment
 from fdir.presets import DEFAULT_PRESET
-from fdir.profile import GRAVITY, FlightProfile, Segment
 from fdir.scenario import Fault
 from gateway.client import ControlClient
 from gateway.commands.journal import format_record

@@ -34,8 +34,8 @@ from drivers.canopen_source import open_bus
 from drivers.lifecycle import Lifecycle
 from drivers.simulated_node import SimulatedRig
 from fdir import Scenario, SensorArray
+from fdir.flight_profile import GRAVITY, FlightProfile, Segment
 from fdir.presets import DEFAULT_PRESET
-from fdir.profile import GRAVITY, FlightProfile, Segment
 from fdir.scenario import Fault
 
 __all__ = [

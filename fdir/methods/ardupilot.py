@@ -50,7 +50,7 @@ import numpy.typing as npt
 from fdir.errors import ConfigurationError
 from fdir.geometry import FloatArray
 from fdir.methods import register_method
-from fdir.methods.base import Block, DiagnosisMethod, MethodContext, Sample, Verdict
+from fdir.methods.base import Block, DiagnosisMethod, MethodContext, ParitySample, Verdict
 from fdir.methods.px4 import admissible_floor, unique_largest
 
 BoolArray = npt.NDArray[np.bool_]
@@ -292,7 +292,7 @@ class ArduMethod(DiagnosisMethod):
         size = float(z[culprit] * geo.inv_w[culprit] * self.context.sigma[culprit])
         return Verdict(float(run.max()), hold, run / hold, alarm, (culprit,), (size,), "")
 
-    def step(self, s: Sample) -> Verdict:
+    def step(self, s: ParitySample) -> Verdict:
         geo = s.geo
         if not geo.spans or geo.dof < 1:
             self.check.reset()

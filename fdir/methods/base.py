@@ -16,7 +16,7 @@ Writing a method
 ::
 
     from fdir.methods import register_method
-    from fdir.methods.base import DiagnosisMethod, Sample, Verdict
+    from fdir.methods.base import DiagnosisMethod, ParitySample, Verdict
 
     @register_method("mine")
     class Mine(DiagnosisMethod):
@@ -25,7 +25,7 @@ Writing a method
             self.k = self.take_option("k", 3.0)      # validated, unknown names rejected
             self.finish_options()
 
-        def step(self, s: Sample) -> Verdict:
+        def step(self, s: ParitySample) -> Verdict:
             stat = s.D                                # chi-square of the parity vector
             ...
             return Verdict(stat, thr, evidence, alarm, isolated=(j,))
@@ -33,7 +33,7 @@ Writing a method
 then list the module in `fdir.methods.METHOD_MODULES` under its name so
 ``Pipeline(..., method="mine")`` finds it (only that module is imported for it).
 
-Rules: `step` must not keep references to the arrays of a `Sample` (they are reused every
+Rules: `step` must not keep references to the arrays of a `ParitySample` (they are reused every
 sample), must not raise on finite input, and must be deterministic. `scan` is an optional fast
 path for `Pipeline.run` (vectorised over a block of samples with one fixed set of sensors); the
 default loops over `step`, so a method is correct without it.
@@ -100,7 +100,7 @@ class MethodContext:
         return self.array.n
 
 
-class Sample:
+class ParitySample:
     """One sample as a method sees it. The Pipeline reuses this object: copy what you keep.
 
     Attributes (n sensors, r = dof)
@@ -145,7 +145,7 @@ class Sample:
         self.y: FloatArray = np.zeros(3 + 2 * n + max(geo.dof, 0))
 
     @classmethod
-    def from_measurements(cls, geo: SubsetGeometry, m: FloatArray, t: float = 0.0) -> Sample:
+    def from_measurements(cls, geo: SubsetGeometry, m: FloatArray, t: float = 0.0) -> ParitySample:
         """A sample of measurements m (n,) with every sensor of ``geo`` usable and healthy."""
         n = m.shape[0]
         s = cls(n, geo)
@@ -164,7 +164,7 @@ class Sample:
 class Block:
     """Samples ``[0, B)`` of a block for `DiagnosisMethod.scan`, all with one active set.
 
-    The fields are the vectorised counterparts of `Sample`: ``t`` (B,), ``m`` (B, n),
+    The fields are the vectorised counterparts of `ParitySample`: ``t`` (B,), ``m`` (B, n),
     ``y`` (B, 3 + n + r + n) and its column views ``a_hat`` (B, 3), ``u`` (B, n), ``p``
     (B, r), ``z`` (B, n), and ``D`` (B,); every sensor of
     ``geo`` is usable in every sample and ``healthy`` is fixed. ``statistic``, ``threshold``
@@ -229,7 +229,7 @@ class Block:
         if verdict.evidence is not None:
             self.evidence[k] = verdict.evidence
 
-    def sample(self, k: int, into: Sample) -> Sample:
+    def sample(self, k: int, into: ParitySample) -> ParitySample:
         """Fill ``into`` with sample k of the block (for the looping fallback)."""
         into.t = float(self.t[k])
         into.m = self.m[k]
@@ -361,7 +361,7 @@ class DiagnosisMethod:
         """
         return True
 
-    def step(self, s: Sample) -> Verdict:
+    def step(self, s: ParitySample) -> Verdict:
         """Test one sample; return the verdict (see `Verdict`)."""
         raise NotImplementedError
 
@@ -374,7 +374,7 @@ class DiagnosisMethod:
         quiet; the Pipeline treats it like any verdict of `step`), else ``verdict`` is None.
         The default loops over `step`; vectorised methods override it for `Pipeline.run`.
         """
-        s = Sample(self.context.n, block.geo)
+        s = ParitySample(self.context.n, block.geo)
         for k in range(block.t.shape[0]):
             v = self.step(block.sample(k, s))
             block.record(k, v)
@@ -384,6 +384,6 @@ class DiagnosisMethod:
 
     def step_row(self, block: Block, k: int) -> Verdict:
         """`step` on sample k of a block, its verdict recorded in the block's outputs."""
-        v = self.step(block.sample(k, Sample(self.context.n, block.geo)))
+        v = self.step(block.sample(k, ParitySample(self.context.n, block.geo)))
         block.record(k, v)
         return v

@@ -27,7 +27,7 @@ import numpy as np
 
 from fdir.errors import ConfigurationError
 from fdir.methods import register_method
-from fdir.methods.base import Block, DiagnosisMethod, MethodContext, Sample, Verdict
+from fdir.methods.base import Block, DiagnosisMethod, MethodContext, ParitySample, Verdict
 from fdir.methods.glt import GLT
 from fdir.methods.sequential import Sequential
 
@@ -69,7 +69,7 @@ class Combined(DiagnosisMethod):
         self.sequential.reset()
         self._offset_until = -1
 
-    def step(self, s: Sample) -> Verdict:
+    def step(self, s: ParitySample) -> Verdict:
         self._count += 1
         vg = self.glt.step(s)
         if vg.isolated:

@@ -51,7 +51,7 @@ import numpy as np
 # commands' own work (accelgw --help, accelgw analyze), and not every caller needs it
 from fdir.geometry import FloatArray
 from fdir.methods import register_method
-from fdir.methods.base import Block, DiagnosisMethod, MethodContext, Sample, Verdict
+from fdir.methods.base import Block, DiagnosisMethod, MethodContext, ParitySample, Verdict
 from fdir.reconstruction import SubsetGeometry
 
 
@@ -177,7 +177,7 @@ class GLT(DiagnosisMethod):
         calm = float((fit.calm_pairs if pair else fit.calm_single)[column])
         return calm <= _chi2_quantile(self._z_fit, fit.calm_seen * rest) + fit.calm_allow
 
-    def step(self, s: Sample) -> Verdict:
+    def step(self, s: ParitySample) -> Verdict:
         geo = s.geo
         dof = geo.dof
         if dof <= 0:
@@ -218,7 +218,7 @@ class GLT(DiagnosisMethod):
 
     def _quiet(
         self,
-        s: Sample,
+        s: ParitySample,
         t: FloatArray,
         d: float,
         geo: SubsetGeometry,
@@ -288,7 +288,7 @@ class GLT(DiagnosisMethod):
         return Verdict(d, thr, evidence, True, (j,), (size,))
 
     def _remember(
-        self, s: Sample, t: FloatArray, d: float, geo: SubsetGeometry, allow: float
+        self, s: ParitySample, t: FloatArray, d: float, geo: SubsetGeometry, allow: float
     ) -> None:
         """Push this sample's remainders of every hypothesis into the fit window."""
         if self._fit.mask != geo.mask:

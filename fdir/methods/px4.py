@@ -53,7 +53,7 @@ import numpy.typing as npt
 from fdir.errors import ConfigurationError
 from fdir.geometry import FloatArray
 from fdir.methods import register_method
-from fdir.methods.base import Block, DiagnosisMethod, MethodContext, Sample, Verdict
+from fdir.methods.base import Block, DiagnosisMethod, MethodContext, ParitySample, Verdict
 from fdir.thresholds import gaussian_min_error
 
 BoolArray = npt.NDArray[np.bool_]
@@ -456,7 +456,7 @@ class Px4Method(DiagnosisMethod):
         size = float(z[culprit] * geo.inv_w[culprit] * self.context.sigma[culprit])
         return Verdict(float(s.max()), limit, s / limit, alarm, (culprit,), (size,), "")
 
-    def step(self, s: Sample) -> Verdict:
+    def step(self, s: ParitySample) -> Verdict:
         geo = s.geo
         if not geo.spans or geo.dof < 1:
             self.voter.reset()

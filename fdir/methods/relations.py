@@ -43,7 +43,7 @@ import numpy as np
 from fdir.errors import ConfigurationError
 from fdir.geometry import FloatArray
 from fdir.methods import register_method
-from fdir.methods.base import Block, DiagnosisMethod, MethodContext, Sample, Verdict
+from fdir.methods.base import Block, DiagnosisMethod, MethodContext, ParitySample, Verdict
 from fdir.reconstruction import members_of
 from fdir.relations import Decoding, DiagnosisTable, select_relations
 from fdir.thresholds import Threshold, gaussian_combined
@@ -176,7 +176,7 @@ class Relations(DiagnosisMethod):
         out: FloatArray = test.eps + np.sqrt((u * u) @ test.C2.T)
         return out
 
-    def step(self, s: Sample) -> Verdict:
+    def step(self, s: ParitySample) -> Verdict:
         test = self.test_for(s.geo.mask)
         if test is None:
             return Verdict(math.nan, math.nan)

@@ -84,7 +84,7 @@ import numpy.typing as npt
 
 from fdir.geometry import FloatArray
 from fdir.methods import register_method
-from fdir.methods.base import Block, DiagnosisMethod, MethodContext, Sample, Verdict
+from fdir.methods.base import Block, DiagnosisMethod, MethodContext, ParitySample, Verdict
 from fdir.reconstruction import COVER_TOLERANCE, SubsetGeometry
 
 #: Two parity columns whose |cos| lies within this of 1 are parallel (the same line).
@@ -236,7 +236,7 @@ class Sequential(DiagnosisMethod):
 
     # -- per sample -------------------------------------------------------------------------
 
-    def step(self, s: Sample) -> Verdict:
+    def step(self, s: ParitySample) -> Verdict:
         geo = s.geo
         if geo.mask != self._batch_mask or self._sum.shape != s.y.shape:
             self._batch_mask = geo.mask

@@ -17,8 +17,8 @@ import pytest
 
 from evaluation.scoring import optimum_rms
 from fdir import Pipeline, Scenario, SensorArray
+from fdir.flight_profile import GRAVITY, FlightProfile, Segment
 from fdir.pipeline import monitoring_gap
-from fdir.profile import GRAVITY, FlightProfile, Segment
 from fdir.reconstruction import mask_of
 from fdir.scenario import Fault
 

@@ -16,9 +16,9 @@ import pytest
 
 from fdir import Pipeline, Scenario, SensorArray
 from fdir.errors import ConfigurationError
-from fdir.methods.base import Sample
+from fdir.flight_profile import FlightProfile
+from fdir.methods.base import ParitySample
 from fdir.methods.glt import GLT
-from fdir.profile import FlightProfile
 from fdir.scenario import ErrorModel, Fault
 
 SIGMA = 2e-3
@@ -125,7 +125,7 @@ def _offset_samples(pipe: Pipeline, sizes: list[float]) -> list[bool]:
     for k, b in enumerate(sizes):
         m = np.zeros(pipe.n)
         m[4] = b
-        s = Sample.from_measurements(geo, m, k / 200.0)
+        s = ParitySample.from_measurements(geo, m, k / 200.0)
         v = glt.step(s)
         quiet = bool(thr >= s.D)
         out.append(quiet and v.isolated == (4,))

@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from fdir import Pipeline, Scenario, SensorArray
-from fdir.methods.base import Sample
+from fdir.flight_profile import GRAVITY, FlightProfile, Segment
+from fdir.methods.base import ParitySample
 from fdir.methods.glt import GLT, detection_threshold
-from fdir.profile import GRAVITY, FlightProfile, Segment
 
 SIGMA = 2e-3
 RATE = 200.0
@@ -79,7 +79,7 @@ def test_fault_free_3g_burns_confirm_nothing(layout: str) -> None:
     assert detected == 0
 
 
-def _burn_sample(errors: np.ndarray, force: np.ndarray) -> tuple[GLT, Sample]:
+def _burn_sample(errors: np.ndarray, force: np.ndarray) -> tuple[GLT, ParitySample]:
     """A GLT on seed-9 and one noise-free sample m = H a (1 + e) under ``force``."""
     array = SensorArray.preset("seed-9")
     pipe = Pipeline(array, noise_sigma=SIGMA, rate_hz=RATE, method="glt")
@@ -87,7 +87,7 @@ def _burn_sample(errors: np.ndarray, force: np.ndarray) -> tuple[GLT, Sample]:
     assert isinstance(glt, GLT)
     geo = pipe.geometry.get(pipe.geometry.full_mask)
     m = (array.H @ force) * (1.0 + errors)
-    return glt, Sample.from_measurements(geo, m)
+    return glt, ParitySample.from_measurements(geo, m)
 
 
 #: Healthy scale errors at the bound the thresholds assume (e0 = 300 ppm), signs chosen so
@@ -112,7 +112,7 @@ def test_the_same_parity_in_a_coast_is_an_alarm() -> None:
     # threshold, and the limit in a coast is the white-noise threshold itself
     glt, burn = _burn_sample(AT_THE_BOUND, np.array([3.0 * GRAVITY, 0.0, 0.0]))
     white = float(glt.context.thresholds.chi2_value(burn.geo.dof))
-    coast = Sample.from_measurements(burn.geo, burn.m - burn.u)  # parity kept, u = 0
+    coast = ParitySample.from_measurements(burn.geo, burn.m - burn.u)  # parity kept, u = 0
     chi2_burn, chi2_coast = burn.D, coast.D
     assert chi2_coast == pytest.approx(chi2_burn, rel=1e-9)
     v = glt.step(coast)

@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 
 from fdir import Pipeline, Scenario, SensorArray
-from fdir.profile import FlightProfile, Segment
+from fdir.flight_profile import FlightProfile, Segment
 from fdir.scenario import ErrorModel, Fault
 from fdir.selfcal import SelfCalibration
 

@@ -12,7 +12,7 @@ from scipy import stats
 from fdir.errors import ConfigurationError
 from fdir.geometry import SensorArray
 from fdir.methods import ardupilot as ap
-from fdir.methods.base import Block, MethodContext, Sample
+from fdir.methods.base import Block, MethodContext, ParitySample
 from fdir.reconstruction import GeometryTable
 from fdir.thresholds import ThresholdSet
 
@@ -32,13 +32,13 @@ def _context(name: str, budget: float = 0.01) -> MethodContext:
     )
 
 
-def _samples(ctx: MethodContext, m: np.ndarray, t0: float = 0.0) -> list[Sample]:
+def _samples(ctx: MethodContext, m: np.ndarray, t0: float = 0.0) -> list[ParitySample]:
     """Samples of the full set as the Pipeline would fill them (one product with the stack)."""
     geo = ctx.geometry.get(ctx.geometry.full_mask)
     n = ctx.n
     out = []
     for k, row in enumerate(m):
-        s = Sample(n, geo)
+        s = ParitySample(n, geo)
         y = geo.stack @ row
         s.t = t0 + k / RATE
         s.m = row.copy()
@@ -47,7 +47,7 @@ def _samples(ctx: MethodContext, m: np.ndarray, t0: float = 0.0) -> list[Sample]
         s.p = y[3 + n : 3 + n + geo.dof]
         s.z = y[3 + n + geo.dof :]
         s.D = float(s.p @ s.p)
-        if "y" in Sample.__slots__:
+        if "y" in ParitySample.__slots__:
             s.y = y
         out.append(s)
     return out

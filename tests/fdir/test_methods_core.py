@@ -13,7 +13,7 @@ import pytest
 from fdir import Pipeline, SensorArray
 from fdir.errors import ConfigurationError
 from fdir.methods import METHODS, MODULES, load_methods, method_class, register_method
-from fdir.methods.base import Block, DiagnosisMethod, MethodContext, Sample, Verdict
+from fdir.methods.base import Block, DiagnosisMethod, MethodContext, ParitySample, Verdict
 from fdir.methods.glt import GLT
 from fdir.methods.relations import Relations
 from fdir.methods.sequential import Sequential
@@ -26,9 +26,9 @@ def context(preset: str = "seed-9") -> MethodContext:
     return Pipeline(SensorArray.preset(preset)).context
 
 
-def samples(ctx: MethodContext, m: np.ndarray, mask: int | None = None) -> list[Sample]:
+def samples(ctx: MethodContext, m: np.ndarray, mask: int | None = None) -> list[ParitySample]:
     geo = ctx.geometry.get(ctx.geometry.full_mask if mask is None else mask)
-    return [Sample.from_measurements(geo, row, k / ctx.rate_hz) for k, row in enumerate(m)]
+    return [ParitySample.from_measurements(geo, row, k / ctx.rate_hz) for k, row in enumerate(m)]
 
 
 def block(ctx: MethodContext, m: np.ndarray) -> Block:
@@ -70,7 +70,7 @@ def test_a_custom_method_plugs_into_the_pipeline() -> None:
             super().__init__(ctx, options)
             self.finish_options()
 
-        def step(self, s: Sample) -> Verdict:
+        def step(self, s: ParitySample) -> Verdict:
             return Verdict(1.0, 0.5, None, True, (0,), (0.1,), "bias")
 
     try:

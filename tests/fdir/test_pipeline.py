@@ -13,7 +13,7 @@ import pytest
 
 from fdir import Pipeline, Scenario, SensorArray
 from fdir.estimate import MODE_NAMES, STATUS_NAMES
-from fdir.profile import GRAVITY, FlightProfile, Segment
+from fdir.flight_profile import GRAVITY, FlightProfile, Segment
 from fdir.relations import select_relations, syndrome
 from fdir.scenario import Fault
 

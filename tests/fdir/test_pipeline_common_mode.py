@@ -9,7 +9,7 @@ import pytest
 
 from fdir import Pipeline, Scenario, SensorArray
 from fdir.estimate import FLAG_COMMON_MODE, FLAG_NAMES, MODE_NAMES, STATUS_NAMES
-from fdir.profile import GRAVITY, FlightProfile, Segment
+from fdir.flight_profile import GRAVITY, FlightProfile, Segment
 
 ARRAY = SensorArray.preset("seed-9")
 SIGMA = 2e-3

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from fdir import Pipeline, Scenario, SensorArray
-from fdir.profile import GRAVITY, FlightProfile
+from fdir.flight_profile import GRAVITY, FlightProfile
 from fdir.scenario import Fault
 
 

@@ -10,7 +10,7 @@ import pytest
 
 from fdir import Estimate, Pipeline, RunResult, Scenario, SensorArray
 from fdir.estimate import MODE_NAMES, STATUS_NAMES
-from fdir.profile import FlightProfile, Segment
+from fdir.flight_profile import FlightProfile, Segment
 from fdir.recovery import Recovery, RecoveryAction, StepRecord
 from fdir.scenario import Fault
 

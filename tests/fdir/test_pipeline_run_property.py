@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from fdir import Pipeline, Scenario, SensorArray
 from fdir.estimate import MODE_NAMES, STATUS_NAMES, Event
-from fdir.profile import GRAVITY, FlightProfile, Segment
+from fdir.flight_profile import GRAVITY, FlightProfile, Segment
 from fdir.scenario import Fault
 from fdir.selfcal import SelfCalibration
 

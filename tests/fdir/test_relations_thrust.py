@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from fdir import Pipeline, Scenario, SensorArray
+from fdir.flight_profile import GRAVITY, FlightProfile, Segment
 from fdir.methods.relations import Relations
-from fdir.profile import GRAVITY, FlightProfile, Segment
 
 SIGMA = 2e-3
 RATE = 200.0

@@ -9,7 +9,7 @@ import pytest
 
 from fdir import Scenario, SensorArray
 from fdir.errors import ConfigurationError, GeometryError
-from fdir.profile import GRAVITY, FlightProfile, Segment
+from fdir.flight_profile import GRAVITY, FlightProfile, Segment
 from fdir.scenario import FAULT_TYPES, ErrorModel, Fault
 
 ARRAY = SensorArray.preset("seed-9")

@@ -15,7 +15,7 @@ import pytest
 from evaluation.trials import exercise_profile
 from fdir import Pipeline, Scenario, SensorArray
 from fdir.methods import METHODS, register_method
-from fdir.methods.base import Sample, Verdict
+from fdir.methods.base import ParitySample, Verdict
 from fdir.methods.combined import Combined
 from fdir.scenario import Fault
 from fdir.selfcal import SelfCalibration
@@ -55,7 +55,7 @@ class _ScaleGuess(Combined):
     """The default method, except that any alarm names x as a scale-factor culprit: what a
     scale test may conclude on four sensors when an offset appears as an axis gets excited."""
 
-    def step(self, s: Sample) -> Verdict:
+    def step(self, s: ParitySample) -> Verdict:
         v = super().step(s)
         if v.alarm and s.healthy[0]:
             return Verdict(v.statistic, v.threshold, v.evidence, True, (0,), (1e-3,), "scale")

@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
+from fdir.flight_profile import GRAVITY, FlightProfile, Segment
 from fdir.geometry import SensorArray
 from fdir.pipeline import Pipeline
-from fdir.profile import GRAVITY, FlightProfile, Segment
 from fdir.scenario import ErrorModel, Fault, Scenario
 from fdir.selfcal import CalibrationRefused, SelfCalibration
 

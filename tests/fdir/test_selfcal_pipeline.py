@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from fdir.errors import ConfigurationError
+from fdir.flight_profile import GRAVITY, FlightProfile, Segment
 from fdir.geometry import SensorArray
 from fdir.pipeline import Pipeline
-from fdir.profile import GRAVITY, FlightProfile, Segment
 from fdir.scenario import Fault, Scenario
 from fdir.selfcal import CalibrationRefused, CalibrationStatus, SelfCalConfig, SelfCalibration
 

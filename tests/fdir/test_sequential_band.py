@@ -12,16 +12,16 @@ import numpy as np
 import pytest
 
 from fdir import Pipeline, SensorArray
-from fdir.methods.base import Sample
+from fdir.methods.base import ParitySample
 from fdir.methods.sequential import Sequential
 
 SIGMA = 2e-3
 RATE = 200.0
 
 
-def _samples(pipe: Pipeline, m: np.ndarray) -> list[Sample]:
+def _samples(pipe: Pipeline, m: np.ndarray) -> list[ParitySample]:
     geo = pipe.geometry.get(pipe.geometry.full_mask)
-    return [Sample.from_measurements(geo, row, k / RATE) for k, row in enumerate(m)]
+    return [ParitySample.from_measurements(geo, row, k / RATE) for k, row in enumerate(m)]
 
 
 def _flight() -> tuple[Pipeline, np.ndarray]:

@@ -19,7 +19,7 @@ import pytest
 
 from evaluation.scoring import optimum_rms
 from fdir import Pipeline, RunResult, Scenario, SensorArray
-from fdir.profile import GRAVITY, FlightProfile, Segment
+from fdir.flight_profile import GRAVITY, FlightProfile, Segment
 from fdir.scenario import Fault
 
 ARRAY = SensorArray.preset("seed-6")

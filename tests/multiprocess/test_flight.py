@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from fdir.profile import GRAVITY
+from fdir.flight_profile import GRAVITY
 from gateway.journal import read_journal
 from tests.multiprocess.harness import (
     RATE_HZ,
