@@ -12,6 +12,7 @@ from fdir.geometry import SensorArray
 if TYPE_CHECKING:
     from fdir.estimate import Estimate, RunResult
     from fdir.pipeline import Pipeline
+    from fdir.pipeline_config import PipelineConfig
     from fdir.scenario import Scenario
     from fdir.selfcal import SelfCalibration
 
@@ -20,6 +21,7 @@ _LAZY = {
     "Estimate": "fdir.estimate",
     "RunResult": "fdir.estimate",
     "Pipeline": "fdir.pipeline",
+    "PipelineConfig": "fdir.pipeline_config",
     "Scenario": "fdir.scenario",
     "SelfCalibration": "fdir.selfcal",
 }
@@ -38,6 +40,7 @@ __all__ = [
     "FdirError",
     "GeometryError",
     "Pipeline",
+    "PipelineConfig",
     "RunResult",
     "Scenario",
     "SelfCalibration",

@@ -17,6 +17,13 @@ specific force is the weighted least-squares estimate over the sensors in servic
 method does not blame in this sample, and every other sensor's raw output is rebuilt from it
 (eq. 5). All matrices are precomputed per sensor set (`fdir.reconstruction.GeometryTable`).
 
+The parts: the tuning is a `fdir.pipeline_config.PipelineConfig`; the per-sensor statuses,
+counters and episodes are `fdir.sensor_health.SensorHealth`'s; the residual sums and the fault
+type are `fdir.classifier.FaultClassifier`'s. The Pipeline runs them in order per sample
+(`_screen`, `_diagnose`, `_recover`, `_estimate`), keeps the module-level state (the
+unisolated alarm, the twin rule, mode and monitoring reports) and the vectorised blocks of
+`run`.
+
 Health state machine (per sensor):
 
 - OK -> SUSPECT ("isolated") when the method blames it;
@@ -51,13 +58,14 @@ from __future__ import annotations
 
 import logging
 import math
-from collections import deque
-from collections.abc import Mapping, Sequence
-from typing import Any
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Unpack
 
 import numpy as np
 import numpy.typing as npt
 
+from fdir.classifier import FaultClassifier
 from fdir.errors import ConfigurationError
 from fdir.estimate import (
     CALIBRATING,
@@ -85,23 +93,18 @@ from fdir.estimate import (
 )
 from fdir.geometry import FloatArray, SensorArray
 from fdir.health import SCALE_KIND, ModuleMode
-from fdir.methods import DEFAULT_METHOD, method_class
+from fdir.methods import method_class
 from fdir.methods.base import Block, DiagnosisMethod, MethodContext, ParitySample, Verdict
+from fdir.pipeline_config import PipelineConfig, PipelineOptions
 from fdir.reconstruction import COVER_TOLERANCE, GeometryTable, SubsetGeometry
 from fdir.recovery import Recovery, RecoveryAction, SelfCalResult, StepRecord
+from fdir.sensor_health import RECLASSIFIABLE, HealthSettings, SensorHealth
 from fdir.thresholds import ThresholdSet
 
 logger = logging.getLogger(__name__)
 
 BoolArray = npt.NDArray[np.bool_]
 IntArray = npt.NDArray[np.int64]
-
-#: Standard gravity (full-scale default is quoted in g).
-_G = 9.80665
-
-#: Fault types of a FAILED sensor that more evidence may still change.
-_RECLASSIFIABLE = ("unknown", SCALE_KIND, "bias", "sign")
-
 
 #: Samples of mean parity by which `monitoring_gap` judges a sensor set: the GLT's episode
 #: window (0.2 s at 200 Hz), over which a persistent offset stands out of the noise.
@@ -247,21 +250,6 @@ def _real_time(t: object) -> float:
     raise ConfigurationError(f"t: {_short(t)} is not a real number")
 
 
-def _positive_int(name: str, value: object, minimum: int = 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ConfigurationError(f"{name}: {value!r} must be an integer >= {minimum}")
-    return int(value)
-
-
-def _positive_float(name: str, value: object) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise ConfigurationError(f"{name}: {value!r} is not a number")
-    v = float(value)
-    if not math.isfinite(v) or v <= 0.0:
-        raise ConfigurationError(f"{name}: {value!r} must be finite and > 0")
-    return v
-
-
 class Pipeline:
     """The stateful per-sample FDIR object.
 
@@ -273,42 +261,17 @@ class Pipeline:
         Believed scale factors Kh (raw units per m/s^2); default ``array.scale_factors``.
     noise_sigma : float or array_like of shape (n,)
         Noise standard deviation of each measurement in m/s^2 (default 2e-3).
-    rate_hz : float
-        Sample rate (default 200).
-    method : str
-        Diagnosis method (`fdir.methods`): "combined" (default), "glt", "sequential",
-        "relations", or a registered peer method.
-    method_options : mapping, optional
-        Options of the method.
-    false_alarm_budget : float
-        False alarms per hour the per-sample tests may spend (default 0.01).
-    admissible_error : float
-        Admissible additive error of one sensor, m/s^2 (the document's eps_adm; 0.01).
-    admissible_scale_error : float
-        Relative scale-factor error at which a sensor has failed (1e-3).
-    healthy_scale_error : float
-        Largest scale-factor error of a healthy sensor (3e-4: 3 x 50 ppm instability plus
-        100 ppm/h drift over an hour, rounded up).
-    window_s : float
-        Window of the sequential statistics, s (20).
-    confirm_samples, clear_samples : int
-        Persistence (5 blamed samples to confirm, 40 clean ones to clear).
-    offline_after, online_after, dead_after, stuck_after : int
-        Samples (20, 20, 20, 50; ``stuck_after=0`` disables the repeat check).
-    full_scale : float
-        Largest plausible |m|, m/s^2 (50 g); beyond it a value is rejected.
-    intermittent_limit : int
-        SUSPECT episodes within ``intermittent_window_s`` that fail a sensor (5 in 60 s).
-    noisy_ratio : float
-        Residual scatter, in units of its expected variance, that classifies "noisy" (4).
-    classify_every : int
-        Samples between re-classifications of FAILED sensors (200).
-    exclude_other_faults : bool
-        Move FAILED sensors with a non-scale fault type on to EXCLUDED (default True).
+    rate_hz : float, optional
+        Sample rate (default: the config's, 200).
+    method : str, optional
+        Diagnosis method (`fdir.methods`; default: the config's, "combined").
+    config : PipelineConfig, optional
+        The tuning (`fdir.pipeline_config.PipelineConfig`); default ``PipelineConfig()``.
     recovery : Recovery, optional
         Self-calibration component.
-    block_size : int
-        Samples per vectorised block in `run` (4096).
+    **options
+        Any field of `PipelineConfig` (``confirm_samples=8``, ...): changes ``config``'s
+        value (every change checked again).
     """
 
     def __init__(
@@ -316,106 +279,93 @@ class Pipeline:
         array: SensorArray,
         scale_factors: npt.ArrayLike | None = None,
         noise_sigma: float | npt.ArrayLike = 2e-3,
-        rate_hz: float = 200.0,
-        method: str = DEFAULT_METHOD,
+        rate_hz: float | None = None,
+        method: str | None = None,
         *,
-        method_options: Mapping[str, Any] | None = None,
-        false_alarm_budget: float = 0.01,
-        admissible_error: float = 0.01,
-        admissible_scale_error: float = 1e-3,
-        healthy_scale_error: float = 3e-4,
-        window_s: float = 20.0,
-        confirm_samples: int = 5,
-        clear_samples: int = 40,
-        offline_after: int = 20,
-        online_after: int = 20,
-        dead_after: int = 20,
-        stuck_after: int = 50,
-        full_scale: float = 50.0 * _G,
-        intermittent_limit: int = 5,
-        intermittent_window_s: float = 60.0,
-        noisy_ratio: float = 4.0,
-        classify_every: int = 200,
-        exclude_other_faults: bool = True,
+        config: PipelineConfig | None = None,
         recovery: Recovery | None = None,
-        block_size: int = 4096,
+        **options: Unpack[PipelineOptions],
     ) -> None:
         if not isinstance(array, SensorArray):
             raise ConfigurationError(f"array: expected a SensorArray, got {type(array).__name__}")
-        n = array.n
         self.array = array
-        self.n = n
+        self.n = array.n
+        cfg = _configure(config, rate_hz, method, options)
+        self.config = cfg
         kh = array.scale_factors if scale_factors is None else scale_factors
         self._kh: FloatArray = self._check_scale_factors(kh)
         self._inv_kh: FloatArray = 1.0 / self._kh
-        sig = np.asarray(noise_sigma, dtype=np.float64)
-        if sig.ndim == 0:
-            sig = np.full(n, float(sig))
-        if sig.shape != (n,):
-            raise ConfigurationError(
-                f"noise_sigma: expected a number or {n} values, got shape {sig.shape}"
-            )
-        for i, s in enumerate(sig):
-            if not math.isfinite(s) or s <= 0.0:
-                raise ConfigurationError(
-                    f"noise_sigma: sensor {array.labels[i]!r} value {float(s)!r} "
-                    "must be finite and > 0"
-                )
-        self.noise_sigma: FloatArray = sig
-        self.rate_hz = _positive_float("rate_hz", rate_hz)
-        if self.rate_hz > 100_000.0:
-            raise ConfigurationError(f"rate_hz: {rate_hz!r} above the limit 100000 Hz")
-        self.confirm_samples = _positive_int("confirm_samples", confirm_samples)
-        self.clear_samples = _positive_int("clear_samples", clear_samples)
-        self.offline_after = _positive_int("offline_after", offline_after)
-        self.online_after = _positive_int("online_after", online_after)
-        self.dead_after = _positive_int("dead_after", dead_after)
-        self.stuck_after = _positive_int("stuck_after", stuck_after, minimum=0)
-        self.full_scale = _positive_float("full_scale", full_scale)
-        self.intermittent_limit = _positive_int("intermittent_limit", intermittent_limit)
-        self.intermittent_window_s = _positive_float("intermittent_window_s", intermittent_window_s)
-        self.noisy_ratio = _positive_float("noisy_ratio", noisy_ratio)
-        self.classify_every = _positive_int("classify_every", classify_every)
-        self.block_size = _positive_int("block_size", block_size, minimum=16)
-        if not isinstance(exclude_other_faults, bool):
-            raise ConfigurationError(
-                f"exclude_other_faults: {exclude_other_faults!r} is not a bool"
-            )
-        self.exclude_other_faults = exclude_other_faults
+        self.noise_sigma: FloatArray = self._check_noise_sigma(noise_sigma)
         if recovery is not None and not isinstance(recovery, Recovery):
             raise ConfigurationError(f"recovery: {recovery!r} is not a fdir.pipeline.Recovery")
-        if not isinstance(method, str):
-            raise ConfigurationError(f"method: {method!r} is not a method name")
+        self._copy_settings(cfg)
+        self._build_parts(cfg, recovery)
+        self.reset()
+        if recovery is not None:
+            recovery.attach(self)
 
-        self.geometry = GeometryTable.shared(array, sig)
+    def _copy_settings(self, cfg: PipelineConfig) -> None:
+        """The settings read per sample, as plain attributes (also the public names)."""
+        self.rate_hz = cfg.rate_hz
+        self.method_name = cfg.method
+        self.confirm_samples = cfg.confirm_samples
+        self.clear_samples = cfg.clear_samples
+        self.offline_after = cfg.offline_after
+        self.online_after = cfg.online_after
+        self.dead_after = cfg.dead_after
+        self.stuck_after = cfg.stuck_after
+        self.full_scale = cfg.full_scale
+        self.intermittent_limit = cfg.intermittent_limit
+        self.intermittent_window_s = cfg.intermittent_window_s
+        self.noisy_ratio = cfg.noisy_ratio
+        self.classify_every = cfg.classify_every
+        self.block_size = cfg.block_size
+        self.exclude_other_faults = cfg.exclude_other_faults
+
+    def _build_parts(self, cfg: PipelineConfig, recovery: Recovery | None) -> None:
+        """Geometry, thresholds, method, health state machine and classifier."""
+        n, sig = self.n, self.noise_sigma
+        self.geometry = GeometryTable.shared(self.array, sig)
         full = self.geometry.get(self.geometry.full_mask)
         min_w = float(full.w[full.w > 0].min()) if full.dof > 0 else 1.0
         self.thresholds = ThresholdSet.build(
             max_dof=n - 3,
-            rate_hz=self.rate_hz,
-            false_alarm_budget=false_alarm_budget,
-            admissible_error=admissible_error,
-            admissible_scale_error=admissible_scale_error,
-            healthy_scale_error=healthy_scale_error,
-            window_s=window_s,
+            rate_hz=cfg.rate_hz,
+            false_alarm_budget=cfg.false_alarm_budget,
+            admissible_error=cfg.admissible_error,
+            admissible_scale_error=cfg.admissible_scale_error,
+            healthy_scale_error=cfg.healthy_scale_error,
+            window_s=cfg.window_s,
             noise_sigma=float(sig.min()),
             min_w=min_w,
         )
-        self.context = MethodContext(array, sig, self.rate_hz, self.geometry, self.thresholds)
-        self.method_name = method
-        self.method: DiagnosisMethod = method_class(method)(self.context, method_options)
-
+        self.context = MethodContext(self.array, sig, cfg.rate_hz, self.geometry, self.thresholds)
+        self.method: DiagnosisMethod = method_class(cfg.method)(self.context, cfg.method_options)
         self._bit: IntArray = np.array([1 << i for i in range(n)], dtype=np.int64)
-        self._h = np.ascontiguousarray(array.H)
+        self._h = np.ascontiguousarray(self.array.H)
         self.recovery = recovery
         self._record = StepRecord(self._h, sig)
         # per sensor set (bit mask): why it does not monitor its estimate ("" when it does),
         # and which sensors have a parallel parity column
         self._gaps: dict[int, str] = {}
         self._twins: dict[int, BoolArray] = {}
-        self.reset()
-        if recovery is not None:
-            recovery.attach(self)
+        # the events of the current sample, shared with the health state machine
+        self._events: list[Event] = []
+        settings = HealthSettings(
+            confirm_samples=cfg.confirm_samples,
+            clear_samples=cfg.clear_samples,
+            offline_after=cfg.offline_after,
+            online_after=cfg.online_after,
+            dead_after=cfg.dead_after,
+            stuck_after=cfg.stuck_after,
+            intermittent_limit=cfg.intermittent_limit,
+            intermittent_window_s=cfg.intermittent_window_s,
+            exclude_other_faults=cfg.exclude_other_faults,
+        )
+        self._health = SensorHealth(n, settings, self._events, self._status_changed)
+        self._classifier = FaultClassifier(
+            sig, cfg.full_scale, cfg.noisy_ratio, self.thresholds.isolation_margin
+        )
 
     def _check_scale_factors(self, kh: npt.ArrayLike) -> FloatArray:
         try:
@@ -432,6 +382,23 @@ class Pipeline:
                 )
         return k
 
+    def _check_noise_sigma(self, noise_sigma: float | npt.ArrayLike) -> FloatArray:
+        n = self.n
+        sig = np.asarray(noise_sigma, dtype=np.float64)
+        if sig.ndim == 0:
+            sig = np.full(n, float(sig))
+        if sig.shape != (n,):
+            raise ConfigurationError(
+                f"noise_sigma: expected a number or {n} values, got shape {sig.shape}"
+            )
+        for i, s in enumerate(sig):
+            if not math.isfinite(s) or s <= 0.0:
+                raise ConfigurationError(
+                    f"noise_sigma: sensor {self.array.labels[i]!r} value {float(s)!r} "
+                    "must be finite and > 0"
+                )
+        return sig
+
     # -- state ------------------------------------------------------------------------------
 
     def reset(self) -> None:
@@ -440,25 +407,10 @@ class Pipeline:
         The recovery component forgets its windows and fits as well; the believed scale
         factors stay as they are (a recalibration is not undone).
         """
-        n = self.n
-        self._status = np.zeros(n, dtype=np.int8)
-        self._status_names: tuple[str, ...] = ("OK",) * n
-        self._kinds: list[str] = [""] * n
-        self._healthy = np.ones(n, dtype=bool)
-        self._healthy_mask = self.geometry.full_mask
-        self._absent = np.zeros(n, dtype=np.int64)
-        self._bad = np.zeros(n, dtype=np.int64)
-        self._repeat = np.zeros(n, dtype=np.int64)
-        self._online = np.zeros(n, dtype=np.int64)
-        self._dirty = False
-        self._hits = np.zeros(n, dtype=np.int64)
-        self._misses = np.zeros(n, dtype=np.int64)
-        self._episodes: list[deque[float]] = [deque() for _ in range(n)]
-        self._intermittent = [False] * n
-        # classifier sums per sensor, normalised residual r and axis reading u:
-        # rows: count, sum r, sum u, sum u^2, sum r u, sum r^2, sum var(noise of u)
-        self._acc = np.zeros((7, n))
-        self._prev_raw: list[float] = [math.nan] * n
+        self._events.clear()
+        self._health.reset()
+        self._classifier.reset()
+        self._prev_raw: list[float] = [math.nan] * self.n
         self._t_prev = -math.inf
         self._count = 0
         self._mode = NOMINAL
@@ -467,7 +419,7 @@ class Pipeline:
         self._quiet_run = 0
         # evidence since the last unisolated alarm on a set that cannot isolate, per sensor:
         # sum u z / sigma, sum u^2 w / sigma^2 (scale), sum z (offset); and its sample count
-        self._release: FloatArray = np.zeros((3, n))
+        self._release: FloatArray = np.zeros((3, self.n))
         self._release_count = 0
         self._release_mask = -1
         # SUSPECT sensors named "scale" whose offset a twin may have: not confirmed (and the
@@ -476,23 +428,36 @@ class Pipeline:
         self._gap_reported = ""
         # samples in a row in which no channel delivered a fresh value (common-mode event)
         self._common_run = 0
-        self._sample = ParitySample(n, self.geometry.get(self._healthy_mask))
-        self._events: list[Event] = []
+        self._sample = ParitySample(self.n, self.geometry.get(self.geometry.full_mask))
         self._refresh()
         self.method.reset()
-        recovery = getattr(self, "recovery", None)
+        recovery = self.recovery
         if recovery is not None and getattr(recovery, "pipeline", None) is self:
             recovery.reset()
 
+    def _status_changed(self, j: int, service_changed: bool) -> None:
+        """What depends on the statuses, after sensor j's changed (`SensorHealth` calls it)."""
+        code = int(self._health.status[j])
+        if service_changed:
+            # the method's evidence was gathered on the old set in service
+            self.method.reset()
+        if code != SUSPECT:
+            self._awaiting.discard(j)
+        if code in (OK, SUSPECT):
+            # back in service or newly suspected: its residual means something new
+            self._classifier.forget(j)
+        self._refresh()
+
     def _refresh(self) -> None:
         """Recompute the cached views of the status (after any change of it)."""
-        st = self._status
-        self._healthy_mask = int(self._healthy @ self._bit)
+        health = self._health
+        st = health.status
+        self._healthy_mask = int(health.healthy @ self._bit)
         self._hgeo = self.geometry.get(self._healthy_mask)
-        ro = self._healthy.copy()
+        ro = health.healthy.copy()
         ro.setflags(write=False)
         self._healthy_ro = ro
-        self._hidx = [int(j) for j in np.flatnonzero(self._healthy)]
+        self._hidx = [int(j) for j in np.flatnonzero(health.healthy)]
         self._all_healthy = len(self._hidx) == self.n
         self._all_ok = bool((st == OK).all())
         self._n_suspect = int((st == SUSPECT).sum())
@@ -500,10 +465,18 @@ class Pipeline:
         self._offline = [int(j) for j in np.flatnonzero(st == OFFLINE)]
         # FAILED sensors whose fault type the data checks may still name (stuck, dead)
         self._watch = [
-            int(j) for j in np.flatnonzero(st == FAILED) if self._kinds[j] in _RECLASSIFIABLE
+            int(j) for j in np.flatnonzero(st == FAILED) if health.kinds[j] in RECLASSIFIABLE
         ]
         self._hgap = self._gap_of(self._hgeo)
         self._mode = self._mode_now(self._hgeo)
+
+    def _take_events(self) -> tuple[Event, ...]:
+        """The events recorded since the last report (the list is emptied)."""
+        if not self._events:
+            return ()
+        events = tuple(self._events)
+        self._events.clear()
+        return events
 
     def _gap_of(self, geo: SubsetGeometry) -> str:
         """`monitoring_gap` of a sensor set, cached by mask."""
@@ -529,6 +502,12 @@ class Pipeline:
             self._events.append(Event("monitoring", -1, t, detail=detail))
             logger.info("monitoring %s at t=%.6f", detail, t)
 
+    def _report_mode(self, t: float, mode: ModuleMode) -> None:
+        """A "mode" event when the mode changed since the last report."""
+        if mode != self._mode_reported:
+            self._mode_reported = mode
+            self._events.append(Event("mode", -1, t, detail=MODE_NAMES[mode]))
+
     @property
     def monitored(self) -> bool:
         """The sensors in service would detect an offset of the admissible error on any one."""
@@ -542,7 +521,7 @@ class Pipeline:
     @property
     def status(self) -> tuple[str, ...]:
         """Each sensor's status name."""
-        return self._status_names
+        return self._health.names
 
     @property
     def mode(self) -> str:
@@ -553,25 +532,25 @@ class Pipeline:
     def fault_types(self) -> tuple[str, ...]:
         """Fault type of each sensor ("" when none): "scale", "bias", "stuck", "dead",
         "noisy", "intermittent" or "unknown"."""
-        return tuple(self._kinds)
+        return tuple(self._health.kinds)
 
     @property
     def healthy(self) -> BoolArray:
         """Sensors in service (OK or SUSPECT), shape (n,) (a copy)."""
-        return self._healthy.copy()
+        return self._health.healthy.copy()
 
     # -- operator and recovery actions ------------------------------------------------------
 
     def exclude(self, sensor: int, t: float = math.nan, detail: str = "operator") -> Event:
         """Take a sensor out of service (-> EXCLUDED)."""
         j = self._index(sensor)
-        return self._set_status(j, EXCLUDED, "excluded", t, detail=detail)
+        return self._health.set_status(j, EXCLUDED, "excluded", t, detail=detail)
 
     def include(self, sensor: int, t: float = math.nan, detail: str = "operator") -> Event:
         """Return a sensor to service (-> OK), clearing its fault type."""
         j = self._index(sensor)
-        self._kinds[j] = ""
-        return self._set_status(j, OK, "included", t, detail=detail)
+        self._health.kinds[j] = ""
+        return self._health.set_status(j, OK, "included", t, detail=detail)
 
     def set_scale_factor(
         self,
@@ -587,8 +566,8 @@ class Pipeline:
         old = float(self._kh[j])
         self._kh[j] = v
         self._inv_kh[j] = 1.0 / v
-        self._kinds[j] = ""
-        return self._set_status(
+        self._health.kinds[j] = ""
+        return self._health.set_status(
             j, OK, "recalibrated", t, old=old, new=v, confidence=confidence, detail=detail
         )
 
@@ -631,21 +610,22 @@ class Pipeline:
         old = float(self._kh[j])
         self._kh[j] = v
         self._inv_kh[j] = 1.0 / v
-        if int(self._status[j]) in (EXCLUDED, OFFLINE):
+        health = self._health
+        if int(health.status[j]) in (EXCLUDED, OFFLINE):
             # out of service for another reason (excluded since, or no data): it stays so,
             # with the device's factor believed from now on
             event = Event(
-                "restored", j, float(t), fault=self._kinds[j], old=old, new=v, detail=detail
+                "restored", j, float(t), fault=health.kinds[j], old=old, new=v, detail=detail
             )
             self._events.append(event)
             return event
-        self._kinds[j] = SCALE_KIND
-        self._intermittent[j] = False
+        health.kinds[j] = SCALE_KIND
+        health.intermittent[j] = False
         # the classifier's sums were taken with the old belief: start afresh
-        self._acc[:, j] = 0.0
+        self._classifier.forget(j)
         if self.recovery is not None:
             self.recovery.scale_factor_restored(j, v)
-        return self._set_status(j, FAILED, "restored", t, old=old, new=v, detail=detail)
+        return health.set_status(j, FAILED, "restored", t, old=old, new=v, detail=detail)
 
     def post_event(self, event: Event) -> None:
         """Add an event (from a recovery component) to those of the current sample."""
@@ -678,7 +658,8 @@ class Pipeline:
     def apply(self, action: RecoveryAction, t: float = math.nan) -> Event | None:
         """Apply a recovery action (see `RecoveryAction`); returns the event."""
         j = self._index(action.sensor)
-        st = int(self._status[j])
+        st = int(self._health.status[j])
+        set_status = self._health.set_status
         if action.kind == "recalibrated":
             if st not in (FAILED, CALIBRATING):
                 raise ConfigurationError(
@@ -691,17 +672,17 @@ class Pipeline:
         if action.kind == "calibrating":
             if st != FAILED:
                 raise ConfigurationError(f"recovery: sensor {j} is {STATUS_NAMES[st]}, not FAILED")
-            return self._set_status(j, CALIBRATING, "calibrating", t, detail=action.detail)
+            return set_status(j, CALIBRATING, "calibrating", t, detail=action.detail)
         if action.kind == "failed":
             if st != CALIBRATING:
                 raise ConfigurationError(
                     f"recovery: sensor {j} is {STATUS_NAMES[st]}, not CALIBRATING"
                 )
-            return self._set_status(
+            return set_status(
                 j, FAILED, "confirmed", t, detail=action.detail or "calibration abandoned"
             )
         if action.kind == "excluded":
-            return self._set_status(j, EXCLUDED, "excluded", t, detail=action.detail)
+            return set_status(j, EXCLUDED, "excluded", t, detail=action.detail)
         raise ConfigurationError(
             f"recovery action kind: {action.kind!r} is not one of calibrating, recalibrated, "
             "failed, excluded"
@@ -713,52 +694,6 @@ class Pipeline:
         if not 0 <= int(sensor) < self.n:
             raise ConfigurationError(f"sensor: {sensor!r} outside 0..{self.n - 1}")
         return int(sensor)
-
-    def _set_status(
-        self,
-        j: int,
-        code: int,
-        kind: str,
-        t: float,
-        *,
-        size: float = math.nan,
-        old: float = math.nan,
-        new: float = math.nan,
-        confidence: float = math.nan,
-        detail: str = "",
-    ) -> Event:
-        """Move sensor j to status ``code`` and record the event ``kind``."""
-        self._status[j] = code
-        names = list(self._status_names)
-        names[j] = STATUS_NAMES[code]
-        self._status_names = tuple(names)
-        in_service = code in (OK, SUSPECT)
-        if in_service != bool(self._healthy[j]):
-            self._healthy[j] = in_service
-            self.method.reset()
-            self._hits[:] = 0
-            self._misses[:] = 0
-        if code != SUSPECT:
-            self._hits[j] = 0
-            self._misses[j] = 0
-            self._awaiting.discard(j)
-        if code in (OK, SUSPECT) and kind != "isolated":
-            self._acc[:, j] = 0.0
-        event = Event(
-            kind,
-            j,
-            float(t),
-            fault=self._kinds[j],
-            size=size,
-            old=old,
-            new=new,
-            confidence=confidence,
-            detail=detail,
-        )
-        self._events.append(event)
-        self._refresh()
-        logger.debug("sensor %d: %s at t=%.6f (%s)", j, kind, t, STATUS_NAMES[code])
-        return event
 
     # -- per sample -------------------------------------------------------------------------
 
@@ -797,17 +732,13 @@ class Pipeline:
                 raise ConfigurationError(f"present: expected shape ({self.n},), got {pr.shape}")
         return self._process(tf, r, pr, None)
 
-    def _reject(self, t: float, raw: FloatArray, flags: int, why: str) -> Estimate:
-        event = Event("rejected", -1, t, detail=why)
-        self._events.append(event)
-        events = tuple(self._events)
-        self._events = []
-        nan3 = np.full(3, np.nan)
+    def _reject(self, t: float, flags: int, why: str) -> Estimate:
+        self._events.append(Event("rejected", -1, t, detail=why))
         return Estimate(
             t=t,
-            specific_force=nan3,
+            specific_force=np.full(3, np.nan),
             valid=False,
-            status=self._status_names,
+            status=self._health.names,
             mode=MODE_NAMES[self._mode],
             reconstructed=np.full(self.n, np.nan),
             used=np.zeros(self.n, dtype=bool),
@@ -817,43 +748,11 @@ class Pipeline:
             fault_tolerance=0,
             detectable=0,
             bases=0,
-            events=events,
+            events=self._take_events(),
             flags=flag_names(flags),
             rejected=np.ones(self.n, dtype=bool),
             monitored=not self._hgap,
         )
-
-    def _data_checks(
-        self, t: float, raw: FloatArray, present: BoolArray, usable: BoolArray, repeat: BoolArray
-    ) -> None:
-        """Counters of absent, rejected and repeated values; the status changes they cause."""
-        n = self.n
-        self._absent = np.where(present, 0, self._absent + 1)
-        self._bad = np.where(present & ~usable, self._bad + 1, 0)
-        self._repeat = np.where(repeat, self._repeat + 1, 0)
-        offline = self._status == OFFLINE
-        self._online = np.where(offline & present, self._online + 1, 0)
-        self._dirty = bool(
-            self._absent.any() or self._bad.any() or self._repeat.any() or self._online.any()
-        )
-        for j in range(n):
-            st = int(self._status[j])
-            if st in (OK, SUSPECT):
-                if self._absent[j] >= self.offline_after:
-                    self._set_status(j, OFFLINE, "offline", t)
-                elif self._bad[j] >= self.dead_after:
-                    self._fail(j, t, "dead", detail=f"{self._bad[j]} rejected values")
-                elif self.stuck_after and self._repeat[j] >= self.stuck_after:
-                    self._fail(j, t, "stuck", detail=f"{self._repeat[j]} identical outputs")
-            elif st == OFFLINE and self._online[j] >= self.online_after:
-                self._set_status(j, OK, "online", t)
-            elif st == FAILED and self._kinds[j] in _RECLASSIFIABLE:
-                # a gross fault is often confirmed by the test before the data checks have
-                # counted enough repeats or rejected values; they still name its type
-                if self._bad[j] >= self.dead_after:
-                    self._reclassify(j, t, "dead", f"{self._bad[j]} rejected values")
-                elif self.stuck_after and self._repeat[j] >= self.stuck_after:
-                    self._reclassify(j, t, "stuck", f"{self._repeat[j]} identical outputs")
 
     def _end_common_mode(self, t: float) -> None:
         """Fresh data after a common-mode event: say how long it lasted; service resumes."""
@@ -863,197 +762,223 @@ class Pipeline:
         logger.info("common-mode event ended after %d samples at t=%.6f", self._common_run, t)
         self._common_run = 0
 
-    def _fail(self, j: int, t: float, kind: str, size: float = math.nan, detail: str = "") -> None:
-        """Confirm sensor j as failed with fault type ``kind`` (and exclude it if need be)."""
-        self._kinds[j] = kind
-        self._set_status(j, FAILED, "confirmed", t, size=size, detail=detail)
-        if self.exclude_other_faults and kind not in (SCALE_KIND, "unknown"):
-            self._set_status(j, EXCLUDED, "excluded", t, detail=f"{kind} fault")
-
     def _process(
         self, t: float, raw: FloatArray, present: BoolArray | None, given: Verdict | None
     ) -> Estimate:
-        n = self.n
+        """One sample through the data checks, the diagnosis and the recovery."""
         if not self._t_prev < t < math.inf:
             if not math.isfinite(t):
-                return self._reject(t, raw, FLAG_TIME_NAN, f"time {t!r} is not finite")
-            return self._reject(
-                t, raw, FLAG_TIME_ORDER, f"time {t!r} does not follow {self._t_prev!r}"
-            )
+                return self._reject(t, FLAG_TIME_NAN, f"time {t!r} is not finite")
+            return self._reject(t, FLAG_TIME_ORDER, f"time {t!r} does not follow {self._t_prev!r}")
         self._t_prev = t
         m = raw * self._inv_kh
-        ml = m.tolist()
-        rl = raw.tolist()
+        screen = self._screen(t, raw, m, present)
+        self._count += 1
+        diag = self._diagnose(t, m, screen, given)
+        geo = screen.geo
+        mode = self._mode if geo is self._hgeo else self._mode_now(geo)
+        self._report_mode(t, mode)
+        gap = self._hgap if geo is self._hgeo else self._gap_of(geo)
+        if gap != self._gap_reported:
+            self._report_monitoring(t, gap)
+        self._recover(t, raw, m, screen, diag)
+        return self._estimate(t, raw, screen, diag, mode, gap)
+
+    def _regular(self, ml: list[float], rl: list[float], present: BoolArray | None) -> bool:
+        """Quick test of the usual case: every sensor in service present, plausible (the
+        comparison is False for NaN), not repeating; no OFFLINE sensor delivering data."""
         fs = self.full_scale
         prev = self._prev_raw
-        self._prev_raw = rl
-        flags = 0
-        # quick test of the usual case: every sensor in service present, plausible (the
-        # comparison is False for NaN), not repeating; nothing pending in the counters
         if self._all_healthy:
             # sum - sum is 0 only when every value is finite
             total = sum(ml)
-            regular = (
+            return (
                 total - total == 0.0
                 and -fs <= min(ml)
                 and max(ml) <= fs
                 and (present is None or all(present.tolist()))
                 and not (self.stuck_after and any(map(float.__eq__, rl, prev)))
             )
-        else:
-            hidx = self._hidx
-            pl = None if present is None else present.tolist()
-            regular = (
-                (pl is None or all(pl[j] for j in hidx))
-                and all(-fs <= ml[j] <= fs for j in hidx)
-                and not (self.stuck_after and any(rl[j] == prev[j] for j in hidx))
-                and all(
-                    -fs <= ml[j] <= fs and not (self.stuck_after and rl[j] == prev[j])
-                    for j in self._watch
-                )
-                and not (self._offline and pl is not None and any(pl[j] for j in self._offline))
+        hidx = self._hidx
+        pl = None if present is None else present.tolist()
+        return (
+            (pl is None or all(pl[j] for j in hidx))
+            and all(-fs <= ml[j] <= fs for j in hidx)
+            and not (self.stuck_after and any(rl[j] == prev[j] for j in hidx))
+            and all(
+                -fs <= ml[j] <= fs and not (self.stuck_after and rl[j] == prev[j])
+                for j in self._watch
             )
-        if regular and not self._dirty:
-            if present is None:
-                present = np.ones(n, dtype=bool)
-            plausible = None
-            usable = self._healthy_ro
-            geo = self._hgeo
+            and not (self._offline and pl is not None and any(pl[j] for j in self._offline))
+        )
+
+    def _screen(
+        self, t: float, raw: FloatArray, m: FloatArray, present: BoolArray | None
+    ) -> _Screened:
+        """The data checks of one sample: which values are usable, the set to estimate from."""
+        ml = m.tolist()
+        rl = raw.tolist()
+        prev = self._prev_raw
+        regular = self._regular(ml, rl, present)
+        self._prev_raw = rl
+        if present is None:
+            present = np.ones(self.n, dtype=bool)
+        if regular and not self._health.dirty:
             if self._all_healthy or all(map(math.isfinite, ml)):
                 mc = m
             else:
-                mc = np.where(self._healthy, m, 0.0)
+                mc = np.where(self._health.healthy, m, 0.0)
+            return _Screened(present, None, self._healthy_ro, self._hgeo, mc, 0)
+        plausible = np.abs(m) <= self.full_scale
+        usable = present & plausible
+        repeat = present & (raw == np.array(prev)) if self.stuck_after else present & False
+        flags = 0
+        if not present.all():
+            flags |= FLAG_ABSENT
+        if (present & ~plausible).any():
+            flags |= FLAG_BAD_VALUE
+        if (usable & ~repeat).any():
+            if self._common_run:
+                self._end_common_mode(t)
+            self._health.count_data(present, usable, repeat)
+            self._health.check_data(t)
         else:
-            if present is None:
-                present = np.ones(n, dtype=bool)
-            plausible = np.abs(m) <= fs
-            usable = present & plausible
-            repeat = present & (raw == np.array(prev)) if self.stuck_after else present & False
-            if not present.all():
-                flags |= FLAG_ABSENT
-            if (present & ~plausible).any():
-                flags |= FLAG_BAD_VALUE
-            if (usable & ~repeat).any():
-                if self._common_run:
-                    self._end_common_mode(t)
-                self._data_checks(t, raw, present, usable, repeat)
-            else:
-                # no channel delivered a fresh value: a fault common to every channel (the
-                # bus, the acquisition) is not n sensor faults. Hold: no counter moves, no
-                # status changes, nothing of this sample is tested or used.
-                flags |= FLAG_COMMON_MODE
-                if not self._common_run:
-                    self._events.append(
-                        Event(
-                            "common-mode",
-                            -1,
-                            t,
-                            detail="began: every channel absent, rejected or repeating",
-                        )
-                    )
-                self._common_run += 1
-                self._dirty = True
-                usable = np.zeros(n, dtype=bool)
-            active = self._healthy & usable
-            geo = self.geometry.get(int(active @ self._bit))
-            mc = np.where(active, m, 0.0)
-        self._count += 1
-        sample = self._sample
+            flags |= FLAG_COMMON_MODE
+            usable = self._hold_common_mode(t)
+        active = self._health.healthy & usable
+        geo = self.geometry.get(int(active @ self._bit))
+        return _Screened(present, plausible, usable, geo, np.where(active, m, 0.0), flags)
+
+    def _hold_common_mode(self, t: float) -> BoolArray:
+        """No channel delivered a fresh value: a fault common to every channel (the bus, the
+        acquisition) is not n sensor faults. Hold: no counter moves, no status changes,
+        nothing of this sample is tested or used (returns the empty usable mask)."""
+        if not self._common_run:
+            began = "began: every channel absent, rejected or repeating"
+            self._events.append(Event("common-mode", -1, t, detail=began))
+        self._common_run += 1
+        self._health.dirty = True
+        return np.zeros(self.n, dtype=bool)
+
+    def _diagnose(
+        self, t: float, m: FloatArray, screen: _Screened, given: Verdict | None
+    ) -> _Diagnosis:
+        """The method's verdict on the set in use, its consequences, the estimate."""
+        n = self.n
+        geo, mc, usable = screen.geo, screen.mc, screen.usable
         if not geo.spans:
-            verdict: Verdict | None = None
-            a_hat = np.full(3, np.nan)
-            u = np.full(n, np.nan)
-            used: BoolArray = np.zeros(n, dtype=bool)
-            p = np.zeros(0)
-        else:
-            y = geo.stack @ mc
-            r = geo.dof
-            sample.t = t
-            sample.m = mc
-            sample.usable = usable
-            sample.healthy = self._healthy_ro
-            sample.geo = geo
-            sample.y = y
-            sample.a_hat = a_hat = y[:3]
-            sample.u = u = y[3 : 3 + n]
-            sample.p = p = y[3 + n : 3 + n + r]
-            sample.z = y[3 + n + r :]
-            sample.D = sum(x * x for x in p.tolist())
-            verdict = self.method.step(sample) if given is None else given
-            used = self._healthy_ro if geo is self._hgeo else (self._healthy & usable)
-            blamed = verdict.isolated
-            if blamed or verdict.alarm or self._n_suspect or self._unisolated:
-                self._persistence(t, verdict, sample)
-                # the blamed sensors stay out of this sample's estimate
-                if blamed:
-                    keep = used.copy()
-                    keep[list(blamed)] = False
-                    g2 = self.geometry.get(int(keep @ self._bit))
-                    if g2.spans:
-                        y2 = g2.stack[: 3 + n] @ mc
-                        a_hat, u = y2[:3], y2[3 : 3 + n]
-                        used = keep
-            if self._n_track:
-                self._accumulate(m, u, sample.z, geo, present)
-                if self._count % self.classify_every == 0:
-                    self._classify_all(t, geo)
-        mode = self._mode if geo is self._hgeo else self._mode_now(geo)
-        if mode != self._mode_reported:
-            self._mode_reported = mode
-            self._events.append(Event("mode", -1, t, detail=MODE_NAMES[mode]))
-        gap = self._hgap if geo is self._hgeo else self._gap_of(geo)
-        if gap != self._gap_reported:
-            self._report_monitoring(t, gap)
+            return _Diagnosis(
+                None, np.full(3, np.nan), np.full(n, np.nan), np.zeros(n, dtype=bool), np.zeros(0)
+            )
+        sample = self._sample
+        y = geo.stack @ mc
+        r = geo.dof
+        sample.t = t
+        sample.m = mc
+        sample.usable = usable
+        sample.healthy = self._healthy_ro
+        sample.geo = geo
+        sample.y = y
+        sample.a_hat = a_hat = y[:3]
+        sample.u = u = y[3 : 3 + n]
+        sample.p = p = y[3 + n : 3 + n + r]
+        sample.z = y[3 + n + r :]
+        sample.D = sum(x * x for x in p.tolist())
+        verdict = self.method.step(sample) if given is None else given
+        used = self._healthy_ro if geo is self._hgeo else (self._health.healthy & usable)
+        blamed = verdict.isolated
+        if blamed or verdict.alarm or self._n_suspect or self._unisolated:
+            self._persistence(t, verdict, sample)
+            # the blamed sensors stay out of this sample's estimate
+            if blamed:
+                keep = used.copy()
+                keep[list(blamed)] = False
+                g2 = self.geometry.get(int(keep @ self._bit))
+                if g2.spans:
+                    y2 = g2.stack[: 3 + n] @ mc
+                    a_hat, u = y2[:3], y2[3 : 3 + n]
+                    used = keep
+        if self._n_track:
+            health = self._health
+            suspect, failed = health.status == SUSPECT, health.status == FAILED
+            self._classifier.add(m, u, sample.z, geo, screen.present, suspect, failed)
+            if self._count % self.classify_every == 0:
+                self._classify_all(t)
+        return _Diagnosis(verdict, a_hat, u, used, p)
+
+    def _recover(
+        self, t: float, raw: FloatArray, m: FloatArray, screen: _Screened, diag: _Diagnosis
+    ) -> None:
+        """The recovery component's turn: continuous tracking, then its sample and actions."""
         rc = self.recovery
-        if rc is not None and rc.tracks:
+        if rc is None:
+            return
+        verdict, used, usable = diag.verdict, diag.used, screen.usable
+        status = self._health.status
+        if rc.tracks:
             # continuous calibration: the OK sensors in use; shut while anything is blamed
             gate = verdict is not None and not (
                 verdict.alarm or verdict.isolated or self._n_suspect or self._unisolated
             )
-            rc.track(t, m, used & (self._status == OK), gate)
-        if self.recovery is not None and self.recovery.wants_samples():
+            rc.track(t, m, used & (status == OK), gate)
+        if rc.wants_samples():
             rec = self._record
-            rec.t, rec.raw, rec.usable, rec.present = t, raw, usable, present
+            rec.t, rec.raw, rec.usable, rec.present = t, raw, usable, screen.present
             rec.m = np.where(usable, m, np.nan)
-            rec.healthy, rec.a_hat, rec.used, rec.parity = self._healthy_ro, a_hat, used, p
-            rec.status, rec.fault_types = self._status.copy(), tuple(self._kinds)
+            rec.healthy, rec.a_hat, rec.used, rec.parity = (
+                self._healthy_ro,
+                diag.a_hat,
+                used,
+                diag.parity,
+            )
+            rec.status, rec.fault_types = self._health.status.copy(), tuple(self._health.kinds)
             rec.scale_factors = self._kh.copy()
-            for action in self.recovery.observe(rec):
+            for action in rc.observe(rec):
                 self.apply(action, t)
+
+    def _estimate(
+        self,
+        t: float,
+        raw: FloatArray,
+        screen: _Screened,
+        diag: _Diagnosis,
+        mode: ModuleMode,
+        gap: str,
+    ) -> Estimate:
+        """The sample's `Estimate`, with the events since the last one."""
+        n = self.n
+        used, verdict = diag.used, diag.verdict
         if used is self._healthy_ro and self._all_healthy:
             recon = raw.copy()
         else:
-            recon = np.where(used, raw, self._kh * u)
-        if self._events:
-            events = tuple(self._events)
-            self._events = []
-        else:
-            events = ()
+            recon = np.where(used, raw, self._kh * diag.u)
         if verdict is None:
             stat, thr, ev = math.nan, math.nan, np.zeros(n)
         else:
             stat, thr = verdict.statistic, verdict.threshold
             ev = verdict.evidence if verdict.evidence is not None else np.zeros(n)
         hg = self._hgeo
+        plausible = screen.plausible
+        rc = self.recovery
         return Estimate(
-            t,
-            a_hat,
-            mode <= DEGRADED and not gap,
-            self._status_names,
-            MODE_NAMES[mode],
-            recon,
-            used,
-            stat,
-            thr,
-            ev,
-            hg.isolable,
-            hg.detectable,
-            hg.bases,
-            events,
-            flag_names(flags) if flags else (),
-            _NO_REJECT[n] if plausible is None else present & ~plausible,
-            None if rc is None else rc.calibration_status(),
-            not gap,
+            t=t,
+            specific_force=diag.a_hat,
+            valid=mode <= DEGRADED and not gap,
+            status=self._health.names,
+            mode=MODE_NAMES[mode],
+            reconstructed=recon,
+            used=used,
+            statistic=stat,
+            threshold=thr,
+            evidence=ev,
+            fault_tolerance=hg.isolable,
+            detectable=hg.detectable,
+            bases=hg.bases,
+            events=self._take_events(),
+            flags=flag_names(screen.flags) if screen.flags else (),
+            rejected=_NO_REJECT[n] if plausible is None else screen.present & ~plausible,
+            calibration=None if rc is None else rc.calibration_status(),
+            monitored=not gap,
         )
 
     def _mode_now(self, geo: SubsetGeometry) -> ModuleMode:
@@ -1068,8 +993,19 @@ class Pipeline:
     # -- persistence ------------------------------------------------------------------------
 
     def _persistence(self, t: float, verdict: Verdict, s: ParitySample) -> None:
+        """The verdict's effect: the module's unisolated alarm, the sensors' statuses."""
+        self._module_alarm(t, verdict, s)
         blamed = verdict.isolated
-        # module-level unisolated episode
+        ready = self._health.blame(blamed, verdict.sizes, verdict.kind, t)
+        confirm = np.flatnonzero(ready)
+        if confirm.size:
+            sizes = dict(zip(blamed, verdict.sizes, strict=False))
+            for jj in confirm:
+                self._confirm(int(jj), t, sizes, s.geo)
+
+    def _module_alarm(self, t: float, verdict: Verdict, s: ParitySample) -> None:
+        """The module-level unisolated episode: an alarm without culprit, and its end."""
+        blamed = verdict.isolated
         if verdict.alarm and not blamed:
             self._quiet_run = 0
             self._release_count = 0
@@ -1090,67 +1026,26 @@ class Pipeline:
                 self._quiet_run = 0
                 self._release_count = 0
                 self._events.append(Event("cleared", -1, t))
-        for k, j in enumerate(blamed):
-            st = int(self._status[j])
-            size = verdict.sizes[k] if k < len(verdict.sizes) else math.nan
-            if st == OK:
-                if verdict.kind:
-                    self._kinds[j] = verdict.kind
-                self._set_status(j, SUSPECT, "isolated", t, size=size)
-                self._acc[:, j] = 0.0
-                self._hits[j] = 1
-                self._misses[j] = 0
-                ep = self._episodes[j]
-                ep.append(t)
-                while ep and ep[0] < t - self.intermittent_window_s:
-                    ep.popleft()
-                if len(ep) >= self.intermittent_limit:
-                    # repeated short episodes: spikes, or a fault growing through the
-                    # per-sample threshold; out of service now, the classifier tells which
-                    ep.clear()
-                    self._intermittent[j] = True
-                    self._acc[:, j] = 0.0
-                    self._fail(
-                        j,
-                        t,
-                        self._kinds[j] or "unknown",
-                        size,
-                        f"intermittent: {self.intermittent_limit} episodes in "
-                        f"{self.intermittent_window_s:g} s",
-                    )
-            elif st == SUSPECT:
-                self._hits[j] += 1
-                self._misses[j] = 0
-                if verdict.kind:
-                    self._kinds[j] = verdict.kind
-        for jj in np.flatnonzero(self._status == SUSPECT):
-            j = int(jj)
-            if j not in blamed:
-                self._misses[j] += 1
-                if self._misses[j] >= self.clear_samples:
-                    self._kinds[j] = ""
-                    self._set_status(j, OK, "cleared", t)
-        confirm = np.flatnonzero((self._status == SUSPECT) & (self._hits >= self.confirm_samples))
-        if confirm.size:
-            sizes = dict(zip(blamed, verdict.sizes, strict=False))
-            for jj in confirm:
-                j = int(jj)
-                if not self.method.confirmable(j):
-                    continue
-                # an output repeating right now is left to the stuck check (a frozen value
-                # under a steady input fits the bias model as well)
-                fit = "" if self._repeat[j] else self._classify(j, s.geo)
-                if self._kinds[j] == SCALE_KIND and self._unattributable(j, s.geo, fit, t):
-                    continue
-                kind = self._kinds[j] or fit or "unknown"
-                if kind == SCALE_KIND and fit != SCALE_KIND and s.geo.isolable < 1:
-                    # a set that cannot isolate an additive fault (four sensors) cannot tell
-                    # the method's scale culprit from an offset of any sensor: the type (and
-                    # any recalibration) waits for the classifier to reject the offset
-                    kind = "unknown"
-                # from here on the residual is m - h . a_hat without the sensor: start afresh
-                self._acc[:, j] = 0.0
-                self._fail(j, t, kind, sizes.get(j, math.nan))
+
+    def _confirm(self, j: int, t: float, sizes: dict[int, float], geo: SubsetGeometry) -> None:
+        """Confirm SUSPECT sensor j (blamed often enough) once the method and its type agree."""
+        if not self.method.confirmable(j):
+            return
+        health = self._health
+        # an output repeating right now is left to the stuck check (a frozen value under a
+        # steady input fits the bias model as well)
+        fit = "" if health.repeat[j] else self._classifier.classify(j)
+        if health.kinds[j] == SCALE_KIND and self._unattributable(j, geo, fit, t):
+            return
+        kind = health.kinds[j] or fit or "unknown"
+        if kind == SCALE_KIND and fit != SCALE_KIND and geo.isolable < 1:
+            # a set that cannot isolate an additive fault (four sensors) cannot tell the
+            # method's scale culprit from an offset of any sensor: the type (and any
+            # recalibration) waits for the classifier to reject the offset
+            kind = "unknown"
+        # from here on the residual is m - h . a_hat without the sensor: start afresh
+        self._classifier.forget(j)
+        health.fail(j, t, kind, sizes.get(j, math.nan))
 
     def _unattributable(self, j: int, geo: SubsetGeometry, fit: str, t: float) -> bool:
         """Hold the confirmation of a "scale" culprit whose offset a twin may have?
@@ -1176,11 +1071,7 @@ class Pipeline:
                 self._mode = self._mode_now(self._hgeo)
             return True
         # an offset (or worse) seen along a parity line shared with a twin: not attributable
-        ep = self._episodes[j]
-        if ep:
-            ep.pop()
-        self._kinds[j] = ""
-        self._set_status(j, OK, "cleared", t, detail=f"{fit}-like residual shared with a twin")
+        self._health.withdraw(j, t, f"{fit}-like residual shared with a twin")
         self.method.reset()
         if not self._unisolated:
             self._unisolated = True
@@ -1232,88 +1123,18 @@ class Pipeline:
 
     # -- fault classification ---------------------------------------------------------------
 
-    def _acc_needed(self) -> bool:
-        return self._n_track > 0
-
-    def _accumulate(
-        self, m: FloatArray, u: FloatArray, z: FloatArray, geo: SubsetGeometry, usable: BoolArray
-    ) -> None:
-        """Add this sample's residual of every SUSPECT or FAILED sensor to its sums."""
-        sig = self.noise_sigma
-        inside = (geo.w > 0.0) & usable
-        # leave-one-out residual inside the set (var sigma^2 / w), m - h.a_hat outside it
-        # (var sigma^2 + u_var); both normalised to unit variance
-        r_in = z * np.sqrt(geo.inv_w)
-        sd_out = np.sqrt(sig * sig + geo.u_var)
-        r_out = (m - u) / sd_out
-        r = np.where(inside, r_in, r_out)
-        uu = np.where(inside, u * np.sqrt(geo.w) / sig, u / sd_out)
-        # SUSPECT sensors inside the set, FAILED ones outside it (one normalisation each)
-        track = ((self._status == SUSPECT) & inside) | ((self._status == FAILED) & ~inside)
-        want = track & usable & (np.abs(m) <= self.full_scale) & np.isfinite(r)
-        if not want.any():
-            return
-        acc = self._acc
-        # zero the unwanted entries first: an absent sensor's garbage must not even be squared
-        r = np.where(want, r, 0.0)
-        uu = np.where(want, uu, 0.0)
-        acc[0] += want
-        acc[1] += r
-        acc[2] += uu
-        acc[3] += uu * uu
-        acc[4] += r * uu
-        acc[5] += r * r
-        acc[6] += np.where(want & ~inside, geo.u_var / (sd_out * sd_out), 0.0)
-
-    def _classify(self, j: int, geo: SubsetGeometry) -> str:
-        """Fault type of sensor j from its sums: "scale", "sign", "bias", "noisy" or ""."""
-        cnt, sr, su, suu, sru, srr, svu = (float(v) for v in self._acc[:, j])
-        if cnt < 20:
-            return ""
-        # fits of r = e u (scale), r = beta (bias), r = beta + e u (both); RSS in noise units
-        rss_scale = srr - sru * sru / suu if suu > 0 else srr
-        rss_bias = srr - sr * sr / cnt
-        det = cnt * suu - su * su
-        if det > 1e-9 * max(cnt * suu, 1e-300):
-            beta = (suu * sr - su * sru) / det
-            e = (cnt * sru - su * sr) / det
-            rss_both = srr - beta * sr - e * sru
-        else:
-            rss_both = min(rss_scale, rss_bias)
-        if rss_both / cnt > self.noisy_ratio:
-            return "noisy"
-        # u = h . a_hat carries the estimate's noise, which also enters r = m - u with the
-        # opposite sign (errors in variables): that costs the scale model about
-        # 2 |e| sum var(u noise) even for a pure scale fault under steady excitation, so the
-        # margin grows by that much
-        e_scale = sru / suu if suu > 0 else 0.0
-        margin = self.thresholds.isolation_margin + 4.0 * abs(e_scale) * svu
-        if rss_bias - rss_scale > margin and rss_scale / cnt < 2.0:
-            # a gain below 0.5 of the believed one, or reversed, is no drift to recalibrate
-            return SCALE_KIND if e_scale > -0.5 else "sign"
-        if rss_scale - rss_bias > margin and rss_bias / cnt < 2.0:
-            return "bias"
-        return ""
-
-    def _classify_all(self, t: float, geo: SubsetGeometry) -> None:
-        for jj in np.flatnonzero(self._status == FAILED):
+    def _classify_all(self, t: float) -> None:
+        """Re-classify every FAILED sensor whose type more evidence may still change."""
+        health = self._health
+        for jj in np.flatnonzero(health.status == FAILED):
             j = int(jj)
-            if self._kinds[j] not in _RECLASSIFIABLE:
+            if health.kinds[j] not in RECLASSIFIABLE:
                 continue
-            kind = self._classify(j, geo)
-            if kind == "noisy" and self._intermittent[j]:
+            kind = self._classifier.classify(j)
+            if kind == "noisy" and health.intermittent[j]:
                 kind = "intermittent"
-            if kind and kind != self._kinds[j]:
-                self._reclassify(j, t, kind)
-
-    def _reclassify(self, j: int, t: float, kind: str, detail: str = "") -> None:
-        """A FAILED sensor's fault type became clear: event, and exclusion if not "scale"."""
-        self._kinds[j] = kind
-        self._events.append(Event("classified", j, t, fault=kind, detail=detail))
-        if self.exclude_other_faults and kind != SCALE_KIND:
-            self._set_status(j, EXCLUDED, "excluded", t, detail=f"{kind} fault")
-        else:
-            self._refresh()
+            if kind and kind != health.kinds[j]:
+                health.reclassify(j, t, kind)
 
     # -- batch ------------------------------------------------------------------------------
 
@@ -1365,7 +1186,7 @@ class Pipeline:
 
     def _fast_possible(self) -> bool:
         return not (
-            self._dirty
+            self._health.dirty
             or self._unisolated
             or self._n_suspect
             or (self.recovery is not None and self.recovery.wants_samples())
@@ -1398,38 +1219,21 @@ class Pipeline:
 
         Returns how many samples were processed (0: sample i needs the per-sample path).
         """
-        count = tt.shape[0]
-        end = min(count, i + self.block_size)
-        classify = self._acc_needed()
+        end = min(tt.shape[0], i + self.block_size)
+        classify = self._n_track > 0
         if classify:
             # stop at the next classification so that run() classifies where step() would
-            boundary = i + (self.classify_every - self._count % self.classify_every)
-            end = min(end, boundary)
-        tb = tt[i:end]
-        rb = rr[i:end]
-        pb = pp[i:end]
+            end = min(end, i + (self.classify_every - self._count % self.classify_every))
+        tb, rb, pb = tt[i:end], rr[i:end], pp[i:end]
         mb = rb * self._inv_kh
-        healthy = self._healthy
+        healthy = self._health.healthy
         hcols = np.flatnonzero(healthy)
-        # regular: time increasing and finite; every sensor in service present, plausible and
-        # not repeating its previous output; no OFFLINE sensor delivering data
-        prev_t = np.concatenate(([self._t_prev], tb[:-1]))
-        bad = ~(tb > prev_t) | ~np.isfinite(tb)
         mh = mb[:, hcols]
-        bad |= ~(pb[:, hcols] & (np.abs(mh) <= self.full_scale)).all(axis=1)
-        if self.stuck_after:
-            prev_r = np.vstack([np.array(self._prev_raw)[None, :], rb[:-1]])
-            bad |= (rb[:, hcols] == prev_r[:, hcols]).any(axis=1)
-        offline = np.flatnonzero(self._status == OFFLINE)
-        if offline.size:
-            bad |= pb[:, offline].any(axis=1)
-        stop = np.flatnonzero(bad)
-        b = int(stop[0]) if stop.size else tb.shape[0]
+        b = self._quiet_length(tb, rb, pb, mh, hcols)
         if b == 0:
             return 0
         geo = self.geometry.get(self._healthy_mask)
-        stack = geo.stack
-        y = mh[:b] @ stack[:, hcols].T
+        y = mh[:b] @ geo.stack[:, hcols].T
         sl = slice(i, i + b)
         block = Block.from_stack(
             tb[:b],
@@ -1443,89 +1247,150 @@ class Pipeline:
         q, verdict = self.method.scan(block)
         res.evidence[i : i + q] = block.evidence[:q]
         if q > 0:
-            # changes made after the last sample's report (a recovery action, an operator
-            # call): step() reports their events and the new mode with the next sample, the
-            # first of this block
-            if self._events:
-                res.events.extend(self._events)
-                self._events = []
-            if self._mode != self._mode_reported:
-                self._mode_reported = self._mode
-                res.events.append(Event("mode", -1, float(tb[0]), detail=MODE_NAMES[self._mode]))
-            self._report_monitoring(float(tb[0]), self._hgap)
-            if self._events:
-                res.events.extend(self._events)
-                self._events = []
-            qs = slice(i, i + q)
-            res.t[qs] = tb[:q]
-            res.specific_force[qs] = block.a_hat[:q]
-            mode = self._mode
-            res.valid[qs] = mode <= DEGRADED and not self._hgap
-            res.monitored[qs] = not self._hgap
-            res.status[qs] = self._status
-            res.mode[qs] = mode
-            recon = block.u[:q] * self._kh
-            recon[:, hcols] = rb[:q, hcols]
-            res.reconstructed[qs] = recon
-            res.used[qs] = healthy
-            hg = geo
-            res.fault_tolerance[qs] = hg.isolable
-            res.detectable[qs] = hg.detectable
-            res.bases[qs] = hg.bases
-            if classify:
-                self._accumulate_block(mb[:q], block.u[:q], geo, pb[:q])
-            if self.recovery is not None and self.recovery.tracks:
-                self.recovery.track_block(tb[:q], mb[:q], healthy & (self._status == OK))
-                if self._events:
-                    res.events.extend(self._events)
-                    self._events = []
-            self._t_prev = float(tb[q - 1])
-            self._prev_raw = rb[q - 1].tolist()
-            self._count += q
-            if classify and self._count % self.classify_every == 0:
-                # step() classifies before it reports the sample: do the same for the last one
-                t_last = float(tb[q - 1])
-                self._classify_all(t_last, geo)
-                if self._mode != self._mode_reported:
-                    self._mode_reported = self._mode
-                    self._events.append(Event("mode", -1, t_last, detail=MODE_NAMES[self._mode]))
-                self._report_monitoring(t_last, self._hgap)
-                res.status[i + q - 1] = self._status
-                res.mode[i + q - 1] = self._mode
-                res.valid[i + q - 1] = self._mode <= DEGRADED and not self._hgap
-                res.monitored[i + q - 1] = not self._hgap
-                if self._events:
-                    res.events.extend(self._events)
-                    self._events = []
+            self._store_block(res, i, q, block, (rb, mb, pb), hcols, classify)
         if verdict is None:
             return q
         est = self._process(float(tb[q]), rb[q], pb[q], verdict)
         self._store(res, i + q, est)
         return q + 1
 
-    def _accumulate_block(
-        self, mb: FloatArray, ub: FloatArray, geo: SubsetGeometry, pb: BoolArray
+    def _quiet_length(
+        self, tb: FloatArray, rb: FloatArray, pb: BoolArray, mh: FloatArray, hcols: IntArray
+    ) -> int:
+        """How many samples from the block's start are regular (0 when the first is not).
+
+        Regular: time increasing and finite; every sensor in service present, plausible and
+        not repeating its previous output; no OFFLINE sensor delivering data.
+        """
+        prev_t = np.concatenate(([self._t_prev], tb[:-1]))
+        bad = ~(tb > prev_t) | ~np.isfinite(tb)
+        bad |= ~(pb[:, hcols] & (np.abs(mh) <= self.full_scale)).all(axis=1)
+        if self.stuck_after:
+            prev_r = np.vstack([np.array(self._prev_raw)[None, :], rb[:-1]])
+            bad |= (rb[:, hcols] == prev_r[:, hcols]).any(axis=1)
+        offline = np.flatnonzero(self._health.status == OFFLINE)
+        if offline.size:
+            bad |= pb[:, offline].any(axis=1)
+        stop = np.flatnonzero(bad)
+        return int(stop[0]) if stop.size else tb.shape[0]
+
+    def _store_block(
+        self,
+        res: RunResult,
+        i: int,
+        q: int,
+        block: Block,
+        data: tuple[FloatArray, FloatArray, BoolArray],
+        hcols: IntArray,
+        classify: bool,
     ) -> None:
-        """`_accumulate` over a block, for FAILED sensors (outside the set in service)."""
-        sig = self.noise_sigma
-        failed = self._status == FAILED
-        sd = np.sqrt(sig * sig + geo.u_var)
-        r = (mb - ub) / sd
-        uu = ub / sd
-        ok = np.isfinite(r) & failed & pb & (np.abs(mb) <= self.full_scale)
-        r = np.where(ok, r, 0.0)
-        uu = np.where(ok, uu, 0.0)
-        acc = self._acc
-        acc[0] += ok.sum(axis=0)
-        acc[1] += r.sum(axis=0)
-        acc[2] += uu.sum(axis=0)
-        acc[3] += (uu * uu).sum(axis=0)
-        acc[4] += (r * uu).sum(axis=0)
-        acc[5] += (r * r).sum(axis=0)
-        acc[6] += ok.sum(axis=0) * (geo.u_var / (sd * sd))
+        """The first q samples of a quiet block into ``res``, as `step` would report them.
+
+        ``data``: the block's raw outputs, measurements and presence; ``classify``: the
+        classifier tracks sensors (FAILED ones outside the set: their sums grow).
+        """
+        tb = block.t
+        rb, mb, pb = data
+        # changes made after the last sample's report (a recovery action, an operator call):
+        # step() reports their events and the new mode with the next sample, the first of
+        # this block
+        res.events.extend(self._take_events())
+        self._report_mode(float(tb[0]), self._mode)
+        self._report_monitoring(float(tb[0]), self._hgap)
+        res.events.extend(self._take_events())
+        qs = slice(i, i + q)
+        geo = block.geo
+        healthy = self._health.healthy
+        res.t[qs] = tb[:q]
+        res.specific_force[qs] = block.a_hat[:q]
+        res.valid[qs] = self._mode <= DEGRADED and not self._hgap
+        res.monitored[qs] = not self._hgap
+        res.status[qs] = self._health.status
+        res.mode[qs] = self._mode
+        recon = block.u[:q] * self._kh
+        recon[:, hcols] = rb[:q, hcols]
+        res.reconstructed[qs] = recon
+        res.used[qs] = healthy
+        res.fault_tolerance[qs] = geo.isolable
+        res.detectable[qs] = geo.detectable
+        res.bases[qs] = geo.bases
+        if classify:
+            failed = self._health.status == FAILED
+            self._classifier.add_block(mb[:q], block.u[:q], geo, pb[:q], failed)
+        if self.recovery is not None and self.recovery.tracks:
+            self.recovery.track_block(tb[:q], mb[:q], healthy & (self._health.status == OK))
+            res.events.extend(self._take_events())
+        self._t_prev = float(tb[q - 1])
+        self._prev_raw = rb[q - 1].tolist()
+        self._count += q
+        if classify and self._count % self.classify_every == 0:
+            self._classify_block_end(res, i + q - 1, float(tb[q - 1]))
+
+    def _classify_block_end(self, res: RunResult, k: int, t_last: float) -> None:
+        """step() classifies before it reports a sample: do the same for a block's last one."""
+        self._classify_all(t_last)
+        self._report_mode(t_last, self._mode)
+        self._report_monitoring(t_last, self._hgap)
+        res.status[k] = self._health.status
+        res.mode[k] = self._mode
+        res.valid[k] = self._mode <= DEGRADED and not self._hgap
+        res.monitored[k] = not self._hgap
+        res.events.extend(self._take_events())
 
     def __repr__(self) -> str:
         return (
             f"Pipeline(array={self.array.name!r}, method={self.method_name!r}, "
-            f"mode={self.mode}, status={list(self._status_names)})"
+            f"mode={self.mode}, status={list(self._health.names)})"
         )
+
+
+@dataclass
+class _Screened:
+    """One sample after the data checks (`Pipeline._screen`)."""
+
+    present: BoolArray
+    #: abs(m) <= full scale; None on the quick path (every value plausible)
+    plausible: BoolArray | None
+    usable: BoolArray
+    #: the set to estimate from: in service and usable
+    geo: SubsetGeometry
+    #: the measurements, zero where not used
+    mc: FloatArray
+    flags: int
+
+
+@dataclass
+class _Diagnosis:
+    """One sample after the diagnosis (`Pipeline._diagnose`)."""
+
+    verdict: Verdict | None
+    a_hat: FloatArray
+    u: FloatArray
+    used: BoolArray
+    parity: FloatArray
+
+
+def _configure(
+    config: PipelineConfig | None,
+    rate_hz: float | None,
+    method: str | None,
+    options: PipelineOptions,
+) -> PipelineConfig:
+    """The Pipeline's config: ``config`` (default ``PipelineConfig()``) with the keywords."""
+    if config is not None and not isinstance(config, PipelineConfig):
+        raise ConfigurationError(f"config: {config!r} is not a fdir.pipeline_config.PipelineConfig")
+    changes: dict[str, Any] = dict(options)
+    unknown = sorted(set(changes) - _OPTION_NAMES)
+    if unknown:
+        raise TypeError(f"Pipeline: unexpected keyword argument {unknown[0]!r}")
+    if rate_hz is not None:
+        changes["rate_hz"] = rate_hz
+    if method is not None:
+        changes["method"] = method
+    if config is None:
+        return PipelineConfig(**changes)
+    return config.replace(**changes) if changes else config
+
+
+#: The keyword arguments of `Pipeline` that are fields of `PipelineConfig`.
+_OPTION_NAMES = frozenset(PipelineOptions.__annotations__)
