@@ -310,3 +310,37 @@ def test_the_architecture_page_names_every_module() -> None:
             if f"`{path.stem}`" not in page:
                 missing.append(f"{package}/{relative}")
     assert sorted(set(missing)) == []
+
+
+#: Modules whose functions must stay short, and the limit in lines (issue 13: a Pipeline of
+#: small parts; a function over the limit is split by job, not by cutting it in halves).
+SHORT_FUNCTION_MODULES: Mapping[str, int] = {"fdir/pipeline.py": 60}
+
+
+def long_functions(source: str, limit: int) -> list[str]:
+    """``name (lines)`` of every function or method in ``source`` longer than ``limit`` lines.
+
+    A function's length runs from its ``def`` (decorators not counted) to its last line,
+    docstring and comments included.
+    """
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+            end = node.end_lineno if node.end_lineno is not None else node.lineno
+            length = end - node.lineno + 1
+            if length > limit:
+                found.append(f"{node.name} ({length} lines)")
+    return found
+
+
+@pytest.mark.parametrize(("module", "limit"), sorted(SHORT_FUNCTION_MODULES.items()))
+def test_no_function_over_the_limit(module: str, limit: int) -> None:
+    source = (ROOT / module).read_text(encoding="utf-8")
+    assert long_functions(source, limit) == [], f"{module}: split by job"
+
+
+def test_the_length_check_counts_a_methods_lines() -> None:
+    body = "\n".join(f"        x = {k}" for k in range(60))
+    source = f"class A:\n    def short(self):\n        pass\n\n    def long(self):\n{body}\n"
+    assert long_functions(source, 60) == ["long (61 lines)"]
+    assert long_functions(source, 61) == []
