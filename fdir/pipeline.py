@@ -59,7 +59,6 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any, Unpack
 
 import numpy as np
@@ -772,17 +771,20 @@ class Pipeline:
             return self._reject(t, FLAG_TIME_ORDER, f"time {t!r} does not follow {self._t_prev!r}")
         self._t_prev = t
         m = raw * self._inv_kh
-        screen = self._screen(t, raw, m, present)
+        pr, plausible, usable, geo, mc, flags = self._screen(t, raw, m, present)
         self._count += 1
-        diag = self._diagnose(t, m, screen, given)
-        geo = screen.geo
+        verdict, a_hat, u, used, p = self._diagnose(t, m, mc, geo, usable, pr, given)
         mode = self._mode if geo is self._hgeo else self._mode_now(geo)
-        self._report_mode(t, mode)
+        if mode != self._mode_reported:
+            self._report_mode(t, mode)
         gap = self._hgap if geo is self._hgeo else self._gap_of(geo)
         if gap != self._gap_reported:
             self._report_monitoring(t, gap)
-        self._recover(t, raw, m, screen, diag)
-        return self._estimate(t, raw, screen, diag, mode, gap)
+        if self.recovery is not None:
+            self._recover(t, raw, m, usable, pr, verdict, a_hat, used, p)
+        recon = self._reconstruct(raw, used, u)
+        rejected = _NO_REJECT[self.n] if plausible is None else pr & ~plausible
+        return self._estimate(t, a_hat, recon, used, verdict, rejected, flags, mode, gap)
 
     def _regular(self, ml: list[float], rl: list[float], present: BoolArray | None) -> bool:
         """Quick test of the usual case: every sensor in service present, plausible (the
@@ -814,8 +816,14 @@ class Pipeline:
 
     def _screen(
         self, t: float, raw: FloatArray, m: FloatArray, present: BoolArray | None
-    ) -> _Screened:
-        """The data checks of one sample: which values are usable, the set to estimate from."""
+    ) -> tuple[BoolArray, BoolArray | None, BoolArray, SubsetGeometry, FloatArray, int]:
+        """The data checks of one sample: which values are usable, the set to estimate from.
+
+        Returns ``(present, plausible, usable, geo, mc, flags)``: ``plausible`` (abs(m) within
+        full scale) is None on the quick path, where every value is; ``geo`` the set in
+        service and usable; ``mc`` the measurements, zero where not used; the sample flags.
+        (A tuple, not a record: this runs for every sample.)
+        """
         ml = m.tolist()
         rl = raw.tolist()
         prev = self._prev_raw
@@ -828,7 +836,7 @@ class Pipeline:
                 mc = m
             else:
                 mc = np.where(self._health.healthy, m, 0.0)
-            return _Screened(present, None, self._healthy_ro, self._hgeo, mc, 0)
+            return present, None, self._healthy_ro, self._hgeo, mc, 0
         plausible = np.abs(m) <= self.full_scale
         usable = present & plausible
         repeat = present & (raw == np.array(prev)) if self.stuck_after else present & False
@@ -847,7 +855,7 @@ class Pipeline:
             usable = self._hold_common_mode(t)
         active = self._health.healthy & usable
         geo = self.geometry.get(int(active @ self._bit))
-        return _Screened(present, plausible, usable, geo, np.where(active, m, 0.0), flags)
+        return present, plausible, usable, geo, np.where(active, m, 0.0), flags
 
     def _hold_common_mode(self, t: float) -> BoolArray:
         """No channel delivered a fresh value: a fault common to every channel (the bus, the
@@ -861,15 +869,24 @@ class Pipeline:
         return np.zeros(self.n, dtype=bool)
 
     def _diagnose(
-        self, t: float, m: FloatArray, screen: _Screened, given: Verdict | None
-    ) -> _Diagnosis:
-        """The method's verdict on the set in use, its consequences, the estimate."""
+        self,
+        t: float,
+        m: FloatArray,
+        mc: FloatArray,
+        geo: SubsetGeometry,
+        usable: BoolArray,
+        present: BoolArray,
+        given: Verdict | None,
+    ) -> tuple[Verdict | None, FloatArray, FloatArray, BoolArray, FloatArray]:
+        """The method's verdict on the set in use, its consequences, the estimate.
+
+        Returns ``(verdict, a_hat, u, used, parity)``: no verdict when ``geo`` does not span
+        3-D; ``u = H a_hat``; ``used`` the sensors the estimate came from.
+        """
         n = self.n
-        geo, mc, usable = screen.geo, screen.mc, screen.usable
         if not geo.spans:
-            return _Diagnosis(
-                None, np.full(3, np.nan), np.full(n, np.nan), np.zeros(n, dtype=bool), np.zeros(0)
-            )
+            nothing = np.zeros(n, dtype=bool)
+            return None, np.full(3, np.nan), np.full(n, np.nan), nothing, np.zeros(0)
         sample = self._sample
         y = geo.stack @ mc
         r = geo.dof
@@ -901,19 +918,27 @@ class Pipeline:
         if self._n_track:
             health = self._health
             suspect, failed = health.status == SUSPECT, health.status == FAILED
-            self._classifier.add(m, u, sample.z, geo, screen.present, suspect, failed)
+            self._classifier.add(m, u, sample.z, geo, present, suspect, failed)
             if self._count % self.classify_every == 0:
                 self._classify_all(t)
-        return _Diagnosis(verdict, a_hat, u, used, p)
+        return verdict, a_hat, u, used, p
 
     def _recover(
-        self, t: float, raw: FloatArray, m: FloatArray, screen: _Screened, diag: _Diagnosis
+        self,
+        t: float,
+        raw: FloatArray,
+        m: FloatArray,
+        usable: BoolArray,
+        present: BoolArray,
+        verdict: Verdict | None,
+        a_hat: FloatArray,
+        used: BoolArray,
+        parity: FloatArray,
     ) -> None:
         """The recovery component's turn: continuous tracking, then its sample and actions."""
         rc = self.recovery
         if rc is None:
             return
-        verdict, used, usable = diag.verdict, diag.used, screen.usable
         status = self._health.status
         if rc.tracks:
             # continuous calibration: the OK sensors in use; shut while anything is blamed
@@ -923,46 +948,45 @@ class Pipeline:
             rc.track(t, m, used & (status == OK), gate)
         if rc.wants_samples():
             rec = self._record
-            rec.t, rec.raw, rec.usable, rec.present = t, raw, usable, screen.present
+            rec.t, rec.raw, rec.usable, rec.present = t, raw, usable, present
             rec.m = np.where(usable, m, np.nan)
-            rec.healthy, rec.a_hat, rec.used, rec.parity = (
-                self._healthy_ro,
-                diag.a_hat,
-                used,
-                diag.parity,
-            )
+            rec.healthy, rec.a_hat, rec.used, rec.parity = self._healthy_ro, a_hat, used, parity
             rec.status, rec.fault_types = self._health.status.copy(), tuple(self._health.kinds)
             rec.scale_factors = self._kh.copy()
             for action in rc.observe(rec):
                 self.apply(action, t)
 
+    def _reconstruct(self, raw: FloatArray, used: BoolArray, u: FloatArray) -> FloatArray:
+        """Every sensor's raw output: its own where used, ``Kh_i h_i . a_hat`` elsewhere."""
+        if used is self._healthy_ro and self._all_healthy:
+            return raw.copy()
+        recon: FloatArray = np.where(used, raw, self._kh * u)
+        return recon
+
     def _estimate(
         self,
         t: float,
-        raw: FloatArray,
-        screen: _Screened,
-        diag: _Diagnosis,
+        a_hat: FloatArray,
+        recon: FloatArray,
+        used: BoolArray,
+        verdict: Verdict | None,
+        rejected: BoolArray,
+        flags: int,
         mode: ModuleMode,
         gap: str,
     ) -> Estimate:
         """The sample's `Estimate`, with the events since the last one."""
         n = self.n
-        used, verdict = diag.used, diag.verdict
-        if used is self._healthy_ro and self._all_healthy:
-            recon = raw.copy()
-        else:
-            recon = np.where(used, raw, self._kh * diag.u)
         if verdict is None:
             stat, thr, ev = math.nan, math.nan, np.zeros(n)
         else:
             stat, thr = verdict.statistic, verdict.threshold
             ev = verdict.evidence if verdict.evidence is not None else np.zeros(n)
         hg = self._hgeo
-        plausible = screen.plausible
         rc = self.recovery
         return Estimate(
             t=t,
-            specific_force=diag.a_hat,
+            specific_force=a_hat,
             valid=mode <= DEGRADED and not gap,
             status=self._health.names,
             mode=MODE_NAMES[mode],
@@ -974,9 +998,9 @@ class Pipeline:
             fault_tolerance=hg.isolable,
             detectable=hg.detectable,
             bases=hg.bases,
-            events=self._take_events(),
-            flags=flag_names(screen.flags) if screen.flags else (),
-            rejected=_NO_REJECT[n] if plausible is None else screen.present & ~plausible,
+            events=self._take_events() if self._events else (),
+            flags=flag_names(flags) if flags else (),
+            rejected=rejected,
             calibration=None if rc is None else rc.calibration_status(),
             monitored=not gap,
         )
@@ -1342,32 +1366,6 @@ class Pipeline:
             f"Pipeline(array={self.array.name!r}, method={self.method_name!r}, "
             f"mode={self.mode}, status={list(self._health.names)})"
         )
-
-
-@dataclass
-class _Screened:
-    """One sample after the data checks (`Pipeline._screen`)."""
-
-    present: BoolArray
-    #: abs(m) <= full scale; None on the quick path (every value plausible)
-    plausible: BoolArray | None
-    usable: BoolArray
-    #: the set to estimate from: in service and usable
-    geo: SubsetGeometry
-    #: the measurements, zero where not used
-    mc: FloatArray
-    flags: int
-
-
-@dataclass
-class _Diagnosis:
-    """One sample after the diagnosis (`Pipeline._diagnose`)."""
-
-    verdict: Verdict | None
-    a_hat: FloatArray
-    u: FloatArray
-    used: BoolArray
-    parity: FloatArray
 
 
 def _configure(
