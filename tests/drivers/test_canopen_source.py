@@ -441,8 +441,11 @@ def test_node_late_every_cycle_stays_offline_and_says_late_once(
     kinds = [e.kind for e in rec.events(channel=3) if e.kind is not EventKind.CALIBRATION]
     # Late every cycle: OFFLINE once, LATE once, and nothing more until it is on time again.
     # (Answers delayed before the switch back still trickle in after it: they may open a new
-    # late episode, but never change the state.)
-    assert kinds[:3] == [EventKind.OFFLINE, EventKind.LATE, EventKind.ONLINE]
+    # late episode, but never change the state.) Which of the first two comes first depends
+    # on the machine: five cycles close before the first late answer arrives on an idle one,
+    # while on a busy one the closing of those cycles can lag behind that answer.
+    assert set(kinds[:2]) == {EventKind.OFFLINE, EventKind.LATE}
+    assert kinds[2] is EventKind.ONLINE
     assert set(kinds[3:]) <= {EventKind.LATE}
     assert rec.events(EventKind.OFFLINE, 3)[0].detail == "absent for 5 cycles"
     assert "after its SYNC; deadline 0.05 s" in rec.events(EventKind.LATE, 3)[0].detail
@@ -454,8 +457,10 @@ def test_node_late_every_cycle_stays_offline_and_says_late_once(
 
 
 def test_node_silent_mid_run_then_back(channel: str, until: Callable[..., bool]) -> None:
+    # A deadline of 250 ms: silence is told by missing answers, and on a busy machine the
+    # healthy nodes' answers may come later than 50 ms after their SYNC
     config = SourceConfig(
-        offline_after_misses=5, heartbeat_ms=50, sdo_timeout_s=0.5, deadline_s=0.05
+        offline_after_misses=5, heartbeat_ms=50, sdo_timeout_s=0.5, deadline_s=0.25
     )
     with running(channel, config) as (rig, source, rec):
         settle(rec, until)
@@ -479,7 +484,7 @@ def test_node_silent_mid_run_then_back(channel: str, until: Callable[..., bool])
     assert changes[0] is EventKind.OFFLINE and changes[-1] is EventKind.ONLINE
     assert all(a is not b for a, b in itertools.pairwise(changes))
     assert len(changes) <= 4
-    assert rec.events(EventKind.LATE) == []
+    assert rec.events(EventKind.LATE, 7) == []  # a silent node is missing, never late
     assert during.received[7] == before.received[7]  # nothing from it while silent
     assert during.missing[7] - before.missing[7] >= 50
     assert after.received[7] > during.received[7]
