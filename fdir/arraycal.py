@@ -59,6 +59,7 @@ import numpy.typing as npt
 from fdir.errors import ConfigurationError
 from fdir.geometry import FloatArray, SensorArray
 from fdir.observability import ObservabilityConfig, ObservabilityReport, assess
+from fdir.validation import positive_float
 
 logger = logging.getLogger(__name__)
 
@@ -830,8 +831,7 @@ class ArrayCalibrator:
         of the sensor scale by ``Kh / k_new``.
         """
         j = self._sensor(sensor)
-        if not (math.isfinite(k_new) and k_new > 0.0):
-            raise ConfigurationError(f"k_new: {k_new!r} must be finite and > 0")
+        k_new = positive_float("k_new", k_new)
         n = self.n
         c = float(self.scale_factors[j]) / k_new
         self._x[j] = ((1.0 + self._x[j] * _E_UNIT) * c - 1.0) / _E_UNIT
@@ -865,10 +865,9 @@ class ArrayCalibrator:
             the other sensors of the anchor set.
         """
         j = self._sensor(sensor)
-        if not (math.isfinite(k_new) and k_new > 0.0):
-            raise ConfigurationError(f"k_new: {k_new!r} must be finite and > 0")
-        if scale_std is not None and not (math.isfinite(scale_std) and scale_std > 0.0):
-            raise ConfigurationError(f"scale_std: {scale_std!r} must be finite and > 0")
+        k_new = positive_float("k_new", k_new)
+        if scale_std is not None:
+            scale_std = positive_float("scale_std", scale_std)
         c = None
         if weights is not None:
             c = np.array(weights, dtype=np.float64).reshape(-1)

@@ -25,6 +25,7 @@ import numpy.typing as npt
 
 from fdir.errors import ConfigurationError
 from fdir.geometry import FloatArray
+from fdir.validation import non_negative_float, positive_float
 
 #: Standard gravity, m/s^2 (burn levels are quoted in g).
 GRAVITY = 9.80665
@@ -139,15 +140,12 @@ class FlightProfile:
         drag: float = 2e-3,
         gimbal_hz: float = 0.05,
     ) -> None:
-        if not math.isfinite(duration) or duration <= 0.0:
-            raise ConfigurationError(f"duration: {duration!r} must be finite and > 0 s")
+        duration = positive_float("duration", duration, "s")
         arm = np.asarray(lever_arm, dtype=np.float64).reshape(-1)
         if arm.shape != (3,) or not np.all(np.isfinite(arm)):
             raise ConfigurationError(f"lever_arm: expected 3 finite numbers, got {lever_arm!r}")
-        if not math.isfinite(drag) or drag < 0.0:
-            raise ConfigurationError(f"drag: {drag!r} must be finite and >= 0 m/s^2")
-        if not math.isfinite(gimbal_hz) or gimbal_hz < 0.0:
-            raise ConfigurationError(f"gimbal_hz: {gimbal_hz!r} must be finite and >= 0")
+        drag = non_negative_float("drag", drag, "m/s^2")
+        gimbal_hz = non_negative_float("gimbal_hz", gimbal_hz, "Hz")
         for seg in segments:
             if not isinstance(seg, Segment):
                 raise ConfigurationError(f"segments: {seg!r} is not a Segment")
@@ -181,8 +179,7 @@ class FlightProfile:
         60-400 s between them, each with 1-4 translation pulses (0.05-0.5 m/s^2 along +-y or
         +-z, 2-20 s) and 0-2 attitude manoeuvres (1-5 deg/s, 20-60 s).
         """
-        if not math.isfinite(duration) or duration <= 0.0:
-            raise ConfigurationError(f"duration: {duration!r} must be finite and > 0 s")
+        duration = positive_float("duration", duration, "s")
         segs: list[Segment] = []
         t = float(rng.uniform(20.0, 90.0))
         while t < duration:

@@ -28,6 +28,7 @@ import numpy.typing as npt
 
 from fdir.errors import ConfigurationError
 from fdir.geometry import FloatArray
+from fdir.validation import positive_float
 
 __all__ = [
     "ObservabilityConfig",
@@ -173,8 +174,7 @@ def assess(
         raise ConfigurationError(f"in_set: expected {n} flags, got shape {member.shape}")
     if status is not None and len(status) != n:
         raise ConfigurationError(f"status: expected {n} values, got {len(status)}")
-    if not (math.isfinite(unit) and unit > 0.0):
-        raise ConfigurationError(f"unit: {unit!r} must be finite and > 0")
+    unit = positive_float("unit", unit)
     excited = member & (exc >= cfg.min_excitation_rms)
     ref = np.flatnonzero(excited)
     std, confounded = _relative_std(info, n, ref, cfg.min_information)

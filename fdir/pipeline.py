@@ -99,6 +99,7 @@ from fdir.reconstruction import COVER_TOLERANCE, GeometryTable, SubsetGeometry
 from fdir.recovery import Recovery, RecoveryAction, SelfCalResult, StepRecord
 from fdir.sensor_health import RECLASSIFIABLE, HealthSettings, SensorHealth
 from fdir.thresholds import ThresholdSet
+from fdir.validation import positive_float
 
 logger = logging.getLogger(__name__)
 
@@ -179,14 +180,7 @@ _NO_REJECT = _Falses()
 
 def _scale_value(label: str, value: object) -> float:
     """A scale factor given by a caller: a real number, finite and > 0."""
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise ConfigurationError(f"scale_factor: sensor {label!r} value {value!r} is not a number")
-    v = float(value)
-    if not math.isfinite(v) or v <= 0.0:
-        raise ConfigurationError(
-            f"scale_factor: sensor {label!r} value {value!r} must be finite and > 0"
-        )
-    return v
+    return positive_float(f"scale_factor: sensor {label!r} value", value)
 
 
 #: dtype kinds accepted as real numbers (float, signed and unsigned integers).

@@ -29,8 +29,9 @@ import numpy as np
 from fdir.errors import ConfigurationError
 from fdir.methods import DEFAULT_METHOD, method_class
 from fdir.thresholds import per_test_false_alarm
+from fdir.validation import positive_float, positive_int
 
-__all__ = ["MAX_RATE_HZ", "PipelineConfig", "PipelineOptions", "positive_float", "positive_int"]
+__all__ = ["MAX_RATE_HZ", "PipelineConfig", "PipelineOptions"]
 
 #: Standard gravity, m/s^2 (the full-scale default is quoted in g).
 _G = 9.80665
@@ -40,23 +41,6 @@ MAX_RATE_HZ = 100_000.0
 
 #: Smallest block of `Pipeline.run`'s vectorised path (below it the per-block overhead wins).
 MIN_BLOCK_SIZE = 16
-
-
-def positive_int(name: str, value: object, minimum: int = 1) -> int:
-    """``value`` as an int >= ``minimum``; ConfigurationError naming ``name`` otherwise."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ConfigurationError(f"{name}: {value!r} must be an integer >= {minimum}")
-    return int(value)
-
-
-def positive_float(name: str, value: object) -> float:
-    """``value`` as a finite float > 0; ConfigurationError naming ``name`` otherwise."""
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise ConfigurationError(f"{name}: {value!r} is not a number")
-    v = float(value)
-    if not math.isfinite(v) or v <= 0.0:
-        raise ConfigurationError(f"{name}: {value!r} must be finite and > 0")
-    return v
 
 
 @dataclass(frozen=True)
