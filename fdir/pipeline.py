@@ -293,9 +293,11 @@ class Pipeline:
             raise ConfigurationError(f"recovery: {recovery!r} is not a fdir.pipeline.Recovery")
         self._copy_settings(cfg)
         self._build_parts(cfg, recovery)
+        self._recovery_attached = False  # `reset` resets the recovery once it is attached
         self.reset()
         if recovery is not None:
             recovery.attach(self)
+            self._recovery_attached = True
 
     def _copy_settings(self, cfg: PipelineConfig) -> None:
         """The settings read per sample, as plain attributes (also the public names)."""
@@ -424,9 +426,8 @@ class Pipeline:
         self._sample = ParitySample(self.n, self.geometry.get(self.geometry.full_mask))
         self._refresh()
         self.method.reset()
-        recovery = self.recovery
-        if recovery is not None and getattr(recovery, "pipeline", None) is self:
-            recovery.reset()
+        if self.recovery is not None and self._recovery_attached:
+            self.recovery.reset()
 
     def _status_changed(self, j: int, service_changed: bool) -> None:
         """What depends on the statuses, after sensor j's changed (`SensorHealth` calls it)."""
