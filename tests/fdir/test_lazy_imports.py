@@ -6,11 +6,10 @@ Each check runs in a fresh interpreter, since this test process has imported eve
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
-from pathlib import Path
 
 import pytest
+
+from tests.helpers import run_probe
 
 #: Every fdir module that used to import scipy at its top, those that import them, and the
 #: evaluation layer (which imports them all).
@@ -42,15 +41,7 @@ def _loaded_after(code: str) -> dict[str, list[str]]:
         + "    'methods': sorted(m for m in sys.modules if m.startswith('fdir.methods.')),\n"
         + "}))\n"
     )
-    proc = subprocess.run(
-        [sys.executable, "-c", probe],
-        cwd=Path(__file__).resolve().parents[2],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=True,
-    )
-    loaded: dict[str, list[str]] = json.loads(proc.stdout.splitlines()[-1])
+    loaded: dict[str, list[str]] = json.loads(run_probe(probe).splitlines()[-1])
     return loaded
 
 

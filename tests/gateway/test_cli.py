@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from gateway import cli
+from tests.helpers import run_probe
 
 
 def test_unknown_command_is_one_line_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
@@ -64,10 +65,6 @@ def test_bench_lists_every_target_and_all() -> None:
 
 
 def test_help_lists_without_importing_the_subcommands() -> None:
-    import subprocess
-    import sys
-    from pathlib import Path
-
     probe = (
         "import sys, contextlib, io\n"
         "from gateway import cli\n"
@@ -75,15 +72,8 @@ def test_help_lists_without_importing_the_subcommands() -> None:
         "    cli.main(['--help'])\n"
         "print(sorted(m for m in sys.modules if m.startswith('gateway.commands.')))\n"
     )
-    proc = subprocess.run(
-        [sys.executable, "-c", probe],
-        cwd=Path(__file__).resolve().parents[2],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=True,
-    )
-    imported = {m for m in cli.COMMANDS.values() if f"gateway.commands.{m}" in proc.stdout}
+    loaded = run_probe(probe)
+    imported = {m for m in cli.COMMANDS.values() if f"gateway.commands.{m}" in loaded}
     assert imported == {m for c, m in cli.COMMANDS.items() if c not in cli.COMMAND_HELP}
 
 

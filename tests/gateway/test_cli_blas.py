@@ -4,11 +4,9 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
-import sys
-from pathlib import Path
 
 from gateway import cli
+from tests.helpers import run_probe
 
 #: Imports the CLI module the way the ``accelgw`` entry point does, then reports whether numpy
 #: was already loaded, the variables, and the thread count OpenBLAS really uses (-1 when numpy
@@ -37,16 +35,7 @@ print(json.dumps({"numpy_before": loaded_before, "threads": threads,
 def _probe(**chosen: str) -> dict[str, object]:
     env = {k: v for k, v in os.environ.items() if k not in cli.BLAS_THREAD_VARIABLES}
     env.update(chosen)
-    proc = subprocess.run(
-        [sys.executable, "-c", _PROBE],
-        cwd=Path(__file__).resolve().parents[2],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=True,
-    )
-    result: dict[str, object] = json.loads(proc.stdout)
+    result: dict[str, object] = json.loads(run_probe(_PROBE, env=env))
     return result
 
 
@@ -87,12 +76,4 @@ def test_help_loads_no_numpy() -> None:
         "    cli.main(['--help'])\n"
         "print('numpy' in sys.modules)\n"
     )
-    proc = subprocess.run(
-        [sys.executable, "-c", probe],
-        cwd=Path(__file__).resolve().parents[2],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=True,
-    )
-    assert proc.stdout.strip() == "False"
+    assert run_probe(probe).strip() == "False"

@@ -11,6 +11,7 @@ import pytest
 
 from gateway import cli
 from gateway.logsetup import LEVEL_NAMES, LoggingSetup, held_on_terminal, level_number
+from tests.helpers import Terminal
 
 LINE = re.compile(r"^\d{4}-\d\d-\d\d \d\d:\d\d:\d\d\.\d{3} (?P<level>[A-Z]+) +(?P<name>\S+): ")
 
@@ -108,27 +109,10 @@ def test_global_option_values_are_not_the_subcommand(argv: list[str], chosen: st
     assert cli._chosen_command(argv) == chosen
 
 
-class _Terminal:
-    """A stand-in stderr that says it is a terminal and keeps what is written."""
-
-    def __init__(self) -> None:
-        self.text = ""
-
-    def isatty(self) -> bool:
-        return True
-
-    def write(self, text: str) -> int:
-        self.text += text
-        return len(text)
-
-    def flush(self) -> None:
-        pass
-
-
 def test_a_full_screen_view_keeps_log_lines_until_it_ends(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
-    terminal = _Terminal()
+    terminal = Terminal()
     monkeypatch.setattr("sys.stderr", terminal)
     log = logging.getLogger("gateway.test_logsetup")
     with LoggingSetup("info"):

@@ -23,6 +23,7 @@ from gateway.config import GatewayConfig, load_config
 from gateway.replay import ReplaySetup, replay_log
 from gateway.replay_report import residuals
 from gateway.service import load_layout
+from tests.helpers import Terminal
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 CAPTURE = DATA / "capture.log"
@@ -236,23 +237,6 @@ def test_progress_in_blocks_gives_the_same_run(monkeypatch: pytest.MonkeyPatch) 
     np.testing.assert_array_equal(blocks.run.specific_force, whole.run.specific_force)
 
 
-class _Terminal:
-    """A stderr that says it is a terminal and keeps what is written to it."""
-
-    def __init__(self) -> None:
-        self.text = ""
-
-    def isatty(self) -> bool:
-        return True
-
-    def write(self, text: str) -> int:
-        self.text += text
-        return len(text)
-
-    def flush(self) -> None:
-        """Nothing buffered."""
-
-
 def test_progress_is_drawn_on_a_terminal_and_cleared(
     monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -261,7 +245,7 @@ def test_progress_is_drawn_on_a_terminal_and_cleared(
     import gateway.replay_log
 
     monkeypatch.setattr(gateway.replay_log, "_PROGRESS_EVERY", 1000)
-    terminal = _Terminal()
+    terminal = Terminal()
     monkeypatch.setattr(sys, "stderr", terminal)
     assert cli.main(["replay", str(CAPTURE), "--config", str(CAPTURE_CONFIG)]) == 0
     assert "\raccelgw replay: reading the log" in terminal.text
