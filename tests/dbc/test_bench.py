@@ -14,10 +14,13 @@ def test_bench_reports_every_message(capsys: pytest.CaptureFixture[str]) -> None
     assert [line.split()[0] for line in lines[1:]] == list(Codec().names)
 
 
-def test_typical_values_encode() -> None:
+def test_typical_values_encode_and_decode_to_themselves() -> None:
     codec = Codec()
     for name in codec.names:
-        codec.encode(name, typical_values(codec, name))
+        values = typical_values(codec, name)
+        frame = codec.encode(name, values)
+        decoded = codec.decode(codec.message(name).frame_id, frame, names=False)
+        assert {signal: decoded[signal] for signal in values} == values, name
 
 
 def test_bad_repeat_is_one_line(capsys: pytest.CaptureFixture[str]) -> None:

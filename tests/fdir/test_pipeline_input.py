@@ -214,8 +214,10 @@ def test_any_garbage_never_crashes_and_never_gives_a_silent_wrong_estimate(
             assert est.mode in ("UNISOLATED", "LOST") or est.flags
 
 
-def test_recovery_component_must_be_a_recovery() -> None:
+def test_a_subclass_of_recovery_is_taken_as_the_recovery() -> None:
+    # (anything else is refused: the case "recovery" of the table of bad arguments above)
     class Mine(Recovery):
         pass
 
-    Pipeline(ARRAY, recovery=Mine())
+    mine = Mine()
+    assert Pipeline(ARRAY, recovery=mine).recovery is mine
