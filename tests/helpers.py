@@ -1,4 +1,4 @@
-"""Helpers shared by the test packages: waiting on a condition, a fake terminal, probes.
+"""Helpers shared by the test packages: waiting, a leak check, a fake terminal, probes.
 
 Import them as ``from tests.helpers import wait_until`` (pytest runs with
 ``--import-mode=importlib`` from the repository root, where ``tests`` is a namespace package).
@@ -11,11 +11,16 @@ what it waited for.
 
 from __future__ import annotations
 
+import contextlib
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
+
+import pytest
+
+from drivers.testing import LeakCheck
 
 #: The repository root: where ``python -c`` probes run, so they import this tree's packages.
 REPO_ROOT = Path(__file__).resolve().parents[1]
@@ -84,6 +89,20 @@ def wait_until(
     """
     if not poll_until(predicate, timeout, poll_s):
         raise AssertionError(f"timed out after {timeout:g} s waiting for {what}")
+
+
+@contextlib.contextmanager
+def failing_on_leaks() -> Iterator[None]:
+    """Fail the test when the block leaves a bus, notifier, thread or file descriptor behind.
+
+    For an autouse fixture of the directories whose tests open buses (``yield`` inside it):
+    a leaked virtual channel would let later tests see each other's traffic.
+    """
+    check = LeakCheck()
+    yield
+    leaks = check.leaks()
+    if leaks:
+        pytest.fail("resource leak: " + "; ".join(leaks), pytrace=False)
 
 
 class Terminal:

@@ -12,18 +12,15 @@ import can
 import canopen
 import pytest
 
-from drivers.testing import LeakCheck
+from tests.helpers import failing_on_leaks, poll_until
 
 _names = itertools.count()
 
 
 @pytest.fixture(autouse=True)
 def _no_leaks() -> Iterator[None]:
-    check = LeakCheck()
-    yield
-    leaks = check.leaks()
-    if leaks:
-        pytest.fail("resource leak: " + "; ".join(leaks), pytrace=False)
+    with failing_on_leaks():
+        yield
 
 
 @pytest.fixture
@@ -63,16 +60,6 @@ class Client:
         with self._cond:
             return [data for _, cid, data in self.frames if cid == can_id]
 
-    def wait_for(self, predicate: Callable[[], bool], timeout: float = 2.0) -> bool:
-        deadline = time.monotonic() + timeout
-        with self._cond:
-            while not predicate():
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    return False
-                self._cond.wait(remaining)
-        return True
-
     def close(self) -> None:
         self.network.disconnect()
 
@@ -85,16 +72,11 @@ def client(channel: str) -> Iterator[Client]:
     station.close()
 
 
-def wait_until(predicate: Callable[[], bool], timeout: float = 2.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.005)
-    return True
-
-
 @pytest.fixture
 def until() -> Callable[..., bool]:
-    """``until(predicate, timeout=2.0)``: poll until true; False on timeout."""
-    return wait_until
+    """``until(predicate, timeout=30.0)``: poll until true; False on timeout.
+
+    The deadline is generous (tests.helpers.WAIT_TIMEOUT_S): a wait that passes ends as soon
+    as the predicate holds, and a machine with every core busy may need seconds.
+    """
+    return poll_until

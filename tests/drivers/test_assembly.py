@@ -21,6 +21,7 @@ from drivers.assembly import ChannelState, CycleAssembler, EventKind
 from drivers.canopen_source import CanopenSource, SourceConfig, SourceEvent
 from drivers.errors import DriverConfigError
 from drivers.sample import Sample
+from tests.helpers import wait_until
 
 NODES = P.DEFAULT_NODE_IDS
 SYNC = P.SYNC_COB_ID
@@ -333,13 +334,11 @@ def test_frames_one_by_one_give_what_the_source_gave(channel: str) -> None:
         # the frames after the last closing one may still be on their way through the source
         expected = assembler.counters()
         names = type(expected).__dataclass_fields__
-        deadline = time.monotonic() + 10.0
-        while True:
-            counters = source.counters()
-            if all(getattr(counters, k) == getattr(expected, k) for k in names):
-                break
-            assert time.monotonic() < deadline, f"counters differ: {counters} != {expected}"
-            time.sleep(0.001)
+        wait_until(
+            lambda: all(getattr(source.counters(), k) == getattr(expected, k) for k in names),
+            what=f"the source's counters to equal the assembly's {expected}",
+            poll_s=0.001,
+        )
         deadline = time.monotonic() + 10.0
         while True:
             with lock:

@@ -18,6 +18,7 @@ from hypothesis import strategies as st
 
 from drivers import profile as P
 from drivers.canopen_source import CanopenSource, SourceConfig
+from tests.helpers import wait_until
 
 NODES = P.DEFAULT_NODE_IDS
 
@@ -79,10 +80,11 @@ def test_arbitrary_frames_never_raise_and_never_yield_a_wrong_sample(channel: st
 
     def wait_closed() -> None:
         expected = len(counters_of_sync) - 1  # the last SYNC's cycle stays open
-        deadline = time.monotonic() + 10.0
-        while source.counters().cycles < expected:
-            assert time.monotonic() < deadline, "source stopped processing frames"
-            time.sleep(0.001)
+        wait_until(
+            lambda: source.counters().cycles >= expected,
+            what=f"the source to close {expected} cycles",
+            poll_s=0.001,
+        )
 
     @settings(
         max_examples=max(100, settings.default.max_examples // 4),  # more under a long profile

@@ -10,6 +10,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import can
 import canopen
 import pytest
 
@@ -17,6 +18,7 @@ from drivers import profile as P
 from drivers.errors import DeviceTimeoutError, DriverConfigError, SdoAbortError
 from drivers.sdo_store import SdoScaleStore
 from drivers.simulated_node import SimulatedNode, SimulatedRig
+from tests.helpers import wait_until
 
 Until = Callable[..., bool]
 
@@ -47,6 +49,42 @@ def sync(client: Any, counter: int | None = None) -> None:
     client.send(P.SYNC_COB_ID, b"" if counter is None else bytes([counter]))
 
 
+def handled_so_far(client: Any, node_id: int = 5) -> None:
+    """Wait until the node has handled every frame sent to it and the client has all its answers.
+
+    The node handles its frames one at a time in arrival order and answers SDO in any NMT
+    state, so its answer to an SDO upload sent now follows every frame it sent for the frames
+    before; the client records that answer after them. A test that asserts a frame did not
+    come waits here instead of sleeping.
+    """
+    answers = 0x580 + node_id
+    before = len(client.of(answers))
+    upload = bytes([0x40, P.IDX_DEVICE_TYPE & 0xFF, P.IDX_DEVICE_TYPE >> 8, 0, 0, 0, 0, 0])
+    client.send(0x600 + node_id, upload)
+    wait_until(lambda: len(client.of(answers)) > before, what=f"node {node_id}'s SDO answer")
+
+
+#: CAN ID of :func:`recorded_so_far`'s marker (no node of the tests uses it).
+MARKER = 0x7FF
+
+
+def recorded_so_far(client: Any) -> None:
+    """Wait until the client has recorded every frame already on the channel.
+
+    A marker sent now from a bus of its own queues behind them (the virtual bus delivers in
+    order), so once the client has recorded the marker it has recorded them too.
+    """
+    before = len(client.of(MARKER))
+    with can.Bus(
+        interface="virtual",
+        channel=client.bus.channel_id,
+        receive_own_messages=False,
+        ignore_config=True,
+    ) as bus:
+        bus.send(can.Message(arbitration_id=MARKER, is_extended_id=False))
+    wait_until(lambda: len(client.of(MARKER)) > before, what="the client to record a marker")
+
+
 def test_boot_heartbeat_and_nmt(client: Any, until: Until) -> None:
     node, network = make_node(client)
     try:
@@ -54,7 +92,7 @@ def test_boot_heartbeat_and_nmt(client: Any, until: Until) -> None:
         assert until(lambda: client.of(0x705)[:1] == [b"\x00"])  # boot-up first
         assert until(lambda: b"\x7f" in client.of(0x705))  # then PRE-OPERATIONAL heartbeats
         sync(client, 1)
-        time.sleep(0.05)
+        handled_so_far(client)
         assert client.of(0x185) == []  # no PDO before NMT start
         client.send(0x000, bytes([P.NMT_CMD_START, 5]))
         assert until(lambda: node.nmt_state == "OPERATIONAL")
@@ -62,7 +100,7 @@ def test_boot_heartbeat_and_nmt(client: Any, until: Until) -> None:
         client.send(0x000, bytes([P.NMT_CMD_STOP, 0]))  # broadcast
         assert until(lambda: node.nmt_state == "STOPPED")
         sync(client, 2)
-        time.sleep(0.05)
+        handled_so_far(client)
         assert client.of(0x185) == []
     finally:
         close(node, network)
@@ -78,7 +116,7 @@ def test_sync_answers_carry_stream_value_status_and_echo(client: Any, until: Unt
             sync(client, counter)
             time.sleep(0.01)
         assert until(lambda: len(client.of(0x185)) == 3)
-        time.sleep(0.05)
+        handled_so_far(client)  # the fourth SYNC too
         frames = client.of(0x185)
         assert frames == [
             struct.pack("<fBB", 1.25, 0, 7),
@@ -101,7 +139,7 @@ def test_tpdo_can_be_switched_off_by_its_cob_id(client: Any, until: Until) -> No
         assert until(lambda: node.nmt_state == "OPERATIONAL")
         store.download(0, P.IDX_TPDO1_COMM, 1, struct.pack("<I", 0x80000185))
         sync(client, 1)
-        time.sleep(0.05)
+        handled_so_far(client)
         assert client.of(0x185) == []
         with pytest.raises(SdoAbortError, match="0x06090030"):
             store.download(0, P.IDX_TPDO1_COMM, 1, struct.pack("<I", 0x190))
@@ -209,11 +247,14 @@ def test_silence_and_resume(client: Any, until: Until) -> None:
         client.send(0x000, bytes([P.NMT_CMD_START, 5]))
         assert until(lambda: node.nmt_state == "OPERATIONAL")
         node.silence()
-        time.sleep(0.05)
+        recorded_so_far(client)  # what the node sent before it went dead
         before = len(client.frames)
         sync(client, 1)
-        time.sleep(0.25)  # more than two heartbeat periods
-        assert [cid for _, cid, _ in client.frames[before:] if cid != 0x80] == []
+        # A frame that must not come cannot be waited for: let more than two heartbeat periods
+        # pass (a busy machine only lengthens them), then look at all that arrived until now.
+        time.sleep(0.25)
+        recorded_so_far(client)
+        assert [cid for _, cid, _ in client.frames[before:] if cid not in (0x80, MARKER)] == []
         with pytest.raises(DeviceTimeoutError, match="no valid answer after 2 attempts"):
             store.read(0)
         node.resume()

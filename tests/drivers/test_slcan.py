@@ -17,6 +17,7 @@ from drivers.errors import DriverConfigError
 from drivers.sample import Sample
 from drivers.simulated_node import SimulatedRig
 from drivers.slcan import RecoveringSlcanBus, SimulatedSlcanAdapter, open_slcan_bus
+from tests.helpers import wait_until
 
 
 def value(channel: int, k: int) -> float:
@@ -55,16 +56,18 @@ def test_adapter_answers_and_rejects(channel: str, until: Callable[..., bool]) -
         fd = os.open(adapter.port_name, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
         try:
             os.write(fd, b"V\rt12\rO\rt1232AABB\rX\r")
-            replies = b""
-            deadline = time.monotonic() + 2.0
-            while replies.count(b"\r") + replies.count(b"\a") < 5 and time.monotonic() < deadline:
-                time.sleep(0.01)
+            replies = bytearray()
+
+            def five_replies() -> bool:
                 with contextlib.suppress(BlockingIOError):
-                    replies += os.read(fd, 100)
+                    replies.extend(os.read(fd, 100))
+                return replies.count(b"\r") + replies.count(b"\a") >= 5
+
+            wait_until(five_replies, what="the adapter's five replies")
         finally:
             os.close(fd)
     # version; a frame before "open" refused; open; frame sent; unknown command refused
-    assert replies == b"V1013\r\a\rz\r\a"
+    assert bytes(replies) == b"V1013\r\a\rz\r\a"
 
 
 def test_bitrate_checked() -> None:
@@ -115,7 +118,10 @@ def test_noise_bytes_cost_one_error_each(channel: str) -> None:
         assert _samples_with_all_channels(source, 10, 30.0) == 10
         for count, noise in enumerate(NOISE, start=1):
             adapter.inject(noise)
-            assert _wait(lambda n=count: source.counters().bus_errors >= n, 30.0)
+            wait_until(
+                lambda n=count: source.counters().bus_errors >= n,
+                what=f"{count} bus errors counted",
+            )
             assert _samples_with_all_channels(source, 10, 30.0) == 10  # receiving again
         counters = source.counters()
     assert counters.bus_errors == counters.bus_error_episodes == len(NOISE)
@@ -131,7 +137,10 @@ def test_plain_python_can_slcan_is_recovered_by_the_source(
         assert _samples_with_all_channels(source, 10, 30.0) == 10
         for count, noise in enumerate(NOISE, start=1):
             adapter.inject(noise)
-            assert _wait(lambda n=count: source.counters().bus_error_episodes >= n, 30.0)
+            wait_until(
+                lambda n=count: source.counters().bus_error_episodes >= n,
+                what=f"{count} bus error episodes counted",
+            )
             assert _samples_with_all_channels(source, 10, 30.0) == 10  # receiving again
         counters = source.counters()
     assert counters.bus_error_episodes == len(NOISE)
@@ -148,7 +157,7 @@ def test_truncated_line_costs_one_error_and_no_recovery(channel: str) -> None:
     with _source_over_slcan(channel) as (adapter, source):
         assert _samples_with_all_channels(source, 10, 30.0) == 10
         adapter.inject(b"t18\r")  # a frame line cut after its identifier
-        assert _wait(lambda: source.counters().bus_errors > 0, 30.0)
+        wait_until(lambda: source.counters().bus_errors > 0, what="a bus error counted")
         assert _samples_with_all_channels(source, 20, 30.0) == 20
         counters = source.counters()
     assert counters.bus_errors == counters.bus_error_episodes == 1
@@ -161,7 +170,7 @@ def test_port_failing_under_the_source_is_reopened(channel: str) -> None:
         bus = source._bus
         assert isinstance(bus, RecoveringSlcanBus)
         bus.serialPortOrig.close()  # as if the USB adapter had gone away and come back
-        assert _wait(lambda: bus.reopens >= 1, 30.0)
+        wait_until(lambda: bus.reopens >= 1, what="the bus reopened")
         assert _samples_with_all_channels(source, 20, 30.0) == 20
         counters = source.counters()
     assert counters.bus_recoveries >= 1 and counters.bus_errors >= 3
@@ -182,12 +191,3 @@ def test_recover_interface_falls_back_to_flush_or_nothing() -> None:
     recover_interface(Flushing())  # type: ignore[arg-type]
     recover_interface(object())  # type: ignore[arg-type]
     assert calls == ["recover", "flush"]
-
-
-def _wait(predicate: Callable[[], bool], timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.01)
-    return True

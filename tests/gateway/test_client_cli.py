@@ -10,7 +10,6 @@ import shutil
 import socket
 import tempfile
 import threading
-import time
 from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 from typing import Any
@@ -32,6 +31,7 @@ from gateway.control import (
     require_float,
     require_str,
 )
+from tests.helpers import wait_until
 
 DEADLINE_S = 30.0  # generous: the machine's cores may all be busy
 LABELS = ("S1", "S2", "S3")
@@ -232,10 +232,12 @@ def test_status_watch_prints_every_nth_report_until_the_stream_ends(
     argv = ["status", "--watch", "--every", "2", *(["--json"] if as_json else [])]
     watcher = threading.Thread(target=lambda: result.append(run(*argv, socket_at=server.path)))
     watcher.start()
-    deadline = time.monotonic() + DEADLINE_S
-    while server.counters()["watchers"] == 0:
-        assert time.monotonic() < deadline and watcher.is_alive()
-        time.sleep(0.01)
+    wait_until(
+        lambda: server.counters()["watchers"] > 0 or not watcher.is_alive(),
+        DEADLINE_S,
+        what="the status command's watch",
+    )
+    assert watcher.is_alive()
     for index in range(6):
         server.broadcast(
             {"t": index / 10, "mode": "NOMINAL", "sensors": [{"label": "S1", "status": "OK"}]}
@@ -524,10 +526,7 @@ def test_client_watch_yields_reports_and_ends_with_the_stream(server: ControlSer
 
     consumer = threading.Thread(target=consume)
     consumer.start()
-    deadline = time.monotonic() + DEADLINE_S
-    while server.counters()["watchers"] == 0:
-        assert time.monotonic() < deadline
-        time.sleep(0.01)
+    wait_until(lambda: server.counters()["watchers"] > 0, DEADLINE_S, what="the watch")
     server.broadcast({"n": 1})
     server.broadcast({"n": 2})
     server.close()

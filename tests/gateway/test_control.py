@@ -36,6 +36,7 @@ from gateway.control import (
     require_float,
     require_str,
 )
+from tests.helpers import wait_until
 
 #: The commands of the daemon, and whether each needs write permission.
 COMMANDS = {
@@ -173,13 +174,6 @@ def closed_by_peer(conn: socket.socket) -> bool:
         return True
 
 
-def wait_for(condition: Callable[[], bool], what: str) -> None:
-    deadline = time.monotonic() + DEADLINE_S
-    while not condition():
-        assert time.monotonic() < deadline, f"timed out waiting for {what}"
-        time.sleep(0.01)
-
-
 def group_without_me() -> str | None:
     """A group the test process's user is not in (by primary or supplementary membership)."""
     for group in grp.getgrall():
@@ -249,13 +243,13 @@ def test_several_clients_are_served_at_once(server: ControlServer, handler: Fake
 def test_more_clients_than_the_limit_are_refused_busy(make_server: ServerFactory) -> None:
     server = make_server(max_clients=2)
     with connect(server), connect(server):
-        wait_for(lambda: server.counters()["clients"] == 2, "two clients")
+        wait_until(lambda: server.counters()["clients"] == 2, DEADLINE_S, what="two clients")
         with connect(server) as third:
             reply = read_reply(third)
             assert reply["code"] == "refused" and "max_clients=2" in reply["error"]
             assert closed_by_peer(third)
     assert server.counters()["busy"] == 1
-    wait_for(lambda: server.counters()["clients"] == 0, "the clients to leave")
+    wait_until(lambda: server.counters()["clients"] == 0, DEADLINE_S, what="the clients to leave")
     assert ask(server, {"cmd": "status"})["ok"]
 
 
@@ -396,16 +390,21 @@ def test_a_file_that_is_not_a_socket_is_left_alone(
 
 def test_close_twice_unlinks_and_disconnects(server: ControlServer) -> None:
     with connect(server) as idle:
-        wait_for(lambda: server.counters()["clients"] == 1, "the client")
+        wait_until(lambda: server.counters()["clients"] == 1, DEADLINE_S, what="the client")
         server.close()
         server.close()
         assert closed_by_peer(idle)
     assert not server.path.exists()
-    wait_for(lambda: server.counters()["clients"] == 0, "the client's thread")
+    wait_until(lambda: server.counters()["clients"] == 0, DEADLINE_S, what="the client's thread")
 
 
 def test_close_before_start_is_harmless(short_dir: Path, handler: FakeHandler) -> None:
-    ControlServer(short_dir / "never.sock", handler, commands=COMMANDS).close()
+    path = short_dir / "never.sock"
+    server = ControlServer(path, handler, commands=COMMANDS)
+    server.close()
+    server.close()  # and twice
+    assert not path.exists()  # never bound, nothing to unlink
+    assert server.counters()["clients"] == 0
 
 
 @pytest.mark.parametrize(
@@ -564,7 +563,9 @@ def test_a_watch_client_that_reads_nothing_is_dropped_and_never_blocks_broadcast
             server.broadcast({**report, "index": index})
         elapsed = time.monotonic() - started
         assert server.counters()["watchers_dropped"] == 1
-        wait_for(lambda: server.counters()["watchers"] == 0, "the dropped watcher to go")
+        wait_until(
+            lambda: server.counters()["watchers"] == 0, DEADLINE_S, what="the dropped watcher to go"
+        )
     assert elapsed < 20.0  # 10,000 calls that never wait; a blocked one would hang here
     assert ask(server, {"cmd": "status"})["ok"]
 
@@ -572,7 +573,7 @@ def test_a_watch_client_that_reads_nothing_is_dropped_and_never_blocks_broadcast
 def test_a_watch_client_that_leaves_is_forgotten_without_reports(server: ControlServer) -> None:
     with watch(server, 1):
         assert server.counters()["watchers"] == 1
-    wait_for(lambda: server.counters()["watchers"] == 0, "the watcher to go")
+    wait_until(lambda: server.counters()["watchers"] == 0, DEADLINE_S, what="the watcher to go")
     assert server.counters()["watchers_dropped"] == 0
 
 

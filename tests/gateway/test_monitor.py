@@ -27,6 +27,7 @@ from gateway import cli
 from gateway.commands import monitor as command
 from gateway.control import ControlServer
 from gateway.monitor import BAR_FULL_SCALE, BusModel, evidence_bar, plain_line, render
+from tests.helpers import wait_until
 
 DEADLINE_S = 30.0  # generous: the machine's cores may all be busy
 ROOT = Path(__file__).resolve().parents[2]
@@ -476,13 +477,6 @@ def server(short_dir: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[Control
     served.close()
 
 
-def wait_for(condition: Callable[[], bool], what: str) -> None:
-    deadline = time.monotonic() + DEADLINE_S
-    while not condition():
-        assert time.monotonic() < deadline, f"timed out waiting for {what}"
-        time.sleep(0.01)
-
-
 def test_plain_lines_every_nth_report_then_exit_3_when_the_daemon_goes_away(
     server: ControlServer, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -490,7 +484,7 @@ def test_plain_lines_every_nth_report_then_exit_3_when_the_daemon_goes_away(
     argv = ["monitor", "--socket", os.fspath(server.path), "--every", "2"]
     watcher = threading.Thread(target=lambda: result.append(cli.main(argv)))
     watcher.start()
-    wait_for(lambda: server.counters()["watchers"] == 1, "the monitor's watch")
+    wait_until(lambda: server.counters()["watchers"] == 1, DEADLINE_S, what="the monitor's watch")
     for index in range(6):
         server.broadcast(make_report(t=float(index), samples=index))
     server.close()  # the daemon goes away: the client's stream is cut
@@ -513,7 +507,7 @@ def test_by_default_every_20th_report_is_asked_for(
         target=lambda: result.append(cli.main(["monitor", "--socket", os.fspath(server.path)]))
     )
     watcher.start()
-    wait_for(lambda: server.counters()["watchers"] == 1, "the monitor's watch")
+    wait_until(lambda: server.counters()["watchers"] == 1, DEADLINE_S, what="the monitor's watch")
     for index in range(1, 41):
         server.broadcast(make_report(samples=index))
     server.close()
@@ -635,7 +629,9 @@ def pty_monitor(server: ControlServer) -> Iterator[Callable[[], Pty]]:
         argv = ["monitor", "--socket", os.fspath(server.path), "--every", "1"]
         terminal = Pty(argv, (80, 24))
         started.append(terminal)
-        wait_for(lambda: server.counters()["watchers"] == 1, "the monitor's watch")
+        wait_until(
+            lambda: server.counters()["watchers"] == 1, DEADLINE_S, what="the monitor's watch"
+        )
         server.broadcast(make_report())
         terminal.read_until(lambda text: "DEGRADED" in text, "the first screen")
         return terminal

@@ -17,6 +17,7 @@ import pytest
 
 from gateway import cli
 from gateway.commands.record import RECORD_SUFFIXES, Recording
+from tests.helpers import wait_until
 
 DEADLINE_S = 30.0  # generous: the machine's cores may all be busy
 ROOT = Path(__file__).resolve().parents[2]
@@ -63,10 +64,12 @@ def test_frames_on_the_bus_are_read_back_from_the_file(
     try:
         for message in FRAMES:
             sender.send(message)
-        deadline = time.monotonic() + DEADLINE_S
-        while recording.frames < len(FRAMES):
-            assert time.monotonic() < deadline and thread.is_alive()
-            time.sleep(0.01)
+        wait_until(
+            lambda: recording.frames >= len(FRAMES) or not thread.is_alive(),
+            DEADLINE_S,
+            what=f"{len(FRAMES)} frames recorded",
+        )
+        assert thread.is_alive()
     finally:
         stop.set()
         thread.join(DEADLINE_S)

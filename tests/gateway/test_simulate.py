@@ -15,7 +15,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +34,7 @@ from gateway.simulate import (
     bus_options,
     parse_fault,
 )
+from tests.helpers import wait_until
 
 REPO = Path(__file__).resolve().parents[2]
 #: The accelgw entry point as the installed script runs it (``-m gateway.cli`` would load the
@@ -304,15 +305,6 @@ def _virtual_source(channel: str, rate_hz: float) -> CanopenSource:
     return CanopenSource.open("virtual", channel, config, receive_own_messages=False)
 
 
-def _wait(condition: Callable[[], bool], deadline_s: float = 60.0) -> bool:
-    deadline = time.monotonic() + deadline_s
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.01)
-    return True
-
-
 def test_without_loop_the_flight_finishes_and_holds_its_last_sample(tmp_path: Path) -> None:
     channel = f"sim-end-{os.getpid()}"
     config = SimulationConfig(
@@ -321,12 +313,14 @@ def test_without_loop_the_flight_finishes_and_holds_its_last_sample(tmp_path: Pa
     with RigSimulation(config) as simulation, _virtual_source(channel, 200.0) as source:
         assert simulation.finished.wait(60.0)
         last = simulation.scenario.raw[-1].astype(np.float32)
-        assert _wait(
+        wait_until(
             lambda: (
                 (s := source.read(1.0)) is not None
                 and s.complete
                 and np.array_equal(np.float32(s.raw), last)
-            )
+            ),
+            60.0,
+            what="a complete sample holding the flight's last values",
         )
     assert simulation.report.finished and simulation.report.rounds == 0
     assert simulation.report.syncs >= simulation.n_samples
@@ -344,7 +338,7 @@ def test_with_loop_the_flight_and_its_silences_repeat(tmp_path: Path) -> None:
         nvm_dir=str(tmp_path),
     )
     with RigSimulation(config) as simulation, _virtual_source(channel, 400.0) as source:
-        assert _wait(lambda: simulation.report.rounds >= 2)
+        wait_until(lambda: simulation.report.rounds >= 2, 60.0, what="two rounds of the flight")
         assert not simulation.finished.is_set()
         counters = source.counters()
     # S1 silent from 5 s to the round's end, then answering again: two switches a round

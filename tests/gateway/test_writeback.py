@@ -36,7 +36,6 @@ from drivers.errors import (
 from drivers.file_store import FileScaleStore
 from drivers.sdo_store import SdoScaleStore
 from drivers.simulated_node import SimulatedRig
-from drivers.testing import LeakCheck
 from gateway.journal import Journal, read_journal
 from gateway.writeback import (
     WriteBack,
@@ -45,6 +44,7 @@ from gateway.writeback import (
     WriteRequest,
     same_scale,
 )
+from tests.helpers import failing_on_leaks, poll_until
 
 LABELS = ("S1", "S2", "S3")
 FACTORY = (1.0, 1.0, 1.0)
@@ -56,11 +56,8 @@ DEADLINE_S = 20.0
 
 @pytest.fixture(autouse=True)
 def _no_leaks() -> Iterator[None]:
-    check = LeakCheck()
-    yield
-    leaks = check.leaks()
-    if leaks:
-        pytest.fail("resource leak: " + "; ".join(leaks), pytrace=False)
+    with failing_on_leaks():
+        yield
 
 
 class FakeStore:
@@ -162,17 +159,6 @@ def records(path: Path, kind: str | None = None) -> list[dict[str, Any]]:
     contents = read_journal(path)
     assert contents.errors == [] and contents.torn_lines == 0
     return [r for r in contents.records if kind is None or r["kind"] == kind]
-
-
-def wait_for(predicate: Callable[[], bool], timeout: float = DEADLINE_S) -> bool:
-    """Poll ``predicate`` until true or the deadline passes (a condition wait, no fixed sleep)."""
-    deadline = time.monotonic() + timeout
-    pause = threading.Event()
-    while not predicate():
-        if time.monotonic() > deadline:
-            return False
-        pause.wait(0.002)
-    return True
 
 
 # ------------------------------------------------------------------------ the write path
@@ -521,7 +507,9 @@ def test_submit_runs_on_the_worker_and_outcomes_drain(store: FakeStore, journal_
         writeback.submit(WriteRequest(0, 1.01, "recalibrated"))
         writeback.submit(WriteRequest(1, 1.5, "recalibrated"))
         collected: list[WriteOutcome] = []
-        assert wait_for(lambda: bool(collected.extend(writeback.outcomes())) or len(collected) >= 2)
+        assert poll_until(
+            lambda: bool(collected.extend(writeback.outcomes())) or len(collected) >= 2
+        )
     journal.close()
     assert [o.outcome for o in collected] == ["stored", "refused"]
     assert writeback.outcomes() == []
@@ -751,7 +739,7 @@ def kill_at_random_moment(child: Any, journal: Path, rng: random.Random, log: Pa
     """
     start = journal.stat().st_size if journal.exists() else 0
     target = start + rng.randint(1, 6000)
-    grown = wait_for(
+    grown = poll_until(
         lambda: child.poll() is not None or (journal.exists() and journal.stat().st_size >= target),
         timeout=CHILD_DEADLINE_S,
     )

@@ -10,13 +10,10 @@ from collections.abc import Iterator
 
 import pytest
 
-from drivers.testing import LeakCheck
+from tests.helpers import failing_on_leaks
 
 
 @pytest.fixture(autouse=True)
 def _no_leaks() -> Iterator[None]:
-    check = LeakCheck()
-    yield
-    leaks = check.leaks()
-    if leaks:
-        pytest.fail("resource leak: " + "; ".join(leaks), pytrace=False)
+    with failing_on_leaks():
+        yield

@@ -21,6 +21,7 @@ from gateway import cli
 from gateway.service import GatewayService
 from gateway.simulate import RigSimulation, SimulationConfig
 from gateway.systemd import SystemdNotifier
+from tests.helpers import wait_until
 from tests.integration.helpers import RATE_HZ, service_config
 
 pytestmark = [pytest.mark.integration, pytest.mark.slow]
@@ -214,9 +215,11 @@ def test_systemd_hears_ready_status_watchdog_reloading_stopping_in_order(
             assert service.pipeline.confirm_samples == 7
             n_before = len(seqs)
             assert _cycle_until(service, lambda: len(seqs) > n_before + 200, 60.0)
-    deadline = time.monotonic() + 10.0
-    while not (messages and messages[-1].startswith("STOPPING")) and time.monotonic() < deadline:
-        time.sleep(0.05)
+    wait_until(
+        lambda: bool(messages) and messages[-1].startswith("STOPPING"),
+        30.0,
+        what="the STOPPING notification",
+    )
     listening.clear()
     listener.join(5.0)
     sink.close()
