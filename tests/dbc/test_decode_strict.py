@@ -129,6 +129,7 @@ def signal_values(sig: Any) -> st.SearchStrategy[int | float | str]:
     return st.one_of(numbers, st.sampled_from(names)) if names else numbers
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(st.data())
 def test_every_value_within_range_round_trips(data: st.DataObject) -> None:
@@ -153,6 +154,7 @@ def test_every_value_within_range_round_trips(data: st.DataObject) -> None:
             assert abs(got - sent) <= sig.scale / 2 + 1e-9, (message.name, sig.name, sent, got)
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(
     st.sampled_from([m.name for m in CODEC.database.messages]),
@@ -167,6 +169,7 @@ def test_random_values_encode_or_raise_inside_the_tree(name: str, values: dict[s
         CODEC.encode(name, values)
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(st.data())
 def test_encode_is_bit_exact_with_cantools(data: st.DataObject) -> None:

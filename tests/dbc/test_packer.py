@@ -54,6 +54,7 @@ def _any_value(sig: Any) -> st.SearchStrategy[Any]:
     )
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(st.data())
 def test_the_packer_equals_the_general_path_refusals_included(data: st.DataObject) -> None:

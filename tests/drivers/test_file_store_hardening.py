@@ -70,6 +70,7 @@ def test_arbitrary_bytes_give_a_calibration_or_store_file_error(
     assert len(calibrations) == 9
 
 
+@pytest.mark.slow
 @settings(suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(
     document=st.recursive(

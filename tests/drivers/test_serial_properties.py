@@ -7,6 +7,7 @@ import math
 import struct
 import time
 
+import pytest
 import serial
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -81,6 +82,7 @@ pieces = st.one_of(
 )
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(st.lists(pieces, max_size=12).map(b"".join), st.lists(st.integers(0, 10_000), max_size=8))
 def test_decoder_never_raises_and_never_invents_a_frame(data: bytes, cuts: list[int]) -> None:
@@ -95,6 +97,7 @@ def test_decoder_never_raises_and_never_invents_a_frame(data: bytes, cuts: list[
         k += 1
 
 
+@pytest.mark.slow
 @SETTINGS
 @given(st.lists(st.tuples(st.binary(max_size=50), frame_bytes()), max_size=8))
 def test_every_embedded_frame_is_found(parts: list[tuple[bytes, bytes]]) -> None:

@@ -223,6 +223,7 @@ def build_stream(n: int, seed: int) -> tuple[bytes, list[tuple[int, bytes, int]]
     return bytes(stream), intact, expect
 
 
+@pytest.mark.slow
 def test_hundred_thousand_frames_with_corruption() -> None:
     stream, intact, expect = build_stream(100_000, seed=20261212)
     decoder = FrameDecoder()

@@ -49,6 +49,7 @@ def test_registered_as_a_bench_target() -> None:
     assert TARGETS["fdir"] == "gateway.bench.campaign"
 
 
+@pytest.mark.slow
 def test_same_seed_same_bytes_and_parallel_equals_serial(tmp_path: Path) -> None:
     serial = tmp_path / "serial.json"
     parallel = tmp_path / "parallel.json"
@@ -75,6 +76,7 @@ def test_same_seed_same_bytes_and_parallel_equals_serial(tmp_path: Path) -> None
         assert (report / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+@pytest.mark.slow
 def test_glt_per_sample_detection_matches_theory() -> None:
     # Statistically honest small check: 2000 single-sample biases per size, tolerance 4
     # binomial standard errors (and never more than the acceptance's 3 points).
@@ -86,6 +88,7 @@ def test_glt_per_sample_detection_matches_theory() -> None:
         assert abs(r.diff) <= min(r.halfwidth, 0.03)
 
 
+@pytest.mark.slow
 def test_false_alarms_within_the_budget_on_white_noise() -> None:
     # 60 alarms/h spent by the per-sample test; 30 minutes of flight; the declared alarms
     # (at most one per exceedance) must stay below 1.5 x budget (expected <= 30, limit 45).
@@ -100,6 +103,7 @@ def test_false_alarms_within_the_budget_on_white_noise() -> None:
     assert cell.false_alarms > 0  # the budget is really spent, not wasted
 
 
+@pytest.mark.slow
 def test_scale_faults_on_seed9_isolated_and_default_not_worse_than_peers() -> None:
     runner = TrialRunner(CampaignConfig())
     methods = ["combined", "px4", "ardupilot"]

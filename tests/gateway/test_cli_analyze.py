@@ -173,6 +173,7 @@ def test_unknown_preset_and_missing_file(
     one_error_line(capsys.readouterr().err, "cannot read")
 
 
+@pytest.mark.slow
 def test_console_script_json(tmp_path: Path) -> None:
     script = Path(sys.executable).with_name("accelgw")
     cmd = [str(script)] if script.exists() else [sys.executable, "-m", "gateway.cli"]

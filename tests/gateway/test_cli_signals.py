@@ -60,6 +60,7 @@ def _wait_for_line(proc: subprocess.Popen[str], needle: str, limit_s: float) -> 
     raise AssertionError(f"no line with {needle!r} within {limit_s} s: {lines}")
 
 
+@pytest.mark.slow
 @pytest.mark.integration
 def test_sigterm_during_the_demo_removes_its_temporary_directory(tmp_path: Path) -> None:
     scratch = tmp_path / "tmp"

@@ -27,6 +27,7 @@ def test_text_report_for_eight_sensors(capsys: pytest.CaptureFixture[str]) -> No
     assert "Optimised layout" not in out
 
 
+@pytest.mark.slow
 def test_json_report_keeps_the_documents_choice(capsys: pytest.CaptureFixture[str]) -> None:
     code, out, err = _run(capsys, "9", "--json", "--no-optimise")
     assert code == 0 and err == ""
@@ -44,6 +45,7 @@ def test_json_report_keeps_the_documents_choice(capsys: pytest.CaptureFixture[st
     assert [r["rank"] for r in obj["admissible"]] == list(range(1, counts["admissible"] + 1))
 
 
+@pytest.mark.slow
 def test_json_optimised_layout_reproduces_preset(capsys: pytest.CaptureFixture[str]) -> None:
     code, out, _err = _run(capsys, "6", "--json")
     assert code == 0
@@ -85,6 +87,7 @@ def test_other_mode_is_a_comparison_not_a_check(capsys: pytest.CaptureFixture[st
     assert opt["figures"]["precision_bound"] == 2.5 and rec["figures"]["precision_bound"] == 2.25
 
 
+@pytest.mark.slow
 def test_text_report_names_the_mode(capsys: pytest.CaptureFixture[str]) -> None:
     code, out, _err = _run(capsys, "6", "--mode", "free", "--top", "1")
     assert code == 0
@@ -95,6 +98,7 @@ def test_text_report_names_the_mode(capsys: pytest.CaptureFixture[str]) -> None:
     assert "  A6 " in out and "recorded preset opt-6:" in out and ": reproduced (" in out
 
 
+@pytest.mark.slow
 def test_require_isolable_filters(capsys: pytest.CaptureFixture[str]) -> None:
     code, out, _err = _run(capsys, "9", "--require-isolable", "2", "--json", "--no-optimise")
     assert code == 0

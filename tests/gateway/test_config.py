@@ -122,6 +122,7 @@ toml_values = st.recursive(
 
 
 # generation is slow on a busy machine; the health check would fail the test for that alone
+@pytest.mark.slow
 @settings(suppress_health_check=[HealthCheck.too_slow], deadline=None)
 @given(
     st.dictionaries(

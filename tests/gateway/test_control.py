@@ -622,6 +622,7 @@ _streams = st.lists(st.binary(max_size=300) | _requests, min_size=1, max_size=4)
 )
 
 
+@pytest.mark.slow
 @settings(
     max_examples=120,
     deadline=None,

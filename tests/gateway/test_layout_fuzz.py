@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -47,12 +48,14 @@ def _accepted_or_one_line(call: object) -> None:
         assert isinstance(array, SensorArray)
 
 
+@pytest.mark.slow
 @settings(suppress_health_check=[HealthCheck.too_slow], deadline=None)
 @given(near_layouts | json_values)
 def test_any_json_document_is_a_layout_or_one_usage_line(document: object) -> None:
     _accepted_or_one_line(lambda: layout_from_mapping(document, "fuzz.json"))
 
 
+@pytest.mark.slow
 @settings(
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
     deadline=None,

@@ -157,6 +157,7 @@ def test_every_frame_passes_the_e2e_check(codec: Codec) -> None:
     assert checker.counts["ScaleFactorOld"][E2EStatus.OK] == 6
 
 
+@pytest.mark.slow
 def test_cantools_decode_command_shows_the_names(codec: Codec) -> None:
     # what a bench engineer runs: candump -L can0 | python -m cantools decode dbc/accelgw.dbc
     est = make_estimate(
@@ -301,6 +302,7 @@ def test_diagnosis_reserved_codes(codec: Codec) -> None:
 # -- delta-velocity -------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_delta_velocity_sums_to_the_integral_over_one_hour() -> None:
     """720,000 samples at 200 Hz of a seeded flight-like force: within one step of the integral."""
     codec = Codec()

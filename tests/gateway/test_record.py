@@ -108,6 +108,7 @@ def test_a_duration_ends_the_recording_with_exit_0(
     assert read_back(path) == []  # a complete, empty BLF file
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("stop_signal", [signal.SIGTERM, signal.SIGINT], ids=["term", "int"])
 def test_a_stop_signal_ends_the_recording_with_a_complete_file(
     stop_signal: signal.Signals, tmp_path: Path

@@ -42,6 +42,7 @@ def capture_setup(**fdir: object) -> ReplaySetup:
 # -- the acceptance test ----------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_replaying_the_capture_gives_the_live_runs_status_changes_in_the_same_cycles() -> None:
     result = replay_log(CAPTURE, capture_setup())
     live = result.live
@@ -94,6 +95,7 @@ def test_the_command_writes_the_json_summary(
     assert summary["live"]["equal"] is True
 
 
+@pytest.mark.slow
 def test_the_report_has_its_page_and_plots(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -110,6 +112,7 @@ def test_the_report_has_its_page_and_plots(
     assert "Live run against the replay" in page and "isolated" in page
 
 
+@pytest.mark.slow
 def test_the_residuals_show_the_stuck_sensor_and_leave_the_healthy_in_the_noise() -> None:
     result = replay_log(CAPTURE, capture_setup())
     r = residuals(result)
@@ -219,6 +222,7 @@ def test_without_sdo_traffic_the_default_is_said_on_stderr(
 # -- progress ---------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_progress_in_blocks_gives_the_same_run(monkeypatch: pytest.MonkeyPatch) -> None:
     import gateway.replay_log
     from gateway import replay
@@ -237,6 +241,7 @@ def test_progress_in_blocks_gives_the_same_run(monkeypatch: pytest.MonkeyPatch) 
     np.testing.assert_array_equal(blocks.run.specific_force, whole.run.specific_force)
 
 
+@pytest.mark.slow
 def test_progress_is_drawn_on_a_terminal_and_cleared(
     monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -10,6 +10,7 @@ from gateway import cli
 from gateway.bench import TARGETS
 
 
+@pytest.mark.slow
 def test_the_benchmark_replays_its_capture_completely(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -347,6 +347,7 @@ def test_with_loop_the_flight_and_its_silences_repeat(tmp_path: Path) -> None:
     assert counters.missing[s1] >= 2 * 0.5 * simulation.n_samples * 0.8
 
 
+@pytest.mark.slow
 def test_sigint_stops_a_waiting_rig_process_cleanly(
     tmp_path: Path, rig_process: list[_Rig]
 ) -> None:

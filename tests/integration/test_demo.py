@@ -14,6 +14,7 @@ from gateway.demo import DemoConfig, run_demo
 pytestmark = pytest.mark.integration
 
 
+@pytest.mark.slow
 def test_scale_fault_is_recalibrated_and_written_to_the_device() -> None:
     config = DemoConfig(duration_s=24.0, speed=2.0, stuck_at_s=18.0, channel="test-demo")
     out = io.StringIO()

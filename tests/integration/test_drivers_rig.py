@@ -25,6 +25,7 @@ def stream(channel: int, k: int) -> float:
     return ((k * 7919 + channel * 104729) % 200_003) / 1024.0 - 97.0 + channel * 1e-3
 
 
+@pytest.mark.slow
 def test_nine_nodes_200_hz_ten_seconds_bit_exact() -> None:
     duration_s, rate = 10.0, 200.0
     rig = SimulatedRig.on_virtual_bus("it-rig-10s", stream)
