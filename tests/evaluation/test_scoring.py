@@ -19,7 +19,8 @@ OK, SUSPECT, FAILED, CALIBRATING, EXCLUDED, OFFLINE = range(6)
 NOMINAL, DEGRADED, UNISOLATED, LOST = range(4)
 
 
-def _flight(samples: int = 2000) -> dict[str, np.ndarray]:
+def _quiet_trial(samples: int = 2000) -> dict[str, np.ndarray]:
+    """A trial's record at 1 g along x: every sensor OK, NOMINAL, the estimate 1e-3 off."""
     t = np.arange(samples) / RATE
     a = np.column_stack([np.full(samples, 9.8), np.zeros(samples), np.zeros(samples)])
     return {
@@ -39,7 +40,7 @@ def _score(f: dict[str, np.ndarray], truth: list[FaultRecord], **kw: object) -> 
 
 
 def test_correct_isolation_with_delays() -> None:
-    f = _flight()
+    f = _quiet_trial()
     onset = 500
     f["status"][onset + 3 :, 4] = SUSPECT
     f["status"][onset + 8 :, 4] = FAILED
@@ -59,12 +60,12 @@ def test_correct_isolation_with_delays() -> None:
 
 
 def test_wrong_unisolated_missed_and_false_alarms() -> None:
-    f = _flight()
+    f = _quiet_trial()
     f["status"][600:, 2] = FAILED  # a healthy sensor blamed
     wrong = _score(f, [FaultRecord(4, "bias", 2.0)])
     assert wrong.outcome == "wrong" and wrong.false_alarms == 1
 
-    f = _flight()
+    f = _quiet_trial()
     f["mode"][450:] = UNISOLATED
     f["valid"][400:] = False
     un = _score(f, [FaultRecord(4, "bias", 2.0)])
@@ -73,20 +74,20 @@ def test_wrong_unisolated_missed_and_false_alarms() -> None:
     assert un.sf_rms is None and un.valid_fraction == 0.0
     assert un.false_alarms == 0  # the unisolated alarm came while the fault was present
 
-    missed = _score(_flight(), [FaultRecord(4, "bias", 2.0)])
+    missed = _score(_quiet_trial(), [FaultRecord(4, "bias", 2.0)])
     assert missed.outcome == "missed" and missed.detection_delay_s is None
 
-    f = _flight()
+    f = _quiet_trial()
     f["mode"][100:140] = UNISOLATED
     f["mode"][300:320] = UNISOLATED
     f["status"][700:, 1] = FAILED
     clean = _score(f, [])
     assert clean.outcome == "false_alarm" and clean.false_alarms == 3
-    assert _score(_flight(), []).outcome == "clean"
+    assert _score(_quiet_trial(), []).outcome == "clean"
 
 
 def test_two_faults_need_both_blamed_and_offline_counts() -> None:
-    f = _flight()
+    f = _quiet_trial()
     f["status"][500:, 1] = OFFLINE
     r = _score(f, [FaultRecord(1, "dead", 2.0), FaultRecord(6, "bias", 2.0)])
     assert r.outcome == "unisolated"
@@ -97,7 +98,7 @@ def test_two_faults_need_both_blamed_and_offline_counts() -> None:
 
 
 def test_recalibration_error_in_ppm() -> None:
-    f = _flight()
+    f = _quiet_trial()
     f["status"][500:900, 3] = FAILED
     k_true = np.ones((2000, N))
     k_true[400:, 3] = 1.002
@@ -109,12 +110,12 @@ def test_recalibration_error_in_ppm() -> None:
 
 
 def test_score_rejects_bad_shapes() -> None:
-    f = _flight()
+    f = _quiet_trial()
     f["status"] = f["status"][:, :5]
     with pytest.raises(ConfigurationError, match="status"):
         _score(f, [])
     with pytest.raises(ConfigurationError, match="sensor index"):
-        _score(_flight(), [FaultRecord(12, "bias", 1.0)])
+        _score(_quiet_trial(), [FaultRecord(12, "bias", 1.0)])
 
 
 def test_optimum_rms_against_monte_carlo_least_squares() -> None:

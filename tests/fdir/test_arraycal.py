@@ -11,25 +11,25 @@ from fdir.arraycal import ArrayCalConfig, ArrayCalibrator, ScaleFactorProposal
 from fdir.errors import ConfigurationError
 from fdir.geometry import SensorArray
 from fdir.parity import parity_matrix
+from tests.fdir.helpers import RATE, SIGMA, burn_flight
 
-RATE = 200.0
-SIGMA = 2e-3
 ARRAY = SensorArray.preset("seed-9")
 X_GROUP = [0, 1, 6, 8]  # x, x', S1, S3: the sensors that see the main-engine burns
 
 
-def _flight(seconds: float, seed: int, burn: float = 20.0, lateral: float = 1.0) -> np.ndarray:
+def _long_cycle_flight(
+    seconds: float, seed: int, burn: float = 20.0, lateral: float = 1.0
+) -> np.ndarray:
     """(N, 3) specific force: 40 s x burns every 120 s, +-y and +-z pulses, gimbal wobble."""
-    rng = np.random.default_rng(seed)
-    t = np.arange(int(seconds * RATE)) / RATE
-    a = np.zeros((t.size, 3))
-    phase = (t + rng.uniform(0, 120.0)) % 120.0
-    a[:, 0] = burn * np.clip(np.minimum(phase, 42.0 - phase) / 2.0, 0.0, 1.0)
-    for k, (period, gate) in enumerate(((7.0, 30.0), (11.0, 37.0)), start=1):
-        square = np.sign(np.sin(2 * np.pi * t / period + rng.uniform(0, 6)))
-        a[:, k] = lateral * square * (np.abs(np.sin(2 * np.pi * t / gate)) > 0.8)
-    a[:, 1:] += 0.02 * a[:, :1] * np.sin(2 * np.pi * t / 13.0)[:, None]
-    return a
+    return burn_flight(
+        seconds,
+        seed,
+        burn,
+        lateral,
+        period_s=120.0,
+        burn_s=40.0,
+        gates=((30.0, 0.8), (37.0, 0.8)),  # each lateral axis gated on a sine of its own
+    )
 
 
 def _measure(
@@ -66,7 +66,7 @@ def test_filter_equals_batch_least_squares_with_the_prior() -> None:
     # least squares of eq. (1) with the prior, built here from explicit V and diag(u) matrices.
     rng = np.random.default_rng(2)
     sigma = rng.uniform(1.5e-3, 3e-3, ARRAY.n)
-    a = _flight(6.0, 3)[::1]
+    a = _long_cycle_flight(6.0, 3)[::1]
     e_true = rng.normal(0.0, 2e-4, ARRAY.n)
     b_true = rng.normal(0.0, 2e-3, ARRAY.n)
     t, m, _ = _measure(a, 4, e_true, bias=b_true, sigma=sigma)
@@ -110,7 +110,7 @@ def test_filter_equals_batch_least_squares_with_the_prior() -> None:
 
 
 def test_update_and_update_many_agree_exactly() -> None:
-    a = _flight(40.0, 5)
+    a = _long_cycle_flight(40.0, 5)
     t, m, _ = _measure(a, 6, np.zeros(ARRAY.n))
     healthy = np.ones((t.size, ARRAY.n), dtype=bool)
     healthy[3000:4500, 4] = False  # z out of the set for a while
@@ -129,7 +129,7 @@ def test_update_and_update_many_agree_exactly() -> None:
 
 
 def test_common_mode_is_invisible() -> None:
-    a = _flight(60.0, 7)
+    a = _long_cycle_flight(60.0, 7)
     rng = np.random.default_rng(8)
     e = rng.normal(0.0, 1e-4, ARRAY.n)
     results = []
@@ -146,6 +146,7 @@ def test_common_mode_is_invisible() -> None:
 # -- honesty on flights ---------------------------------------------------------------------
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("seed", [11, 12])
 def test_drifting_array_is_tracked_with_honest_confidence(seed: int) -> None:
     # 30 minutes: initial errors 50 ppm, drifts up to 100 ppm/h, offsets 1 mm/s^2 (0.5 sigma).
@@ -153,7 +154,7 @@ def test_drifting_array_is_tracked_with_honest_confidence(seed: int) -> None:
     e0 = rng.normal(0.0, 50e-6, ARRAY.n)
     drift = rng.uniform(-100e-6, 100e-6, ARRAY.n) / 3600.0
     bias = rng.normal(0.0, 1e-3, ARRAY.n)
-    t, m, e = _measure(_flight(1800.0, seed), seed + 100, e0, drift, bias)
+    t, m, e = _measure(_long_cycle_flight(1800.0, seed), seed + 100, e0, drift, bias)
     cal = ArrayCalibrator(ARRAY, np.ones(ARRAY.n), SIGMA)
     proposals = cal.update_many(t, m)
     est = cal.estimate()
@@ -170,7 +171,7 @@ def test_drifting_array_is_tracked_with_honest_confidence(seed: int) -> None:
 
 
 def test_x_only_flight_cannot_observe_the_lateral_sensors() -> None:
-    a = _flight(600.0, 13, lateral=0.0)
+    a = _long_cycle_flight(600.0, 13, lateral=0.0)
     a[:, 1:] = 0.0
     rng = np.random.default_rng(14)
     e0 = rng.normal(0.0, 300e-6, ARRAY.n)  # large errors: proposals would be due if observable
@@ -202,7 +203,7 @@ def test_x_only_flight_cannot_observe_the_lateral_sensors() -> None:
 
 
 def test_scale_step_is_refused_as_a_jump_and_the_gate_protects() -> None:
-    a = _flight(240.0, 16)
+    a = _long_cycle_flight(240.0, 16)
     rng = np.random.default_rng(17)
     e0 = rng.normal(0.0, 50e-6, ARRAY.n)
     t, m, _ = _measure(a, 18, e0)
@@ -232,7 +233,7 @@ def test_scale_step_is_refused_as_a_jump_and_the_gate_protects() -> None:
 def test_samples_just_before_a_detection_never_reach_the_filter() -> None:
     # The fault starts 1.5 s before the gate closes: the delayed blocks hold those samples and
     # are thrown away with the gate.
-    a = _flight(200.0, 19)
+    a = _long_cycle_flight(200.0, 19)
     t, m, _ = _measure(a, 20, np.zeros(ARRAY.n))
     k0 = int(150.0 * RATE)
     m_fault = m.copy()
@@ -251,7 +252,7 @@ def test_samples_just_before_a_detection_never_reach_the_filter() -> None:
 
 
 def test_noise_burst_blocks_are_rejected() -> None:
-    a = _flight(60.0, 21)
+    a = _long_cycle_flight(60.0, 21)
     t, m, _ = _measure(a, 22, np.zeros(ARRAY.n))
     rng = np.random.default_rng(23)
     m[4000:5000, 5] += rng.normal(0.0, 10 * SIGMA, 1000)
@@ -264,7 +265,7 @@ def test_noise_burst_blocks_are_rejected() -> None:
 
 
 def test_non_finite_values_in_the_set_reject_the_block() -> None:
-    a = _flight(10.0, 24)
+    a = _long_cycle_flight(10.0, 24)
     t, m, _ = _measure(a, 25, np.zeros(ARRAY.n))
     m[500, 2] = np.inf
     cal = ArrayCalibrator(ARRAY, np.ones(ARRAY.n), SIGMA)
@@ -276,7 +277,7 @@ def test_non_finite_values_in_the_set_reject_the_block() -> None:
 
 
 def test_too_small_a_set_learns_nothing() -> None:
-    a = _flight(10.0, 26)
+    a = _long_cycle_flight(10.0, 26)
     t, m, _ = _measure(a, 27, np.zeros(ARRAY.n))
     healthy = np.zeros(ARRAY.n, dtype=bool)
     healthy[[0, 2, 4]] = True  # three sensors: no parity
@@ -288,11 +289,12 @@ def test_too_small_a_set_learns_nothing() -> None:
 # -- proposals and changes of belief --------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_proposal_rebase_and_rate_limit() -> None:
     # Sensor x drifted by 400 ppm. Against the anchor (mean zero over the nine) that is
     # +356 ppm for x and -44 ppm for each other sensor: the proposals say exactly that, so
     # that applying them all leaves the mean scale factor of the set where it was.
-    a = _flight(900.0, 28)
+    a = _long_cycle_flight(900.0, 28)
     e0 = np.zeros(ARRAY.n)
     e0[0] = 400e-6
     t, m, _ = _measure(a, 29, e0)
@@ -328,7 +330,7 @@ def test_proposal_rebase_and_rate_limit() -> None:
 
 
 def test_reset_sensor_returns_it_to_the_prior() -> None:
-    a = _flight(120.0, 30)
+    a = _long_cycle_flight(120.0, 30)
     t, m, _ = _measure(a, 31, np.zeros(ARRAY.n))
     cal = ArrayCalibrator(ARRAY, np.ones(ARRAY.n), SIGMA)
     cal.update_many(t, m)
@@ -345,7 +347,7 @@ def test_reset_sensor_returns_it_to_the_prior() -> None:
 def test_reset_with_reference_weights_ties_the_sensor_to_its_reference() -> None:
     # After a recalibration against x' alone (weights 1 on x'), e_x must equal e_x' plus the
     # fit's noise: their difference has the fit's spread only.
-    a = _flight(120.0, 32)
+    a = _long_cycle_flight(120.0, 32)
     t, m, _ = _measure(a, 33, np.zeros(ARRAY.n))
     cal = ArrayCalibrator(ARRAY, np.ones(ARRAY.n), SIGMA)
     cal.update_many(t, m)

@@ -21,9 +21,8 @@ from fdir.pipeline import monitoring_gap
 from fdir.profile import GRAVITY, FlightProfile, Segment
 from fdir.reconstruction import mask_of
 from fdir.scenario import Fault
+from tests.fdir.helpers import RATE, SIGMA
 
-SIGMA = 2e-3
-RATE = 200.0
 SEED6 = SensorArray.preset("seed-6")  # x, y, z, S1 (xy), S2 (yz), S3 (xz)
 SEED4 = SensorArray.preset("seed-4")  # x, y, z, S
 
@@ -117,6 +116,7 @@ def _seed4_burn(seed: int, fault: Fault) -> Scenario:
     return Scenario(SEED4, seed=seed, profile=FlightProfile([burn], 45.0), faults=[fault])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("first", [0, 10])
 @pytest.mark.parametrize("kind", ["scale", "ramp"])
 def test_a_fault_four_sensors_detected_keeps_the_estimate_invalid(kind: str, first: int) -> None:

@@ -20,8 +20,7 @@ from fdir.methods.base import Sample
 from fdir.methods.glt import GLT
 from fdir.profile import FlightProfile
 from fdir.scenario import ErrorModel, Fault
-
-SIGMA = 2e-3
+from tests.fdir.helpers import SIGMA
 
 
 def _coast(preset: str, faults: list[Fault], seed: int, duration: float = 4.0) -> Scenario:

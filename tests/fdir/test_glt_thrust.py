@@ -16,9 +16,8 @@ from fdir import Pipeline, Scenario, SensorArray
 from fdir.methods.base import Sample
 from fdir.methods.glt import GLT, detection_threshold
 from fdir.profile import GRAVITY, FlightProfile, Segment
+from tests.fdir.helpers import RATE, SIGMA
 
-SIGMA = 2e-3
-RATE = 200.0
 LAYOUTS = ("seed-6", "seed-7", "seed-8", "seed-9")
 
 #: An 8-s flight: a 3 g burn along x with a 2 % gimbal motion from 0.5 s to 7.5 s.

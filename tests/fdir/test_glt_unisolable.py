@@ -25,9 +25,7 @@ from fdir import Pipeline, Scenario, SensorArray
 from fdir.profile import FlightProfile, Segment
 from fdir.scenario import ErrorModel, Fault
 from fdir.selfcal import SelfCalibration
-
-SIGMA = 2e-3
-RATE = 200.0
+from tests.fdir.helpers import RATE, SIGMA
 
 
 def _exercise(burn: float, lateral: float, ramp: float, phase: float) -> FlightProfile:

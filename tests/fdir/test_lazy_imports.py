@@ -50,6 +50,7 @@ def test_importing_fdir_modules_loads_no_scipy() -> None:
     assert loaded["scipy"] == []
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("method", "modules"),
     [

@@ -18,8 +18,7 @@ from fdir.methods.glt import GLT
 from fdir.methods.relations import Relations
 from fdir.methods.sequential import Sequential
 from fdir.thresholds import gaussian_combined
-
-SIGMA = 2e-3
+from tests.fdir.helpers import SIGMA
 
 
 def context(preset: str = "seed-9") -> MethodContext:

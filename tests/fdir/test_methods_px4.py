@@ -15,9 +15,7 @@ from fdir.methods import px4
 from fdir.methods.base import Block, MethodContext, Sample
 from fdir.reconstruction import GeometryTable
 from fdir.thresholds import ThresholdSet
-
-RATE = 200.0
-SIGMA = 2e-3
+from tests.fdir.helpers import RATE, SIGMA, gentle_flight
 
 
 def _context(name: str, budget: float = 0.01) -> MethodContext:
@@ -76,14 +74,6 @@ def _block(ctx: MethodContext, m: np.ndarray) -> Block:
         "evidence": np.zeros((b, n)),
     }
     return Block(**{f.name: values[f.name] for f in dataclasses.fields(Block)})
-
-
-def _flight(array: SensorArray, samples: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    rng = np.random.default_rng(seed)
-    t = np.arange(samples) / RATE
-    a = np.column_stack([9.8 + np.sin(t), 0.3 * np.cos(0.5 * t), 0.1 * np.ones_like(t)])
-    m = a @ array.H.T + rng.normal(0.0, SIGMA, size=(samples, array.n))
-    return t, m
 
 
 def test_normalised_residual_is_the_leave_one_out_prediction_error() -> None:
@@ -170,7 +160,7 @@ def test_limit_spends_the_budget_on_white_noise() -> None:
 def test_detects_and_blames_an_obvious_bias() -> None:
     ctx = _context("seed-9")
     method = px4.Px4Method(ctx, {})
-    _t, m = _flight(ctx.array, 400, seed=3)
+    _t, m = gentle_flight(ctx.array, 400, seed=3)
     m[200:, 4] += 30.0 * SIGMA
     first = None
     for k, s in enumerate(_samples(ctx, m)):
@@ -184,10 +174,10 @@ def test_detects_and_blames_an_obvious_bias() -> None:
     assert isolated == (4,)
 
 
-def test_quiet_on_a_clean_flight() -> None:
+def test_quiet_on_a_cleangentle_flight() -> None:
     ctx = _context("seed-9")
     method = px4.Px4Method(ctx, {})
-    _t, m = _flight(ctx.array, 4000, seed=8)
+    _t, m = gentle_flight(ctx.array, 4000, seed=8)
     verdicts = [method.step(s) for s in _samples(ctx, m)]
     assert not any(v.alarm for v in verdicts)
     assert max(v.statistic for v in verdicts) < method.params.limit
@@ -197,7 +187,7 @@ def test_one_spare_direction_detects_but_never_blames() -> None:
     # seed-4 has one parity dimension: every sensor's residual is the same up to sign.
     ctx = _context("seed-4")
     method = px4.Px4Method(ctx, {})
-    _t, m = _flight(ctx.array, 300, seed=4)
+    _t, m = gentle_flight(ctx.array, 300, seed=4)
     m[100:, 1] += 40.0 * SIGMA
     alarms = [v for v in (method.step(s) for s in _samples(ctx, m)) if v.alarm]
     assert alarms
@@ -206,7 +196,7 @@ def test_one_spare_direction_detects_but_never_blames() -> None:
 
 def test_scan_agrees_with_step() -> None:
     ctx = _context("seed-7")
-    _t, m = _flight(ctx.array, 600, seed=21)
+    _t, m = gentle_flight(ctx.array, 600, seed=21)
     m[350:, 2] += 12.0 * SIGMA
     stepped = px4.Px4Method(ctx, {})
     first = None

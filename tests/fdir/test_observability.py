@@ -11,9 +11,8 @@ from fdir.arraycal import ArrayCalibrator
 from fdir.errors import ConfigurationError
 from fdir.geometry import SensorArray
 from fdir.observability import ObservabilityConfig, assess
+from tests.fdir.helpers import RATE, SIGMA
 
-RATE = 200.0
-SIGMA = 2e-3
 LABELS = [f"s{i}" for i in range(6)]
 
 

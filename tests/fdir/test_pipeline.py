@@ -16,8 +16,7 @@ from fdir.estimate import MODE_NAMES, STATUS_NAMES
 from fdir.profile import GRAVITY, FlightProfile, Segment
 from fdir.relations import select_relations, syndrome
 from fdir.scenario import Fault
-
-SIGMA = 2e-3
+from tests.fdir.helpers import SIGMA
 
 
 def lstsq_force(h: np.ndarray, m: np.ndarray, rows: list[int]) -> np.ndarray:
@@ -38,6 +37,7 @@ def run(array: SensorArray, scenario: Scenario, **options) -> object:
 # -- fault-free flight ------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_fault_free_hour_on_seed9_declares_nothing_and_matches_least_squares() -> None:
     array = SensorArray.preset("seed-9")
     sc = Scenario(array, seed=9, duration=3600.0)
@@ -156,6 +156,7 @@ EXCITED = FlightProfile(
 )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sensor", range(4))
 def test_seed4_scale_fault_isolated_by_sequential_test_when_excited(sensor: int) -> None:
     array = SensorArray.preset("seed-4")
@@ -172,6 +173,7 @@ def test_seed4_scale_fault_isolated_by_sequential_test_when_excited(sensor: int)
     assert ev is not None and ev.fault == "scale"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sensor", range(4))
 def test_seed4_burn_along_one_axis_reports_unisolated_never_a_wrong_culprit(sensor: int) -> None:
     array = SensorArray.preset("seed-4")
@@ -192,6 +194,7 @@ def test_seed4_burn_along_one_axis_reports_unisolated_never_a_wrong_culprit(sens
 # -- slow drift -------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_ramp_drift_detected_before_error_exceeds_admissible_by_half() -> None:
     array = SensorArray.preset("seed-9")
     onset, over, reach = 300.0, 600.0, 1e-3
@@ -218,6 +221,7 @@ SHORT = FlightProfile(
 )
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("fault", "status", "kind"),
     [
@@ -284,6 +288,7 @@ def test_relations_method_isolates_every_single_fault(preset: str) -> None:
         assert res.first("confirmed", j) is not None
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("preset", TABLE_PRESETS)
 def test_relations_method_double_faults_follow_the_table(preset: str) -> None:
     array = SensorArray.preset(preset)

@@ -10,10 +10,9 @@ import pytest
 from fdir import Pipeline, Scenario, SensorArray
 from fdir.estimate import FLAG_COMMON_MODE, FLAG_NAMES, MODE_NAMES, STATUS_NAMES
 from fdir.profile import GRAVITY, FlightProfile, Segment
+from tests.fdir.helpers import RATE, SIGMA
 
 ARRAY = SensorArray.preset("seed-9")
-SIGMA = 2e-3
-RATE = 200.0
 START = 5.0  # the glitch begins here, in a 2 g burn
 PROFILE = FlightProfile(
     [Segment("burn", 1.0, 8.0, (1.0, 0.0, 0.0), 2.0 * GRAVITY, lateral=0.03)], 12.0

@@ -16,7 +16,7 @@ from fdir.profile import GRAVITY, FlightProfile
 from fdir.scenario import Fault
 
 
-def _flight(fault: Fault) -> Scenario:
+def _steady_burn(fault: Fault) -> Scenario:
     array = SensorArray.preset("seed-9")
     # a steady burn: the scale and bias fits cannot tell a frozen output's type apart
     profile = FlightProfile.constant(12.0, 2.0 * GRAVITY)
@@ -32,7 +32,7 @@ def _flight(fault: Fault) -> Scenario:
 )
 @pytest.mark.parametrize("batch", [False, True])
 def test_confirmed_gross_fault_is_named_and_excluded(fault: Fault, kind: str, batch: bool) -> None:
-    flight = _flight(fault)
+    flight = _steady_burn(fault)
     array = flight.array
     pipe = Pipeline(array, noise_sigma=2e-3, rate_hz=200.0)
     j = array.index(str(fault.sensor)) if isinstance(fault.sensor, str) else int(fault.sensor)
@@ -54,7 +54,7 @@ def test_confirmed_gross_fault_is_named_and_excluded(fault: Fault, kind: str, ba
 
 
 def test_step_and_run_agree_on_the_classification() -> None:
-    flight = _flight(Fault.stuck("S2", 3.0, value=-1.0))
+    flight = _steady_burn(Fault.stuck("S2", 3.0, value=-1.0))
     array = SensorArray.preset("seed-9")
     by_step = Pipeline(array)
     stepped = [

@@ -179,6 +179,7 @@ finite_or_not = st.one_of(
 )
 
 
+@pytest.mark.slow
 @settings(max_examples=150, deadline=None, derandomize=True)
 @example(
     # an absent sensor's huge value while another is SUSPECT: the classifier's sums must not

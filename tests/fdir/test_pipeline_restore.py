@@ -13,9 +13,8 @@ from fdir.pipeline import Pipeline
 from fdir.profile import GRAVITY, FlightProfile, Segment
 from fdir.scenario import Fault, Scenario
 from fdir.selfcal import SelfCalibration
+from tests.fdir.helpers import RATE, SIGMA
 
-RATE = 200.0
-SIGMA = 2e-3
 ARRAY = SensorArray.preset("seed-9")
 SENSOR = 6
 
@@ -49,6 +48,7 @@ def _run_until(pipe: Pipeline, t_end: float, start: int = 0) -> tuple[int, list[
     return k, events
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("t_restore", "status_before"), [(21.0, "FAILED"), (25.0, "CALIBRATING"), (33.0, "OK")]
 )

@@ -35,6 +35,7 @@ def event_key(events: Sequence[object]) -> list[tuple[object, ...]]:
     return [(e.kind, e.sensor, e.t, e.fault, e.detail) for e in events]  # type: ignore[attr-defined]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("method", ["combined", "glt", "sequential", "relations"])
 def test_run_gives_the_same_results_as_step(method: str) -> None:
     faults = [
@@ -71,6 +72,7 @@ def test_run_gives_the_same_results_as_step(method: str) -> None:
     assert {e.kind for e in res.events} >= {"isolated", "confirmed", "excluded", "offline"}
 
 
+@pytest.mark.slow
 def test_run_result_estimate_matches_step_estimate() -> None:
     sc = Scenario(ARRAY, seed=22, profile=PROFILE, faults=[Fault.bias_step(1, 4.0, 0.1)])
     steps = by_step(Pipeline(ARRAY), sc)

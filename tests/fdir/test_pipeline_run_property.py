@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
@@ -15,9 +16,8 @@ from fdir.estimate import MODE_NAMES, STATUS_NAMES, Event
 from fdir.profile import GRAVITY, FlightProfile, Segment
 from fdir.scenario import Fault
 from fdir.selfcal import SelfCalibration
+from tests.fdir.helpers import RATE, SIGMA
 
-SIGMA = 2e-3
-RATE = 200.0
 SECONDS = 36.0
 
 
@@ -56,6 +56,7 @@ def _same(a: float, b: float) -> bool:
     return a == b or (math.isnan(a) and math.isnan(b))
 
 
+@pytest.mark.slow
 @settings(max_examples=6, deadline=None, derandomize=True)
 @example(layout="seed-9", seed=22, faults=[("scale_step", 6, 20.0, 0.5)], recovery=True)
 @given(

@@ -16,9 +16,8 @@ import pytest
 from fdir import Pipeline, Scenario, SensorArray
 from fdir.methods.relations import Relations
 from fdir.profile import GRAVITY, FlightProfile, Segment
+from tests.fdir.helpers import RATE, SIGMA
 
-SIGMA = 2e-3
-RATE = 200.0
 #: Alarms per hour the tests' thresholds are set for: high, so that alarms can be counted.
 BUDGET = 36.0
 

@@ -27,6 +27,7 @@ def test_same_seed_same_arrays_other_seed_other_arrays() -> None:
     assert a.specific_force.shape == (24_000, 3) and a.present.dtype == np.bool_
 
 
+@pytest.mark.slow
 def test_default_flight_lasts_40_to_60_minutes_at_200_hz() -> None:
     durations = [Scenario(ARRAY, seed=s).t[-1] for s in range(3)]
     assert all(2400.0 - 0.01 <= d <= 3600.0 for d in durations)

@@ -19,10 +19,9 @@ from fdir.methods.base import Sample, Verdict
 from fdir.methods.combined import Combined
 from fdir.scenario import Fault
 from fdir.selfcal import SelfCalibration
+from tests.fdir.helpers import RATE, SIGMA
 
 ARRAY = SensorArray.preset("seed-4")
-SIGMA = 2e-3
-RATE = 200.0
 
 
 def _ignition_bias_flight(seed: int, sensor: int, seconds: float) -> Scenario:

@@ -16,25 +16,7 @@ from fdir.selfcal import (
     SelfCalibrator,
     reference_row,
 )
-
-RATE = 200.0
-SIGMA = 2e-3
-
-
-def _flight(seconds: float, seed: int, burn: float = 20.0, lateral: float = 1.0) -> np.ndarray:
-    """Specific force (N, 3): x burns with ramps, +-y and +-z pulses, gimbal wobble."""
-    rng = np.random.default_rng(seed)
-    t = np.arange(int(seconds * RATE)) / RATE
-    a = np.zeros((t.size, 3))
-    period = 40.0
-    phase = (t + rng.uniform(0, period)) % period
-    # Burn of 20 s with 2 s ramps, then coast.
-    a[:, 0] = burn * np.clip(np.minimum(phase, 22.0 - phase) / 2.0, 0.0, 1.0)
-    a[:, 1] = lateral * np.sign(np.sin(2 * np.pi * t / 7.0 + rng.uniform(0, 6)))
-    a[:, 2] = lateral * np.sign(np.sin(2 * np.pi * t / 11.0 + rng.uniform(0, 6)))
-    a[:, 1:] *= (np.abs(np.sin(2 * np.pi * t / 3.0)) > 0.5)[:, None]
-    a[:, 1:] += 0.02 * a[:, :1] * np.sin(2 * np.pi * t / 13.0)[:, None]
-    return a
+from tests.fdir.helpers import RATE, SIGMA, burn_flight
 
 
 def _data(
@@ -73,7 +55,7 @@ def _setup(
     kh = rng.uniform(0.5, 2.0, array.n)
     k_true = kh * (1.0 + rng.normal(0.0, 0.0, array.n))
     k_true[j] *= 1.0 + step
-    a = _flight(seconds, seed, **flight)
+    a = burn_flight(seconds, seed, **flight)
     m = _data(array, a, k_true, kh, seed)
     u, sigma_u = _u_f(array, m, kh, j)
     return u, m[:, j] * kh[j], sigma_u, float(kh[j]), float(k_true[j])
@@ -281,7 +263,7 @@ def test_lateral_sensor_needs_lateral_excitation() -> None:
     assert abs(res.k / k_true - 1.0) < 100e-6
     # x burns only, no lateral component at all: y sees nothing but noise.
     array = SensorArray.preset("seed-9")
-    a = _flight(60.0, 22, lateral=0.0)
+    a = burn_flight(60.0, 22, lateral=0.0)
     a[:, 1:] = 0.0
     kh_all = np.ones(array.n)
     m = _data(array, a, kh_all, kh_all, 22)

@@ -12,9 +12,7 @@ from fdir.pipeline import Pipeline
 from fdir.profile import GRAVITY, FlightProfile, Segment
 from fdir.scenario import ErrorModel, Fault, Scenario
 from fdir.selfcal import CalibrationRefused, SelfCalibration
-
-RATE = 200.0
-SIGMA = 2e-3
+from tests.fdir.helpers import RATE, SIGMA
 
 
 def _burn_profile(start: float = 10.0, burn: float = 62.0, tail: float = 20.0) -> FlightProfile:
@@ -123,6 +121,7 @@ def test_two_simultaneous_scale_faults_are_both_recalibrated(layout: str) -> Non
     assert pipe.status == ("OK",) * array.n
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     ("layout", "labels", "spacing"),
     [
@@ -215,6 +214,7 @@ def test_an_x_only_flight_proposes_nothing_for_what_it_cannot_see() -> None:
         pipe.calibration_report(2)
 
 
+@pytest.mark.slow
 def test_manual_window_applies_only_on_request() -> None:
     array = SensorArray.preset("seed-9")
     scen = Scenario(
@@ -240,6 +240,7 @@ def test_manual_window_applies_only_on_request() -> None:
     assert not res.events_of("recalibrated")  # 200 ppm is below the admissible error
 
 
+@pytest.mark.slow
 def test_continuous_calibration_over_a_60_minute_flight() -> None:
     # The error model of docs/fdir-runtime.md (50 ppm, drifts up to 100 ppm/h) on seed-9 over
     # 60 minutes of the standard profile (burns along x, translation pulses on +-y and +-z).

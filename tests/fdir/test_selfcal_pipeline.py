@@ -13,9 +13,8 @@ from fdir.pipeline import Pipeline
 from fdir.profile import GRAVITY, FlightProfile, Segment
 from fdir.scenario import Fault, Scenario
 from fdir.selfcal import CalibrationRefused, CalibrationStatus, SelfCalConfig, SelfCalibration
+from tests.fdir.helpers import RATE, SIGMA
 
-RATE = 200.0
-SIGMA = 2e-3
 ARRAY = SensorArray.preset("seed-9")
 
 

@@ -14,9 +14,7 @@ import pytest
 from fdir import Pipeline, SensorArray
 from fdir.methods.base import Sample
 from fdir.methods.sequential import Sequential
-
-SIGMA = 2e-3
-RATE = 200.0
+from tests.fdir.helpers import RATE, SIGMA
 
 
 def _samples(pipe: Pipeline, m: np.ndarray) -> list[Sample]:
@@ -24,7 +22,7 @@ def _samples(pipe: Pipeline, m: np.ndarray) -> list[Sample]:
     return [Sample.from_measurements(geo, row, k / RATE) for k, row in enumerate(m)]
 
 
-def _flight() -> tuple[Pipeline, np.ndarray]:
+def _burn_then_lateral() -> tuple[Pipeline, np.ndarray]:
     """20 s at 3 g along x (x's healthy error -1.3e-4), then 10 s at 1.4 m/s^2 along y + z.
 
     S2 (sensor 7, axis (0, 1, 1) / sqrt 2) has a scale error of 2e-3 throughout.
@@ -43,7 +41,7 @@ def _flight() -> tuple[Pipeline, np.ndarray]:
 
 
 def test_the_faulty_lateral_sensor_is_named_though_a_healthy_one_is_measured_better() -> None:
-    pipe, m = _flight()
+    pipe, m = _burn_then_lateral()
     seq = Sequential(pipe.context)
     verdicts = [seq.step(s) for s in _samples(pipe, m)]
     named = {v.isolated for v in verdicts if v.isolated}
@@ -57,7 +55,7 @@ def test_the_faulty_lateral_sensor_is_named_though_a_healthy_one_is_measured_bet
 
 
 def test_excess_statistics_follow_their_definitions() -> None:
-    pipe, m = _flight()
+    pipe, m = _burn_then_lateral()
     seq = Sequential(pipe.context)
     for s in _samples(pipe, m[:5000]):
         seq.step(s)
@@ -81,7 +79,7 @@ def test_excess_statistics_follow_their_definitions() -> None:
 def test_step_and_scan_keep_the_same_band_sums(decimate: int) -> None:
     from fdir.methods.base import Block
 
-    pipe, m = _flight()
+    pipe, m = _burn_then_lateral()
     one = Sequential(pipe.context, {"decimate": decimate})
     for s in _samples(pipe, m[:3000]):
         one.step(s)
@@ -96,7 +94,7 @@ def test_step_and_scan_keep_the_same_band_sums(decimate: int) -> None:
 
 
 def test_window_flags_follow_their_definition() -> None:
-    pipe, _m = _flight()
+    pipe, _m = _burn_then_lateral()
     seq = Sequential(pipe.context)
     rng = np.random.default_rng(2)
     n = 9

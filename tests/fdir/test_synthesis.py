@@ -79,6 +79,7 @@ def _brute_sources(h: np.ndarray, u: np.ndarray, cap: int) -> int:
     return best(frozenset(range(n)), cap)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", [5, 6, 7])
 def test_sources_match_brute_force(n: int) -> None:
     cat = _Catalogue(CATALOGUE7)
@@ -157,6 +158,7 @@ def _report(n: int, require_isolable: int | None = None) -> MorphologicalAnalysi
     return enumerate_variants(n, require_isolable=require_isolable)
 
 
+@pytest.mark.slow
 def test_synthesize_9_keeps_the_documents_choice() -> None:
     report = _report(9)
     seed9 = report.find(SEED_LAYOUTS["seed-9"])
@@ -175,6 +177,7 @@ def test_synthesize_9_keeps_the_documents_choice() -> None:
         assert r.variant.triple_redundant and r.variant.small_relations
 
 
+@pytest.mark.slow
 def test_require_isolable_filters_and_validates() -> None:
     report = _report(9, 2)
     assert len(report.admissible) < len(_report(9).admissible)
@@ -381,6 +384,7 @@ def test_recorded_presets_use_the_default_modes() -> None:
     assert default_mode(11) == MODE_FREE  # nothing recorded: free
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n", [5, 6])
 def test_optimiser_reproduces_recorded_presets(n: int) -> None:
     _assert_reproduces(n, MODE_FREE, f"opt-{n}")

@@ -21,10 +21,9 @@ from evaluation.scoring import optimum_rms
 from fdir import Pipeline, RunResult, Scenario, SensorArray
 from fdir.profile import GRAVITY, FlightProfile, Segment
 from fdir.scenario import Fault
+from tests.fdir.helpers import RATE, SIGMA
 
 ARRAY = SensorArray.preset("seed-6")
-SIGMA = 2e-3
-RATE = 200.0
 #: The error RMS of least squares over all six sensors (white noise): the healthy level.
 HEALTHY_RMS = optimum_rms(ARRAY.H, range(ARRAY.n), SIGMA)
 #: (first faulty sensor, second): z then S3, y then S1 -- the pairs whose second offset has a
@@ -61,6 +60,7 @@ def _burn_flight(seed: int, first: int, second: int) -> Scenario:
     return Scenario(ARRAY, seed=seed, profile=FlightProfile([burn], 100.0), faults=faults)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("first", "second"), PAIRS)
 def test_an_offset_with_a_weakly_excited_twin_blames_no_healthy_sensor(
     first: int, second: int
