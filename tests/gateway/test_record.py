@@ -17,6 +17,7 @@ import pytest
 
 from gateway import cli
 from gateway.commands.record import RECORD_SUFFIXES, Recording
+from tests.helpers import wait_until
 
 DEADLINE_S = 30.0  # generous: the machine's cores may all be busy
 ROOT = Path(__file__).resolve().parents[2]
@@ -63,10 +64,12 @@ def test_frames_on_the_bus_are_read_back_from_the_file(
     try:
         for message in FRAMES:
             sender.send(message)
-        deadline = time.monotonic() + DEADLINE_S
-        while recording.frames < len(FRAMES):
-            assert time.monotonic() < deadline and thread.is_alive()
-            time.sleep(0.01)
+        wait_until(
+            lambda: recording.frames >= len(FRAMES) or not thread.is_alive(),
+            DEADLINE_S,
+            what=f"{len(FRAMES)} frames recorded",
+        )
+        assert thread.is_alive()
     finally:
         stop.set()
         thread.join(DEADLINE_S)
@@ -105,6 +108,7 @@ def test_a_duration_ends_the_recording_with_exit_0(
     assert read_back(path) == []  # a complete, empty BLF file
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("stop_signal", [signal.SIGTERM, signal.SIGINT], ids=["term", "int"])
 def test_a_stop_signal_ends_the_recording_with_a_complete_file(
     stop_signal: signal.Signals, tmp_path: Path

@@ -23,6 +23,7 @@ from gateway.config import GatewayConfig, load_config
 from gateway.replay import ReplaySetup, replay_log
 from gateway.replay_report import residuals
 from gateway.service import load_layout
+from tests.helpers import Terminal
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 CAPTURE = DATA / "capture.log"
@@ -41,6 +42,7 @@ def capture_setup(**fdir: object) -> ReplaySetup:
 # -- the acceptance test ----------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_replaying_the_capture_gives_the_live_runs_status_changes_in_the_same_cycles() -> None:
     result = replay_log(CAPTURE, capture_setup())
     live = result.live
@@ -93,6 +95,7 @@ def test_the_command_writes_the_json_summary(
     assert summary["live"]["equal"] is True
 
 
+@pytest.mark.slow
 def test_the_report_has_its_page_and_plots(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -109,6 +112,7 @@ def test_the_report_has_its_page_and_plots(
     assert "Live run against the replay" in page and "isolated" in page
 
 
+@pytest.mark.slow
 def test_the_residuals_show_the_stuck_sensor_and_leave_the_healthy_in_the_noise() -> None:
     result = replay_log(CAPTURE, capture_setup())
     r = residuals(result)
@@ -218,6 +222,7 @@ def test_without_sdo_traffic_the_default_is_said_on_stderr(
 # -- progress ---------------------------------------------------------------------------------
 
 
+@pytest.mark.slow
 def test_progress_in_blocks_gives_the_same_run(monkeypatch: pytest.MonkeyPatch) -> None:
     import gateway.replay_log
     from gateway import replay
@@ -236,23 +241,7 @@ def test_progress_in_blocks_gives_the_same_run(monkeypatch: pytest.MonkeyPatch) 
     np.testing.assert_array_equal(blocks.run.specific_force, whole.run.specific_force)
 
 
-class _Terminal:
-    """A stderr that says it is a terminal and keeps what is written to it."""
-
-    def __init__(self) -> None:
-        self.text = ""
-
-    def isatty(self) -> bool:
-        return True
-
-    def write(self, text: str) -> int:
-        self.text += text
-        return len(text)
-
-    def flush(self) -> None:
-        """Nothing buffered."""
-
-
+@pytest.mark.slow
 def test_progress_is_drawn_on_a_terminal_and_cleared(
     monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -261,7 +250,7 @@ def test_progress_is_drawn_on_a_terminal_and_cleared(
     import gateway.replay_log
 
     monkeypatch.setattr(gateway.replay_log, "_PROGRESS_EVERY", 1000)
-    terminal = _Terminal()
+    terminal = Terminal()
     monkeypatch.setattr(sys, "stderr", terminal)
     assert cli.main(["replay", str(CAPTURE), "--config", str(CAPTURE_CONFIG)]) == 0
     assert "\raccelgw replay: reading the log" in terminal.text
