@@ -8,9 +8,15 @@ copy.
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
+from fdir.flight_profile import GRAVITY, FlightProfile, Segment
 from fdir.geometry import SensorArray
+from fdir.methods.base import Block, MethodContext, ParitySample
+from fdir.reconstruction import GeometryTable
+from fdir.thresholds import ThresholdSet
 
 #: Sample rate of the tests' flights (Hz).
 RATE = 200.0
@@ -95,3 +101,72 @@ def burn_flight(
         a[:, axis] = lateral * square * (np.abs(np.sin(2 * np.pi * t / gate_period)) > level)
     a[:, 1:] += 0.02 * a[:, :1] * np.sin(2 * np.pi * t / 13.0)[:, None]
     return a
+
+
+def method_context(name: str, budget: float = 0.01) -> MethodContext:
+    array = SensorArray.preset(name)
+    sigma = np.full(array.n, SIGMA)
+    return MethodContext(
+        array=array,
+        sigma=sigma,
+        rate_hz=RATE,
+        geometry=GeometryTable(array, sigma),
+        thresholds=ThresholdSet.build(max_dof=array.n - 3, rate_hz=RATE, false_alarm_budget=budget),
+    )
+
+
+def parity_samples(ctx: MethodContext, m: np.ndarray, t0: float = 0.0) -> list[ParitySample]:
+    """Samples of the full set as the Pipeline would fill them (one product with the stack)."""
+    geo = ctx.geometry.get(ctx.geometry.full_mask)
+    n = ctx.n
+    out = []
+    for k, row in enumerate(m):
+        s = ParitySample(n, geo)
+        y = geo.stack @ row
+        s.t = t0 + k / RATE
+        s.m = row.copy()
+        s.a_hat = y[:3]
+        s.u = y[3 : 3 + n]
+        s.p = y[3 + n : 3 + n + geo.dof]
+        s.z = y[3 + n + geo.dof :]
+        s.D = float(s.p @ s.p)
+        if "y" in ParitySample.__slots__:
+            s.y = y
+        out.append(s)
+    return out
+
+
+def parity_block(ctx: MethodContext, m: np.ndarray) -> Block:
+    """A Block of the full set as the Pipeline's fast path builds it."""
+    geo = ctx.geometry.get(ctx.geometry.full_mask)
+    y = m @ geo.stack.T
+    n, r = ctx.n, geo.dof
+    b = m.shape[0]
+    p = y[:, 3 + n : 3 + n + r]
+    values = {
+        "t": np.arange(b) / RATE,
+        "m": m,
+        "healthy": np.ones(n, dtype=bool),
+        "geo": geo,
+        "y": y,
+        "a_hat": y[:, :3],
+        "u": y[:, 3 : 3 + n],
+        "p": p,
+        "z": y[:, 3 + n + r :],
+        "D": np.einsum("ij,ij->i", p, p),
+        "statistic": np.zeros(b),
+        "threshold": np.zeros(b),
+        "evidence": np.zeros((b, n)),
+    }
+    return Block(**{f.name: values[f.name] for f in dataclasses.fields(Block)})
+
+
+def pulsed_burn_profile(seconds: float = 60.0) -> FlightProfile:
+    """A 2 g burn along +x from 5 s, with lateral and axial translation pulses every 5 s."""
+    segs = [Segment("burn", 5.0, seconds - 15.0, (1.0, 0.0, 0.0), 2 * GRAVITY, lateral=0.05)]
+    for k in range(int((seconds - 15.0) // 5.0)):
+        sgn = 1.0 if k % 2 == 0 else -1.0
+        segs.append(Segment("translation", 5.0 + 5.0 * k, 4.0, (0.0, sgn, 0.0), 1.5, ramp=0.2))
+        segs.append(Segment("translation", 7.5 + 5.0 * k, 4.0, (0.0, 0.0, sgn), 1.5, ramp=0.2))
+        segs.append(Segment("translation", 6.0 + 5.0 * k, 3.0, (sgn, 0.0, 0.0), 3.0, ramp=0.2))
+    return FlightProfile(segs, seconds)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -10,70 +9,15 @@ import pytest
 from scipy import stats
 
 from fdir.errors import ConfigurationError
-from fdir.geometry import SensorArray
 from fdir.methods import ardupilot as ap
-from fdir.methods.base import Block, MethodContext, ParitySample
-from fdir.reconstruction import GeometryTable
-from fdir.thresholds import ThresholdSet
-from tests.fdir.helpers import RATE, SIGMA, gentle_flight
-
-
-def _context(name: str, budget: float = 0.01) -> MethodContext:
-    array = SensorArray.preset(name)
-    sigma = np.full(array.n, SIGMA)
-    return MethodContext(
-        array=array,
-        sigma=sigma,
-        rate_hz=RATE,
-        geometry=GeometryTable(array, sigma),
-        thresholds=ThresholdSet.build(max_dof=array.n - 3, rate_hz=RATE, false_alarm_budget=budget),
-    )
-
-
-def _samples(ctx: MethodContext, m: np.ndarray, t0: float = 0.0) -> list[ParitySample]:
-    """Samples of the full set as the Pipeline would fill them (one product with the stack)."""
-    geo = ctx.geometry.get(ctx.geometry.full_mask)
-    n = ctx.n
-    out = []
-    for k, row in enumerate(m):
-        s = ParitySample(n, geo)
-        y = geo.stack @ row
-        s.t = t0 + k / RATE
-        s.m = row.copy()
-        s.a_hat = y[:3]
-        s.u = y[3 : 3 + n]
-        s.p = y[3 + n : 3 + n + geo.dof]
-        s.z = y[3 + n + geo.dof :]
-        s.D = float(s.p @ s.p)
-        if "y" in ParitySample.__slots__:
-            s.y = y
-        out.append(s)
-    return out
-
-
-def _block(ctx: MethodContext, m: np.ndarray) -> Block:
-    """A Block of the full set as the Pipeline's fast path builds it."""
-    geo = ctx.geometry.get(ctx.geometry.full_mask)
-    y = m @ geo.stack.T
-    n, r = ctx.n, geo.dof
-    b = m.shape[0]
-    p = y[:, 3 + n : 3 + n + r]
-    values = {
-        "t": np.arange(b) / RATE,
-        "m": m,
-        "healthy": np.ones(n, dtype=bool),
-        "geo": geo,
-        "y": y,
-        "a_hat": y[:, :3],
-        "u": y[:, 3 : 3 + n],
-        "p": p,
-        "z": y[:, 3 + n + r :],
-        "D": np.einsum("ij,ij->i", p, p),
-        "statistic": np.zeros(b),
-        "threshold": np.zeros(b),
-        "evidence": np.zeros((b, n)),
-    }
-    return Block(**{f.name: values[f.name] for f in dataclasses.fields(Block)})
+from tests.fdir.helpers import (
+    RATE,
+    SIGMA,
+    gentle_flight,
+    method_context,
+    parity_block,
+    parity_samples,
+)
 
 
 def test_runs_vectorised_equal_the_sample_loop() -> None:
@@ -132,12 +76,12 @@ def test_limit_for_budget_inverts_the_rate() -> None:
 
 
 def test_detects_and_blames_an_obvious_bias() -> None:
-    ctx = _context("seed-9")
+    ctx = method_context("seed-9")
     method = ap.ArduMethod(ctx, {})
     _t, m = gentle_flight(ctx.array, 400, seed=3)
     m[200:, 6] += 30.0 * SIGMA
     first = None
-    for k, s in enumerate(_samples(ctx, m)):
+    for k, s in enumerate(parity_samples(ctx, m)):
         v = method.step(s)
         if v.alarm:
             first = (k, v.isolated)
@@ -152,36 +96,36 @@ def test_detects_and_blames_an_obvious_bias() -> None:
 
 
 def test_quiet_on_a_cleangentle_flight() -> None:
-    ctx = _context("seed-9")
+    ctx = method_context("seed-9")
     method = ap.ArduMethod(ctx, {})
     _t, m = gentle_flight(ctx.array, 4000, seed=8)
-    verdicts = [method.step(s) for s in _samples(ctx, m)]
+    verdicts = [method.step(s) for s in parity_samples(ctx, m)]
     assert not any(v.alarm for v in verdicts)
     assert max(v.statistic for v in verdicts) < method.check.hold
 
 
 def test_one_spare_direction_detects_but_never_blames() -> None:
-    ctx = _context("seed-4")
+    ctx = method_context("seed-4")
     method = ap.ArduMethod(ctx, {})
     _t, m = gentle_flight(ctx.array, 300, seed=4)
     m[100:, 2] += 40.0 * SIGMA
-    alarms = [v for v in (method.step(s) for s in _samples(ctx, m)) if v.alarm]
+    alarms = [v for v in (method.step(s) for s in parity_samples(ctx, m)) if v.alarm]
     assert alarms
     assert all(v.isolated == () for v in alarms)
 
 
 def test_scan_agrees_with_step() -> None:
-    ctx = _context("seed-8")
+    ctx = method_context("seed-8")
     _t, m = gentle_flight(ctx.array, 600, seed=21)
     m[350:, 6] += 15.0 * SIGMA
     stepped = ap.ArduMethod(ctx, {})
     first = None
-    for k, s in enumerate(_samples(ctx, m)):
+    for k, s in enumerate(parity_samples(ctx, m)):
         v = stepped.step(s)
         if not v.quiet:
             first = (k, v.isolated)
             break
-    block = _block(ctx, m)
+    block = parity_block(ctx, m)
     scanned = ap.ArduMethod(ctx, {})
     q, verdict = scanned.scan(block)
     assert first is not None and verdict is not None
@@ -190,7 +134,7 @@ def test_scan_agrees_with_step() -> None:
 
 
 def test_options_are_validated() -> None:
-    ctx = _context("seed-9")
+    ctx = method_context("seed-9")
     with pytest.raises(ConfigurationError, match="unknown option"):
         ap.ArduMethod(ctx, {"tau_s": 1.0})
     with pytest.raises(ConfigurationError, match="hold_s"):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import numpy as np
@@ -10,80 +9,25 @@ import pytest
 from scipy import integrate, stats
 
 from fdir.errors import ConfigurationError
-from fdir.geometry import SensorArray
 from fdir.methods import px4
-from fdir.methods.base import Block, MethodContext, ParitySample
-from fdir.reconstruction import GeometryTable
-from fdir.thresholds import ThresholdSet
-from tests.fdir.helpers import RATE, SIGMA, gentle_flight
-
-
-def _context(name: str, budget: float = 0.01) -> MethodContext:
-    array = SensorArray.preset(name)
-    sigma = np.full(array.n, SIGMA)
-    return MethodContext(
-        array=array,
-        sigma=sigma,
-        rate_hz=RATE,
-        geometry=GeometryTable(array, sigma),
-        thresholds=ThresholdSet.build(max_dof=array.n - 3, rate_hz=RATE, false_alarm_budget=budget),
-    )
-
-
-def _samples(ctx: MethodContext, m: np.ndarray, t0: float = 0.0) -> list[ParitySample]:
-    """Samples of the full set as the Pipeline would fill them (one product with the stack)."""
-    geo = ctx.geometry.get(ctx.geometry.full_mask)
-    n = ctx.n
-    out = []
-    for k, row in enumerate(m):
-        s = ParitySample(n, geo)
-        y = geo.stack @ row
-        s.t = t0 + k / RATE
-        s.m = row.copy()
-        s.a_hat = y[:3]
-        s.u = y[3 : 3 + n]
-        s.p = y[3 + n : 3 + n + geo.dof]
-        s.z = y[3 + n + geo.dof :]
-        s.D = float(s.p @ s.p)
-        if "y" in ParitySample.__slots__:
-            s.y = y
-        out.append(s)
-    return out
-
-
-def _block(ctx: MethodContext, m: np.ndarray) -> Block:
-    """A Block of the full set as the Pipeline's fast path builds it."""
-    geo = ctx.geometry.get(ctx.geometry.full_mask)
-    y = m @ geo.stack.T
-    n, r = ctx.n, geo.dof
-    b = m.shape[0]
-    p = y[:, 3 + n : 3 + n + r]
-    values = {
-        "t": np.arange(b) / RATE,
-        "m": m,
-        "healthy": np.ones(n, dtype=bool),
-        "geo": geo,
-        "y": y,
-        "a_hat": y[:, :3],
-        "u": y[:, 3 : 3 + n],
-        "p": p,
-        "z": y[:, 3 + n + r :],
-        "D": np.einsum("ij,ij->i", p, p),
-        "statistic": np.zeros(b),
-        "threshold": np.zeros(b),
-        "evidence": np.zeros((b, n)),
-    }
-    return Block(**{f.name: values[f.name] for f in dataclasses.fields(Block)})
+from tests.fdir.helpers import (
+    RATE,
+    SIGMA,
+    gentle_flight,
+    method_context,
+    parity_block,
+    parity_samples,
+)
 
 
 def test_normalised_residual_is_the_leave_one_out_prediction_error() -> None:
     # Brute force: predict sensor j from the others by least squares, divide by the
     # prediction error's standard deviation sigma sqrt(1 + h_j^T (H_-j^T H_-j)^-1 h_j).
-    ctx = _context("seed-7")
+    ctx = method_context("seed-7")
     h = ctx.array.H
     rng = np.random.default_rng(5)
     m = rng.normal(0.0, 1.0, size=(1, ctx.n))
-    s = _samples(ctx, m)[0]
+    s = parity_samples(ctx, m)[0]
     zn = s.z * np.sqrt(s.geo.inv_w)
     for j in range(ctx.n):
         others = [i for i in range(ctx.n) if i != j]
@@ -158,12 +102,12 @@ def test_limit_spends_the_budget_on_white_noise() -> None:
 
 
 def test_detects_and_blames_an_obvious_bias() -> None:
-    ctx = _context("seed-9")
+    ctx = method_context("seed-9")
     method = px4.Px4Method(ctx, {})
     _t, m = gentle_flight(ctx.array, 400, seed=3)
     m[200:, 4] += 30.0 * SIGMA
     first = None
-    for k, s in enumerate(_samples(ctx, m)):
+    for k, s in enumerate(parity_samples(ctx, m)):
         v = method.step(s)
         if v.alarm:
             first = (k, v.isolated)
@@ -175,37 +119,37 @@ def test_detects_and_blames_an_obvious_bias() -> None:
 
 
 def test_quiet_on_a_cleangentle_flight() -> None:
-    ctx = _context("seed-9")
+    ctx = method_context("seed-9")
     method = px4.Px4Method(ctx, {})
     _t, m = gentle_flight(ctx.array, 4000, seed=8)
-    verdicts = [method.step(s) for s in _samples(ctx, m)]
+    verdicts = [method.step(s) for s in parity_samples(ctx, m)]
     assert not any(v.alarm for v in verdicts)
     assert max(v.statistic for v in verdicts) < method.params.limit
 
 
 def test_one_spare_direction_detects_but_never_blames() -> None:
     # seed-4 has one parity dimension: every sensor's residual is the same up to sign.
-    ctx = _context("seed-4")
+    ctx = method_context("seed-4")
     method = px4.Px4Method(ctx, {})
     _t, m = gentle_flight(ctx.array, 300, seed=4)
     m[100:, 1] += 40.0 * SIGMA
-    alarms = [v for v in (method.step(s) for s in _samples(ctx, m)) if v.alarm]
+    alarms = [v for v in (method.step(s) for s in parity_samples(ctx, m)) if v.alarm]
     assert alarms
     assert all(v.isolated == () for v in alarms)
 
 
 def test_scan_agrees_with_step() -> None:
-    ctx = _context("seed-7")
+    ctx = method_context("seed-7")
     _t, m = gentle_flight(ctx.array, 600, seed=21)
     m[350:, 2] += 12.0 * SIGMA
     stepped = px4.Px4Method(ctx, {})
     first = None
-    for k, s in enumerate(_samples(ctx, m)):
+    for k, s in enumerate(parity_samples(ctx, m)):
         v = stepped.step(s)
         if not v.quiet:
             first = (k, v.isolated)
             break
-    block = _block(ctx, m)
+    block = parity_block(ctx, m)
     scanned = px4.Px4Method(ctx, {})
     q, verdict = scanned.scan(block)
     assert first is not None and verdict is not None
@@ -214,7 +158,7 @@ def test_scan_agrees_with_step() -> None:
 
 
 def test_options_are_validated() -> None:
-    ctx = _context("seed-9")
+    ctx = method_context("seed-9")
     with pytest.raises(ConfigurationError, match="unknown option"):
         px4.Px4Method(ctx, {"threshold": 1.0})
     with pytest.raises(ConfigurationError, match="tau_s"):

@@ -8,29 +8,18 @@ import numpy as np
 import pytest
 
 from fdir.errors import ConfigurationError
-from fdir.flight_profile import GRAVITY, FlightProfile, Segment
 from fdir.geometry import SensorArray
 from fdir.pipeline import Pipeline
 from fdir.scenario import Fault, Scenario
 from fdir.selfcal import SelfCalibration
-from tests.fdir.helpers import RATE, SIGMA
+from tests.fdir.helpers import RATE, SIGMA, pulsed_burn_profile
 
 ARRAY = SensorArray.preset("seed-9")
 SENSOR = 6
 
 
-def _profile(seconds: float) -> FlightProfile:
-    segs = [Segment("burn", 5.0, seconds - 15.0, (1.0, 0.0, 0.0), 2 * GRAVITY, lateral=0.05)]
-    for k in range(int((seconds - 15.0) // 5.0)):
-        sgn = 1.0 if k % 2 == 0 else -1.0
-        segs.append(Segment("translation", 5.0 + 5.0 * k, 4.0, (0.0, sgn, 0.0), 1.5, ramp=0.2))
-        segs.append(Segment("translation", 7.5 + 5.0 * k, 4.0, (0.0, 0.0, sgn), 1.5, ramp=0.2))
-        segs.append(Segment("translation", 6.0 + 5.0 * k, 3.0, (sgn, 0.0, 0.0), 3.0, ramp=0.2))
-    return FlightProfile(segs, seconds)
-
-
 SCENARIO = Scenario(
-    ARRAY, seed=22, profile=_profile(70.0), faults=[Fault.scale_step(SENSOR, 20.0, 5e-3)]
+    ARRAY, seed=22, profile=pulsed_burn_profile(70.0), faults=[Fault.scale_step(SENSOR, 20.0, 5e-3)]
 )
 
 

@@ -8,24 +8,13 @@ import numpy as np
 import pytest
 
 from fdir.errors import ConfigurationError
-from fdir.flight_profile import GRAVITY, FlightProfile, Segment
 from fdir.geometry import SensorArray
 from fdir.pipeline import Pipeline
 from fdir.scenario import Fault, Scenario
 from fdir.selfcal import CalibrationRefused, CalibrationStatus, SelfCalConfig, SelfCalibration
-from tests.fdir.helpers import RATE, SIGMA
+from tests.fdir.helpers import RATE, SIGMA, pulsed_burn_profile
 
 ARRAY = SensorArray.preset("seed-9")
-
-
-def _profile(seconds: float = 60.0) -> FlightProfile:
-    segs = [Segment("burn", 5.0, seconds - 15.0, (1.0, 0.0, 0.0), 2 * GRAVITY, lateral=0.05)]
-    for k in range(int((seconds - 15.0) // 5.0)):
-        sgn = 1.0 if k % 2 == 0 else -1.0
-        segs.append(Segment("translation", 5.0 + 5.0 * k, 4.0, (0.0, sgn, 0.0), 1.5, ramp=0.2))
-        segs.append(Segment("translation", 7.5 + 5.0 * k, 4.0, (0.0, 0.0, sgn), 1.5, ramp=0.2))
-        segs.append(Segment("translation", 6.0 + 5.0 * k, 3.0, (sgn, 0.0, 0.0), 3.0, ramp=0.2))
-    return FlightProfile(segs, seconds)
 
 
 def test_without_a_component_the_calibration_api_says_so() -> None:
@@ -53,7 +42,7 @@ def test_bad_options_and_sensors_are_rejected() -> None:
 
 
 def test_estimate_carries_the_calibration_status_and_events() -> None:
-    scen = Scenario(ARRAY, seed=21, profile=_profile())
+    scen = Scenario(ARRAY, seed=21, profile=pulsed_burn_profile())
     cal = SelfCalibration()
     pipe = Pipeline(ARRAY, scen.scale_factors, SIGMA, RATE, recovery=cal)
     events = []
@@ -73,7 +62,9 @@ def test_estimate_carries_the_calibration_status_and_events() -> None:
 
 
 def test_step_and_run_give_the_same_calibration() -> None:
-    scen = Scenario(ARRAY, seed=22, profile=_profile(), faults=[Fault.scale_step(6, 20.0, 5e-3)])
+    scen = Scenario(
+        ARRAY, seed=22, profile=pulsed_burn_profile(), faults=[Fault.scale_step(6, 20.0, 5e-3)]
+    )
     one = SelfCalibration()
     p1 = Pipeline(ARRAY, scen.scale_factors, SIGMA, RATE, recovery=one)
     events = []
@@ -99,7 +90,7 @@ def test_proposals_are_events_or_applied() -> None:
     # x is 200 ppm off (below what the diagnosis calls a fault): the continuous calibration
     # proposes it (and the others their share of the anchor); with apply_proposals the
     # Pipeline adopts them ("recalibrated").
-    scen = Scenario(ARRAY, seed=23, profile=_profile(120.0))
+    scen = Scenario(ARRAY, seed=23, profile=pulsed_burn_profile(120.0))
     raw = scen.raw.copy()
     raw[:, 0] *= 1.0 + 200e-6
     e = scen.scale_error.copy()
@@ -127,7 +118,9 @@ def test_proposals_are_events_or_applied() -> None:
 
 
 def test_continuous_off_still_recalibrates_failed_sensors() -> None:
-    scen = Scenario(ARRAY, seed=24, profile=_profile(), faults=[Fault.scale_step(0, 20.0, 5e-3)])
+    scen = Scenario(
+        ARRAY, seed=24, profile=pulsed_burn_profile(), faults=[Fault.scale_step(0, 20.0, 5e-3)]
+    )
     cal = SelfCalibration(continuous=False, config=SelfCalConfig(std_fraction=0.02))
     pipe = Pipeline(ARRAY, scen.scale_factors, SIGMA, RATE, recovery=cal)
     res = pipe.run(scen.t, scen.raw, scen.present)
@@ -141,7 +134,7 @@ def test_dropouts_of_a_calibrating_sensor_are_skipped() -> None:
     # S1 fails at 20 s and drops out for 0.1 s while its window collects: the absent samples
     # (raw 0) must not enter the fit, which would then fail its relations test for minutes.
     faults = [Fault.scale_step(6, 20.0, 5e-3), Fault.dead(6, 25.0, mode="absent", end=25.1)]
-    scen = Scenario(ARRAY, seed=25, profile=_profile(), faults=faults)
+    scen = Scenario(ARRAY, seed=25, profile=pulsed_burn_profile(), faults=faults)
     pipe = Pipeline(ARRAY, scen.scale_factors, SIGMA, RATE, recovery=SelfCalibration())
     res = pipe.run(scen.t, scen.raw, scen.present)
     ev = res.events_of("recalibrated", 6)
@@ -151,7 +144,9 @@ def test_dropouts_of_a_calibrating_sensor_are_skipped() -> None:
 
 
 def test_pipeline_reset_makes_the_component_forget_its_windows() -> None:
-    scen = Scenario(ARRAY, seed=22, profile=_profile(), faults=[Fault.scale_step(6, 20.0, 5e-3)])
+    scen = Scenario(
+        ARRAY, seed=22, profile=pulsed_burn_profile(), faults=[Fault.scale_step(6, 20.0, 5e-3)]
+    )
     cal = SelfCalibration()
     pipe = Pipeline(ARRAY, scen.scale_factors, SIGMA, RATE, recovery=cal)
     first = pipe.run(scen.t, scen.raw, scen.present)
