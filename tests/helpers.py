@@ -28,6 +28,20 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 #: Default deadline of :func:`wait_until`: long enough for a machine with every core busy.
 WAIT_TIMEOUT_S = 30.0
 
+#: Start-up code that gives a child Python's own Ctrl-C handler before it runs the CLI. A
+#: child of a shell script's background job inherits SIGINT ignored (POSIX shells do that
+#: when job control is off, as in `make test &` or a CI runner's script) and Python keeps an
+#: ignored SIGINT ignored: a test that interrupts a child as Ctrl-C at a terminal would must
+#: not depend on how the test run itself was started.
+WITH_CTRL_C = "import signal; signal.signal(signal.SIGINT, signal.default_int_handler)"
+#: The command line of this source tree in a child process (not whichever accelgw is
+#: installed), Ctrl-C handled as at a terminal.
+ACCELGW = [
+    sys.executable,
+    "-c",
+    f"{WITH_CTRL_C}; import sys; from gateway.cli import main; sys.exit(main())",
+]
+
 #: How often :func:`wait_until` looks again (short: a passing wait costs little more than the
 #: time the condition takes to become true).
 _POLL_S = 0.005

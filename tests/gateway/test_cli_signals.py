@@ -6,17 +6,15 @@ import os
 import selectors
 import signal
 import subprocess
-import sys
 import time
 from pathlib import Path
 
 import pytest
 
 from gateway import cli
+from tests.helpers import ACCELGW
 
 ROOT = Path(__file__).resolve().parents[2]
-#: The command line of this source tree (not whichever accelgw is installed).
-ACCELGW = [sys.executable, "-c", "import sys; from gateway.cli import main; sys.exit(main())"]
 
 
 def test_sigterm_raises_terminated_and_the_handler_is_restored() -> None:

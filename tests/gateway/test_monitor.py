@@ -27,7 +27,7 @@ from gateway import cli
 from gateway.commands import monitor as command
 from gateway.control import ControlServer
 from gateway.monitor import BAR_FULL_SCALE, BusModel, evidence_bar, plain_line, render
-from tests.helpers import wait_until
+from tests.helpers import WITH_CTRL_C, wait_until
 
 DEADLINE_S = 30.0  # generous: the machine's cores may all be busy
 ROOT = Path(__file__).resolve().parents[2]
@@ -579,7 +579,7 @@ class Pty:
         termios.tcsetwinsize(self.master, (size[1], size[0]))
         # the child makes the pty its controlling terminal (Ctrl-C, SIGWINCH) and runs the CLI
         code = (
-            "import fcntl, sys, termios; fcntl.ioctl(0, termios.TIOCSCTTY, 0); "
+            f"{WITH_CTRL_C}; import fcntl, sys, termios; fcntl.ioctl(0, termios.TIOCSCTTY, 0); "
             "from gateway.cli import main; sys.exit(main(sys.argv[1:]))"
         )
         self.process = subprocess.Popen(

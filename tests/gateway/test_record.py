@@ -6,7 +6,6 @@ from __future__ import annotations
 import os
 import signal
 import subprocess
-import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -17,7 +16,7 @@ import pytest
 
 from gateway import cli
 from gateway.commands.record import RECORD_SUFFIXES, Recording
-from tests.helpers import wait_until
+from tests.helpers import ACCELGW, wait_until
 
 DEADLINE_S = 30.0  # generous: the machine's cores may all be busy
 ROOT = Path(__file__).resolve().parents[2]
@@ -115,7 +114,7 @@ def test_a_stop_signal_ends_the_recording_with_a_complete_file(
 ) -> None:
     path = tmp_path / "stopped.blf"
     process = subprocess.Popen(
-        [sys.executable, "-m", "gateway.cli", "record", "--interface", "virtual", str(path)],
+        [*ACCELGW, "record", "--interface", "virtual", str(path)],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

@@ -13,7 +13,6 @@ import select
 import signal
 import socket
 import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -34,12 +33,11 @@ from gateway.simulate import (
     bus_options,
     parse_fault,
 )
-from tests.helpers import wait_until
+from tests.helpers import ACCELGW, wait_until
 
 REPO = Path(__file__).resolve().parents[2]
 #: The accelgw entry point as the installed script runs it (``-m gateway.cli`` would load the
 #: CLI module twice, as __main__ and as gateway.cli).
-_MAIN = "import sys; from gateway.cli import main; sys.exit(main())"
 
 
 # ------------------------------------------------------------------------ the fault options
@@ -155,7 +153,7 @@ class _Rig:
         self.stderr = log.open("w")
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.process = subprocess.Popen(
-            [sys.executable, "-c", _MAIN, "simulate", *argv],
+            [*ACCELGW, "simulate", *argv],
             cwd=REPO,
             env=env,
             stdout=subprocess.PIPE,
