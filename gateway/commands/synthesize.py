@@ -21,31 +21,33 @@ import numpy as np
 
 from fdir.errors import UnknownPresetError
 from fdir.geometry import SensorArray
-from fdir.presets import SEED_LAYOUTS
-from fdir.synthesis import (
-    AXIS_MODES,
+from fdir.morphology import (
     MAX_ENUMERATED_SENSORS,
-    MIN_SENSORS,
-    MODE_FREE,
-    MODE_PRIMARIES,
     REQUIRED_SOURCES,
-    LayoutFigures,
     MorphologicalAnalysis,
-    OptimisationSettings,
-    OptimisedLayout,
     RankedVariant,
     Variant,
     VariantFigures,
     assess_allocation,
     check_require_isolable,
+    enumerate_variants,
+    variant_figures,
+)
+from fdir.presets import SEED_LAYOUTS
+from fdir.synthesis import (
+    AXIS_MODES,
+    MIN_SENSORS,
+    MODE_FREE,
+    MODE_PRIMARIES,
+    LayoutFigures,
+    OptimisationSettings,
+    OptimisedLayout,
     default_isolation,
     default_mode,
-    enumerate_variants,
     isolation_target,
     layout_figures,
     optimise_layout,
     precision_bound,
-    variant_figures,
 )
 from gateway.cli import UsageError
 

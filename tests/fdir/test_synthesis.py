@@ -12,26 +12,28 @@ import pytest
 
 from fdir.errors import ConfigurationError
 from fdir.geometry import SensorArray
+from fdir.morphology import (
+    ENUMERATION_DIRECTIONS,
+    MorphologicalAnalysis,
+    _Catalogue,
+    assess_allocation,
+    enumerate_allocations,
+    enumerate_variants,
+)
 from fdir.presets import SEED_LAYOUTS
 from fdir.relations import minimal_relations
 from fdir.synthesis import (
     AXIS_MODES,
-    ENUMERATION_DIRECTIONS,
     MODE_FREE,
     MODE_PRIMARIES,
-    MorphologicalAnalysis,
     OptimisationSettings,
-    _Catalogue,
     _Evaluator,
     _Parametrisation,
-    assess_allocation,
     canonical_axes,
     check_mode,
     cone_axes,
     default_isolation,
     default_mode,
-    enumerate_allocations,
-    enumerate_variants,
     isolation_target,
     layout_figures,
     optimise_layout,
