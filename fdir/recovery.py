@@ -26,6 +26,7 @@ from fdir.errors import ConfigurationError
 from fdir.geometry import FloatArray, SensorArray
 from fdir.health import Event
 from fdir.observability import ObservabilityReport
+from fdir.thresholds import ThresholdSet
 
 __all__ = [
     "CalibrationStatus",
@@ -65,6 +66,11 @@ class PipelineView(Protocol):
     @property
     def noise_sigma(self) -> FloatArray:
         """Noise sigma of each measurement ``m_i``, m/s^2, shape (n,)."""
+        ...
+
+    @property
+    def thresholds(self) -> ThresholdSet:
+        """The decision thresholds (the healthy scale error among them)."""
         ...
 
     @property

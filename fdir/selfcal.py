@@ -45,6 +45,7 @@ from fdir.arraycal import ArrayCalConfig, ArrayCalibrator, ScaleFactorProposal
 from fdir.errors import ConfigurationError, FdirError
 from fdir.geometry import FloatArray
 from fdir.health import CALIBRATING, FAILED, SCALE_KIND, SUSPECT, Event
+from fdir.joint_scale import consistent, joint_fit
 from fdir.observability import ObservabilityConfig, ObservabilityReport
 from fdir.recovery import (
     CalibrationStatus,
@@ -61,6 +62,8 @@ __all__ = [
     "CalibrationRefused",
     "CalibrationStatus",
     "CalibrationWindow",
+    "ReferenceCheck",
+    "ReferenceSample",
     "SelfCalConfig",
     "SelfCalResult",
     "SelfCalibration",
@@ -114,6 +117,14 @@ class SelfCalConfig:
         "scale+bias" fits ``f = K u + b`` (needs ``u`` to vary), "scale" fits ``f = K u``
         (works on a steady burn, but an offset leaks into K), "auto" (default) takes the first
         of the two that passes.
+    reference_z : float
+        Standard errors beyond the healthy band that a reference sensor's scale error, jointly
+        estimated over the window, may reach before the fit is refused (default 6): eq. 6
+        trusts the reference, and a second fault in it (two faulty sensors, one taken for
+        a third) moves the new scale factor by about its own size.
+    healthy_error : float
+        Largest scale-factor error of a healthy sensor (relative); `SelfCalibration` takes the
+        Pipeline's ``healthy_scale_error`` when it attaches.
     assumed_bias : float
         Offset, m/s^2, the plain fit allows for: its standard error includes the leak
         ``assumed_bias * |sum u| / sum u^2`` (2e-4: twice the error model's offset spread
@@ -133,6 +144,8 @@ class SelfCalConfig:
     min_excitation: float = 1.0
     max_window_s: float = 600.0
     model: str = "auto"
+    reference_z: float = 6.0
+    healthy_error: float = 3e-4
     assumed_bias: float = 2e-4
     correct_eiv: bool = True
 
@@ -151,6 +164,11 @@ class SelfCalConfig:
         _check_positive("max_window_s", self.max_window_s, 86_400.0)
         if self.model not in _MODELS:
             raise ConfigurationError(f"model: {self.model!r} is not one of {', '.join(_MODELS)}")
+        _check_positive("reference_z", self.reference_z)
+        if not (math.isfinite(self.healthy_error) and 0.0 <= self.healthy_error < 0.5):
+            raise ConfigurationError(
+                f"healthy_error: {self.healthy_error!r} must be finite, >= 0 and < 0.5"
+            )
         if not (math.isfinite(self.assumed_bias) and self.assumed_bias >= 0.0):
             raise ConfigurationError(f"assumed_bias: {self.assumed_bias!r} must be finite, >= 0")
         if self.max_window_samples < 2 * self.min_samples:
@@ -233,6 +251,70 @@ def reference_row(
     return g, sigma_u
 
 
+@dataclass(frozen=True)
+class ReferenceSample:
+    """One sample of the reference set, for the test that it holds no fault (`add`).
+
+    Attributes
+    ----------
+    x : ndarray, shape (n,)
+        Each reference sensor's axis reading from the reference's own estimate, whitened
+        (``h_i . a_hat_R / sigma_i``; zero outside the reference).
+    z : ndarray, shape (n,)
+        The reference's whitened parity residual projected back, ``W_R (m / sigma)``.
+    projector : ndarray, shape (n, n)
+        ``W_R``, the reference's parity projector in whitened units.
+    structural : int
+        Scale-error combinations of the reference that no excitation reveals (its
+        ambiguity dimension: 1, the common scale error, unless sensors are parallel).
+    """
+
+    x: FloatArray
+    z: FloatArray
+    projector: FloatArray
+    structural: int
+
+
+@dataclass(frozen=True)
+class ReferenceCheck:
+    """What makes a `ReferenceSample` of one reference set: ``a_hat_R = P m`` and ``W_R``."""
+
+    fit: FloatArray  # (3, n), zero outside the reference set
+    inv_sigma: FloatArray  # (n,): 1 / sigma_i, zero outside
+    projector: FloatArray  # (n, n)
+    structural: int
+    dof: int
+
+    @classmethod
+    def build(
+        cls, h: FloatArray, reference: npt.NDArray[np.bool_], sigma: FloatArray
+    ) -> ReferenceCheck:
+        """The check of the sensors ``reference`` (they span 3-D: `reference_row` said so)."""
+        from fdir.analysis import ambiguity_dimension
+
+        n = h.shape[0]
+        idx = np.flatnonzero(reference)
+        hg = h[idx]
+        wg = 1.0 / sigma[idx] ** 2
+        fit = np.zeros((3, n))
+        fit[:, idx] = np.linalg.solve(hg.T @ (wg[:, None] * hg), hg.T * wg)
+        inv_sigma = np.zeros(n)
+        inv_sigma[idx] = 1.0 / sigma[idx]
+        hw = hg * inv_sigma[idx][:, None]  # whitened rows
+        projector = np.zeros((n, n))
+        projector[np.ix_(idx, idx)] = np.eye(idx.size) - hw @ np.linalg.pinv(hw)
+        structural = ambiguity_dimension(hg, range(idx.size))
+        return cls(fit, inv_sigma, projector, structural, int(idx.size) - 3)
+
+    def sample(self, h: FloatArray, m: FloatArray) -> ReferenceSample | None:
+        """The reference sample of the measurements m (m/s^2); None without redundancy."""
+        if self.dof <= 0:
+            return None
+        x = (h @ (self.fit @ m)) * self.inv_sigma
+        z = self.projector @ (m * self.inv_sigma)
+        return ReferenceSample(x, z, self.projector, self.structural)
+
+
 class SelfCalibrator:
     """Running eq. 6 fit for one sensor: ``f = K u (+ b)`` over a bounded window.
 
@@ -274,9 +356,12 @@ class SelfCalibrator:
     def reset(self) -> None:
         """Empty the window."""
         # Sums of the current bank and of the previous (full) one:
-        # n, sum u, sum u^2, sum r, sum r u, sum r^2 with r = f - k_old u.
-        self._cur = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
-        self._old = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+        # n, sum u, sum u^2, sum r, sum r u, sum r^2 with r = f - k_old u; and the reference
+        # set's normal equations of its own scale errors, [G, g, structural] (`fdir.joint_scale`)
+        self._cur = [0.0] * 6
+        self._old = [0.0] * 6
+        self._ref_cur: list[Any] | None = None
+        self._ref_old: list[Any] | None = None
         self.rejected_samples = 0
 
     @property
@@ -284,11 +369,12 @@ class SelfCalibrator:
         """Samples in the window."""
         return int(self._cur[0] + self._old[0])
 
-    def add(self, u: float, f: float) -> bool:
+    def add(self, u: float, f: float, reference: ReferenceSample | None = None) -> bool:
         """Add one sample: ``u = h_j . a_hat_G`` (m/s^2) and the raw output ``f``.
 
-        Non-finite values are skipped (counted in ``rejected_samples``). Returns True when the
-        sample was used.
+        ``reference`` is the reference set's parity in this sample (`reference_parity`), for
+        the test that the reference itself holds no fault. Non-finite values are skipped
+        (counted in ``rejected_samples``). Returns True when the sample was used.
         """
         if not (math.isfinite(u) and math.isfinite(f)):
             self.rejected_samples += 1
@@ -301,9 +387,13 @@ class SelfCalibrator:
         c[3] += r
         c[4] += r * u
         c[5] += r * r
+        if reference is not None:
+            self._add_reference(reference)
         if c[0] >= self._bank:
             self._old = c
-            self._cur = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+            self._cur = [0.0] * 6
+            self._ref_old = self._ref_cur
+            self._ref_cur = None
         return True
 
     def add_many(self, u: npt.ArrayLike, f: npt.ArrayLike) -> int:
@@ -406,6 +496,9 @@ class SelfCalibrator:
                 f"corrected residuals fail the relations: rms {noise_ratio:.2f} times the "
                 f"expected noise > {cfg.max_noise_ratio:g}"
             )
+        doubt = self._reference_doubt()
+        if doubt:
+            return refuse(doubt)
         if rel_std > cfg.max_rel_std:
             return refuse(
                 f"standard error {rel_std * 1e6:.1f} ppm > {cfg.max_rel_std * 1e6:.1f} ppm "
@@ -436,6 +529,48 @@ class SelfCalibrator:
             accepted=True,
             reason="",
         )
+
+    def _add_reference(self, ref: ReferenceSample) -> None:
+        bank = self._ref_cur
+        if bank is None:
+            n = ref.x.shape[0]
+            bank = self._ref_cur = [np.zeros((n, n)), np.zeros(n), ref.structural]
+        bank[0] += np.outer(ref.x, ref.x) * ref.projector
+        bank[1] += ref.x * ref.z
+        bank[2] = max(int(bank[2]), ref.structural)
+
+    def _reference_doubt(self) -> str:
+        """Why the reference set cannot be trusted over the window ("" when it can).
+
+        eq. 6 takes the reference for healthy. Two faults, one of them taken for the
+        sensor being calibrated, leave a reference that holds the other; during a burn
+        along one axis it can even look consistent. So the window's joint fit of the
+        reference's own scale errors (`fdir.joint_scale`) must see every combination that
+        some excitation reveals (all but the reference's structural ambiguity) and find
+        each reference sensor within the healthy band ``e0 + reference_z se``.
+        """
+        banks = [b for b in (self._ref_cur, self._ref_old) if b is not None]
+        if not banks:
+            return ""
+        gram = sum(b[0] for b in banks)
+        g = sum(b[1] for b in banks)
+        structural = max(int(b[2]) for b in banks)
+        cfg = self.config
+        precision = (cfg.admissible_error - cfg.healthy_error) / 8.0
+        fit = joint_fit(gram, g, np.ones(g.shape[0]), cfg.healthy_error, cfg.reference_z, precision)
+        unseen = fit.free.shape[1] - structural
+        if unseen > 0:
+            return (
+                f"the reference set cannot be checked yet: the window's excitation leaves {unseen} "
+                "combination(s) of its scale errors unseen (excite another axis)"
+            )
+        if not consistent(fit, ()):
+            bad = np.flatnonzero(fit.active & (np.abs(fit.estimate) > fit.tolerance))
+            return (
+                "the reference set holds a fault: scale error(s) beyond the healthy band on "
+                f"sensor(s) {', '.join(str(int(i)) for i in bad) or '(a combination)'}"
+            )
+        return ""
 
     def _refused(
         self,
@@ -508,13 +643,13 @@ class CalibrationWindow:
         """Seconds between opening and the last sample."""
         return self.t_last - self.t_open
 
-    def add(self, t: float, u: float, f: float) -> bool:
-        """One sample (ignored once applied)."""
+    def add(self, t: float, u: float, f: float, reference: ReferenceSample | None = None) -> bool:
+        """One sample (ignored once applied); ``reference`` as in `SelfCalibrator.add`."""
         if self.applied is not None:
             return False
         if math.isfinite(t) and t > self.t_last:
             self.t_last = float(t)
-        return self.calibrator.add(u, f)
+        return self.calibrator.add(u, f, reference)
 
     def report(self) -> SelfCalResult:
         """The current estimate, its confidence and its acceptance."""
@@ -616,7 +751,7 @@ class SelfCalibration(Recovery):
         self._window_weights: dict[int, list[Any]] = {}
         self._windows: dict[int, CalibrationWindow] = {}
         self._fits: dict[int, SelfCalResult] = {}
-        self._refs: dict[tuple[bytes, int], tuple[FloatArray, float] | None] = {}
+        self._refs: dict[tuple[bytes, int], tuple[FloatArray, float, ReferenceCheck] | None] = {}
         self._seen = 0
         self._check_every = 1
         self._blocks_seen = -1
@@ -649,7 +784,9 @@ class SelfCalibration(Recovery):
         self.pipeline = pipeline
         self._full_scale = pipeline.full_scale
         rate = pipeline.rate_hz
-        self.config = replace(self.config, rate_hz=rate)
+        self.config = replace(
+            self.config, rate_hz=rate, healthy_error=pipeline.thresholds.healthy_scale_error
+        )
         self._check_every = max(1, round(self.check_every_s * rate))
         if self.continuous:
             self.array_cal = ArrayCalibrator(
@@ -776,10 +913,10 @@ class SelfCalibration(Recovery):
         row = self._reference(record.used, j, record)
         if row is None:
             return False
-        g, sigma_u = row
+        g, sigma_u, check = row
         cal.reference_sigma = sigma_u
         u = float(g @ mz)
-        if not cal.add(u, fj):
+        if not cal.add(u, fj, check.sample(record.H, mz)):
             return False
         acc[0] += u * (g * mz)
         acc[1] += u * u
@@ -787,16 +924,24 @@ class SelfCalibration(Recovery):
 
     def _reference(
         self, used: npt.NDArray[np.bool_], j: int, record: StepRecord
-    ) -> tuple[FloatArray, float] | None:
-        """Row g of ``u = h_j . a_hat`` over the sensors in use other than j (cached)."""
+    ) -> tuple[FloatArray, float, ReferenceCheck] | None:
+        """Row g of ``u = h_j . a_hat`` over the sensors in use other than j, with the test
+        of that reference set (cached)."""
         key = (used.tobytes(), j)
         if key not in self._refs:
             ref = used.copy()
             ref[j] = False
             try:
-                self._refs[key] = reference_row(record.H, ref, j, record.sigma)
+                g, sigma_u = reference_row(record.H, ref, j, record.sigma)
             except ConfigurationError:
                 self._refs[key] = None  # the reference set does not span 3-D
+            else:
+                check = ReferenceCheck.build(
+                    np.asarray(record.H, dtype=np.float64),
+                    ref,
+                    np.broadcast_to(np.asarray(record.sigma, dtype=np.float64), ref.shape),
+                )
+                self._refs[key] = (g, sigma_u, check)
         return self._refs[key]
 
     # -- continuous calibration (every accepted sample) -------------------------------------

@@ -83,6 +83,7 @@ import numpy as np
 import numpy.typing as npt
 
 from fdir.geometry import FloatArray
+from fdir.joint_scale import JointFit, explains, joint_fit
 from fdir.methods import register_method
 from fdir.methods.base import Block, DiagnosisMethod, MethodContext, ParitySample, Verdict
 from fdir.reconstruction import COVER_TOLERANCE, SubsetGeometry
@@ -133,6 +134,11 @@ class Sequential(DiagnosisMethod):
     min_excitation : float
         A batch whose largest axis reading is below this (m/s^2, default 0.1) carries no
         scale-factor information: it neither adds to the window nor ages it.
+    joint_z : float
+        Standard errors beyond the healthy error e0 that the joint fit allows a sensor it
+        takes for healthy (default 1; `fdir.joint_scale`). As the window grows the band
+        tends to e0 itself, which every healthy sensor keeps by definition; a small z vetoes
+        a wrong culprit sooner and delays a right one only while the estimates are noisy.
     """
 
     def __init__(self, context: MethodContext, options: Mapping[str, Any] | None = None) -> None:
@@ -145,6 +151,7 @@ class Sequential(DiagnosisMethod):
         self.decimate = int(self.take_option("decimate", 4, minimum=1, maximum=1000, integer=True))
         self.min_excitation = self.take_option("min_excitation", 0.1, minimum=0.0)
         self.hold = int(self.take_option("hold", 25, minimum=1, integer=True))
+        self.joint_z = self.take_option("joint_z", 1.0, minimum=0.0)
         self.finish_options()
         n = context.n
         self.lam = math.exp(-1.0 / (window * context.rate_hz))
@@ -173,6 +180,10 @@ class Sequential(DiagnosisMethod):
         # and Lk = sum lambda^k c |u| sqrt(sum_{i != j} (L_ji u_i)^2) / var(b), the root-sum-square
         # leak of the other sensors' healthy scale errors into the scale estimate
         self.state: FloatArray = np.zeros((10, n))
+        # the window's Gram matrix of the scale-error signatures, G_ab = sum lambda^k c
+        # (u_a / sigma_a) (u_b / sigma_b) W_ab (its diagonal is B): the joint fit of several
+        # sensors' scale errors at once, which tells two faults from a third sensor's one
+        self._gram: FloatArray = np.zeros((n, n))
         self._batch_mask = -1
         self._sum: FloatArray = np.zeros(0)
         self._count = 0
@@ -183,6 +194,7 @@ class Sequential(DiagnosisMethod):
 
     def reset(self) -> None:
         self.state[:] = 0.0
+        self._gram[:] = 0.0
         self._batch_mask = -1
         self._count = 0
         self._quiet = Verdict(0.0, self.h, np.zeros(self._n))
@@ -273,6 +285,9 @@ class Sequential(DiagnosisMethod):
             st[8] = lam * st[8] + (c * geo.w) * np.abs(u)
             leak = np.sqrt(self._leak_matrix(geo) @ (u * u))
             st[9] = lam * st[9] + (c * np.abs(u) * leak) * inv_var
+            x = u * self._inv_sigma
+            self._gram *= lam
+            self._gram += (c * np.outer(x, x)) * geo.W
         # CUSUM increments: c D (+-sign(u) b - mid) / var(b)
         au = np.abs(u)
         d = np.maximum(self._k1 * au - self._k2 * (labs @ au), 0.0) * (c * inv_var)
@@ -384,12 +399,32 @@ class Sequential(DiagnosisMethod):
             # while a burn ramps up and the regressors are still small and noisy)
             self._streak = self._streak + 1 if j == self._candidate else 1
             self._candidate = j
-            if self._streak >= self.hold:
+            if self._streak >= self.hold and self._joint_explains(j):
                 self._latched = j
                 return Verdict(gmax, self.h, evidence, True, (j,), (float(e[j]),), "scale")
         else:
             self._candidate, self._streak = -1, 0
         return Verdict(gmax, self.h, evidence, True)
+
+    def joint_fit(self) -> JointFit:
+        """The window's joint estimate of every sensor's scale error (`fdir.joint_scale`)."""
+        st = self.state
+        b, b2 = st[1], st[2]
+        kappa = np.where(b > 0.0, b2 / np.where(b > 0.0, b, 1.0), 0.0)
+        return joint_fit(self._gram, st[0], kappa, self.e0, self.joint_z, self._se_ref)
+
+    def _joint_explains(self, j: int) -> bool:
+        """Does naming j agree with the joint fit? If not, start the streak again.
+
+        The leave-one-out estimates compete one sensor at a time; two faults can make a
+        third sensor's estimate the largest. The joint fit names j only when the single
+        fault {j} leaves every other sensor within its healthy band, or when j belongs to
+        every pair that does and no fault set without j does (`fdir.joint_scale.explains`).
+        """
+        if explains(self.joint_fit(), j):
+            return True
+        self._candidate, self._streak = -1, 0
+        return False
 
     def _offset_rivals(self, glr_bias: FloatArray, j: int) -> FloatArray:
         """The offset explanations that compete with a scale fault of sensor j.
@@ -483,6 +518,7 @@ class Sequential(DiagnosisMethod):
             st[3], st[4] = gp[kq - 1], gm[kq - 1]
             st[5], st[6] = ab[kq - 1], b2b[kq - 1]
             st[7], st[8], st[9] = bb[kq - 1], ub[kq - 1], lk[kq - 1]
+            self._advance_gram(u[:kq], ell[:kq], informative[:kq], dec, geo.W)
             self._last = Verdict(float(gmax[kq - 1]), self.h, ev[kq - 1].copy())
         if kq == k:
             # no alarm: the samples after the last batch end start the next batch
@@ -501,6 +537,26 @@ class Sequential(DiagnosisMethod):
         self._sum = np.array(prior, dtype=np.float64)
         self._count = dec - 1
         return q, self.step_row(block, q)
+
+    def _advance_gram(
+        self,
+        u: FloatArray,
+        ell: FloatArray,
+        informative: npt.NDArray[np.bool_],
+        c: int,
+        w: FloatArray,
+    ) -> None:
+        """The Gram matrix after the batches u (K, n).
+
+        ``G_K = e^-L_K G_0 + sum_k e^-(L_K - L_k) X_k``, the recursion of `_recursive` solved
+        for its last row only (L the running sum of ``ell``, X_k the batch's outer product).
+        """
+        total = np.cumsum(ell)
+        last = float(total[-1])
+        weight = (c * informative) * np.exp(total - last)
+        x = u * self._inv_sigma
+        self._gram *= math.exp(-last)
+        self._gram += ((x * weight[:, None]).T @ x) * w
 
     @staticmethod
     def _fill(block: Block, rows: slice, verdict: Verdict) -> None:

@@ -424,3 +424,50 @@ def test_manual_window_force_and_no_fit() -> None:
     assert res.k > 0 and not res.accepted
     with pytest.raises(ConfigurationError, match="t_open"):
         CalibrationWindow(SelfCalibrator(0, kh, SIGMA, sigma_u), t_open=math.nan)
+
+
+# -- the reference check -----------------------------------------------------------------------
+
+
+def _reference_fit(faulty_reference: bool, axes: int) -> str:
+    """eq. 6 on sensor 0 of seed-9 (scale error +0.2 %) against sensors 1..8; the reason of the
+    verdict ("" when accepted). ``faulty_reference`` gives sensor 3 a +0.3 % scale error."""
+    from fdir.geometry import SensorArray
+    from fdir.selfcal import ReferenceCheck, SelfCalConfig, SelfCalibrator, reference_row
+
+    arr = SensorArray.preset("seed-9")
+    h = arr.H
+    n = arr.n
+    sigma = np.full(n, 2e-3)
+    ref = np.ones(n, dtype=bool)
+    ref[0] = False
+    g, sigma_u = reference_row(h, ref, 0, sigma)
+    check = ReferenceCheck.build(h, ref, sigma)
+    cal = SelfCalibrator(0, 1.0, 2e-3, sigma_u, SelfCalConfig(model="scale"))
+    rng = np.random.default_rng(3)
+    gain = np.ones(n)
+    gain[0] += 2e-3
+    if faulty_reference:
+        gain[3] += 3e-3
+    for k in range(4000):
+        a = np.zeros(3)
+        a[:axes] = (
+            5.0 * np.array([np.sin(0.01 * k), np.cos(0.013 * k), np.sin(0.007 * k + 1)])[:axes]
+        )
+        a[0] += 12.0
+        m = gain * (h @ a) + rng.normal(scale=2e-3, size=n)
+        cal.add(float(g @ m), float(m[0]), check.sample(h, m))
+    return cal.result().reason
+
+
+def test_a_healthy_reference_under_three_axis_excitation_is_trusted() -> None:
+    assert _reference_fit(False, 3) == ""
+
+
+def test_a_reference_holding_a_second_fault_is_refused() -> None:
+    assert "the reference set holds a fault" in _reference_fit(True, 3)
+
+
+def test_a_reference_seen_along_one_axis_only_cannot_be_checked() -> None:
+    assert "cannot be checked yet" in _reference_fit(True, 1)
+    assert "cannot be checked yet" in _reference_fit(False, 1)

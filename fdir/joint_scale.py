@@ -1,0 +1,175 @@
+"""Which sets of sensors can explain a window's parity as scale-factor faults.
+
+The sequential test estimates each sensor's scale error from its own leave-one-out residual.
+Two faulty sensors leak into every other sensor's residual, and the sensor whose estimate then
+lies farthest outside the healthy band can be a third, healthy one (a pair on one axis of the
+three-per-axis layout makes the third sensor of that axis look like the culprit). The joint
+fit below estimates all scale errors at once and asks, for a candidate fault set F, whether
+every sensor outside F can be healthy.
+
+The window's normal equations: with ``x_t = u_t / sigma`` (each sensor's axis reading,
+whitened) and W the parity projector of the sensor set, a scale-error vector e moves the
+projected parity by ``z_t = W diag(x_t) e``, so over the window (weights ``lambda^k c``)
+
+    G e = g,   G = sum lambda^k c diag(x) W diag(x),   g = sum lambda^k c diag(x) z.
+
+G is singular along the errors no parity sees: the common scale error of every sensor, and on
+layouts with parallel sensors the common error of each group (and along any direction the
+window did not excite). Those directions are free: an explanation may add any combination of
+them. Hypothesis F is *consistent* when some such combination brings every sensor outside F
+inside its healthy band, ``|e_i| <= e0 + z se_i`` (e0 the largest healthy scale error, se_i
+the standard error of the joint estimate of e_i).
+
+The culprit rule built on it (`explains`): a candidate j may be named when the single fault
+{j} is consistent and no other single fault is (while the window leaves much undetermined,
+during a coast or early in a burn along one axis, many are, and naming one would be a guess),
+or when no single fault is consistent, some pair containing j is, and no pair without j is
+(two faults, j surely one of them); otherwise the faults are not isolated and the answer is
+UNISOLATED.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from fdir.geometry import FloatArray
+
+#: Normalised eigenvalues of G below this fraction of the largest are free directions.
+FREE_EIGENVALUE = 1e-9
+
+
+@dataclass(frozen=True)
+class JointFit:
+    """The joint least-squares scale errors of one window.
+
+    Attributes
+    ----------
+    active : ndarray of bool, shape (n,)
+        Sensors the window measured (``G_ii > 0``).
+    estimate : ndarray, shape (n,)
+        Minimum-norm joint estimate (zero outside ``active``).
+    tolerance : ndarray, shape (n,)
+        ``e0 + z se_i``: how far from zero sensor i's error may be and the sensor be healthy.
+    free : ndarray, shape (n, m)
+        Directions the window leaves undetermined (columns; m may be 0).
+    """
+
+    active: npt.NDArray[np.bool_]
+    estimate: FloatArray
+    tolerance: FloatArray
+    free: FloatArray
+
+
+def joint_fit(
+    gram: FloatArray, g: FloatArray, kappa: FloatArray, e0: float, z: float, precision: float
+) -> JointFit:
+    """Solve ``G e = g`` over the measured sensors; directions G does not fix are free.
+
+    Parameters
+    ----------
+    gram : ndarray, shape (n, n)
+        The window's Gram matrix G.
+    g : ndarray, shape (n,)
+        The window's right-hand side.
+    kappa : ndarray, shape (n,)
+        Variance factor of the forgetting window per sensor (``B2 / B``): the estimate's
+        covariance is ``kappa G^-1``.
+    e0 : float
+        Largest healthy scale error.
+    z : float
+        Standard errors allowed beyond e0.
+    precision : float
+        Directions of e whose standard error exceeds this are free (undetermined).
+    """
+    n = gram.shape[0]
+    diag = np.diag(gram).copy()
+    active = diag > 0.0
+    idx = np.flatnonzero(active)
+    estimate = np.zeros(n)
+    tolerance = np.full(n, math.inf)
+    if idx.size == 0:
+        return JointFit(active, estimate, tolerance, np.zeros((n, 0)))
+    d = np.sqrt(diag[idx])
+    c = gram[np.ix_(idx, idx)] / np.outer(d, d)
+    lam, q = np.linalg.eigh(0.5 * (c + c.T))
+    # a direction is free when the window measures it worse than ``precision``: the common
+    # scale error is not exactly null here (the readings u are rebuilt from noisy sensors),
+    # and its least-squares value would be noise of tens of percent
+    k_med = float(np.median(kappa[idx]))
+    spread = np.abs(q / d[:, None]).max(axis=0)
+    with np.errstate(divide="ignore"):
+        sd = np.sqrt(k_med / np.maximum(lam, 0.0)) * spread
+    keep = (lam > FREE_EIGENVALUE * float(lam.max())) & (sd <= precision)
+    inv = (q[:, keep] / lam[keep]) @ q[:, keep].T  # pseudo-inverse, normalised coordinates
+    estimate[idx] = (inv @ (g[idx] / d)) / d
+    var = np.diag(inv) / (d * d) * kappa[idx]
+    tolerance[idx] = e0 + z * np.sqrt(np.maximum(var, 0.0))
+    free = np.zeros((n, int((~keep).sum())))
+    free[idx] = q[:, ~keep] / d[:, None]
+    return JointFit(active, estimate, tolerance, free)
+
+
+def consistent(fit: JointFit, faulty: tuple[int, ...]) -> bool:
+    """Can every measured sensor outside ``faulty`` be healthy, given the free directions?
+
+    A feasibility problem: find c with ``|e_i + (N c)_i| <= tol_i`` for every measured i not
+    in ``faulty`` (N the free directions). With no free direction it is a comparison; with one
+    an intersection of intervals; otherwise a small linear programme.
+    """
+    rows = fit.active.copy()
+    rows[list(faulty)] = False
+    e = fit.estimate[rows]
+    tol = fit.tolerance[rows]
+    free = fit.free[rows]
+    if e.size == 0:
+        return True
+    if free.shape[1] == 0 or not np.any(free):
+        return bool(np.all(np.abs(e) <= tol))
+    if free.shape[1] == 1:
+        col = free[:, 0]
+        fixed = np.abs(col) < 1e-12 * float(np.abs(col).max())
+        if np.any(np.abs(e[fixed]) > tol[fixed]):
+            return False
+        a, ev, tv = col[~fixed], e[~fixed], tol[~fixed]
+        lo = np.minimum((-tv - ev) / a, (tv - ev) / a)
+        hi = np.maximum((-tv - ev) / a, (tv - ev) / a)
+        return bool(float(lo.max()) <= float(hi.min()))
+    from scipy.optimize import linprog
+
+    # minimise s subject to -tol - s <= e + N c <= tol + s, s >= 0: feasible iff s = 0
+    m = free.shape[1]
+    k = e.size
+    a_ub = np.vstack(
+        [
+            np.hstack([free, -np.ones((k, 1))]),
+            np.hstack([-free, -np.ones((k, 1))]),
+        ]
+    )
+    b_ub = np.concatenate([tol - e, tol + e])
+    cost = np.zeros(m + 1)
+    cost[-1] = 1.0
+    bounds = [(None, None)] * m + [(0.0, None)]
+    res = linprog(cost, A_ub=a_ub, b_ub=b_ub, bounds=bounds, method="highs")
+    if res.status != 0:
+        return False
+    return bool(float(res.x[-1]) <= 1e-9 * float(np.max(tol)))
+
+
+def explains(fit: JointFit, candidate: int) -> bool:
+    """May ``candidate`` be named the culprit? (the rule of the module docstring)."""
+    sensors = [int(i) for i in np.flatnonzero(fit.active)]
+    others = [i for i in sensors if i != candidate]
+    if consistent(fit, (candidate,)):
+        # and no other sensor alone explains the window as well: while the excitation leaves
+        # that much free (a burn along one axis, a coast), naming one of them is a guess
+        return not any(consistent(fit, (k,)) for k in others)
+    if not any(consistent(fit, (candidate, k)) for k in others):
+        return False
+    if any(consistent(fit, (k,)) for k in others):
+        return False
+    return not any(consistent(fit, pair) for pair in itertools.combinations(others, 2))

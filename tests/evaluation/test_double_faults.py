@@ -1,0 +1,88 @@
+"""Double faults of the campaign that once had a healthy sensor blamed or recalibrated.
+
+Each case is one seeded fault flight of the evaluation campaign (seed 1), rerun through the
+default method as the campaign runs it. In the campaign of 2026-12-17 every one of them blamed
+a healthy sensor; the right answer is both faulty sensors, or UNISOLATED.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from evaluation.runner import TrialRunner
+from evaluation.trials import CampaignConfig
+from fdir.methods.sequential import Sequential
+from fdir.pipeline import Pipeline
+from fdir.selfcal import SelfCalibration
+
+SEED = 1
+
+
+@pytest.fixture(scope="module")
+def runner() -> TrialRunner:
+    return TrialRunner(CampaignConfig())
+
+
+# (layout, trial): two scale faults of 2x and 3x the admissible error at once
+SEQUENTIAL_TOOK_A_THIRD_SENSOR = [
+    ("structural-9", 2),  # two sensors of one axis: the third one of that axis was named
+    ("structural-9", 4),
+    ("structural-9", 5),
+    ("opt-4", 2),
+    ("opt-6", 1),  # ... and the wrong one was recalibrated by +3127 ppm
+    ("seed-5", 2),
+    ("seed-6", 3),
+]
+
+
+@pytest.mark.parametrize(("layout", "trial"), SEQUENTIAL_TOOK_A_THIRD_SENSOR)
+def test_two_scale_faults_never_blame_a_healthy_sensor(
+    runner: TrialRunner, layout: str, trial: int
+) -> None:
+    res = runner.fault_trials(layout, "scale2", 2.0, trial, SEED, ["combined"])[0]
+    assert [b for b in res.blamed if b not in res.faulty] == [], res
+    assert res.healthy_recalibrations == []
+    assert res.outcome in ("correct", "unisolated")
+
+
+def test_a_reference_with_a_second_fault_writes_no_scale_factor(runner: TrialRunner) -> None:
+    # opt-5, faults on sensors 2 and 3 at the start of the burn along x: the parity of the
+    # pair lies along sensor 0's column, the GLT takes sensor 0 (still a wrong blame, see
+    # docs/evaluation.md), and the reference {1, 2, 3, 4} that eq. 6 then uses is consistent
+    # all through the burn; it was recalibrated by -1092 ppm. The reference check sees the
+    # pair once another axis is excited.
+    res = runner.fault_trials("opt-5", "scale2", 2.0, 2, SEED, ["combined"])[0]
+    assert res.healthy_recalibrations == []
+
+
+def _run_both_ways(layout: str) -> tuple[Pipeline, Pipeline]:
+    runner = TrialRunner(CampaignConfig())
+    sc, _truth = runner.scenario(layout, "scale", 2.0, 0, SEED)
+    pipes = []
+    for stepwise in (False, True):
+        arr = runner.array(layout)
+        pipe = Pipeline(arr, arr.scale_factors, 2e-3, 200.0, "sequential")
+        pipe.recovery = None
+        if stepwise:
+            for i in range(sc.t.shape[0]):
+                pipe.step(float(sc.t[i]), sc.raw[i], sc.present[i])
+        else:
+            pipe.run(sc.t, sc.raw, sc.present)
+        pipes.append(pipe)
+    return pipes[0], pipes[1]
+
+
+def test_the_window_gram_matrix_is_the_same_by_run_and_by_step() -> None:
+    ran, stepped = _run_both_ways("seed-7")
+    a, b = ran.method, stepped.method
+    assert isinstance(a, Sequential) and isinstance(b, Sequential)
+    # its diagonal is the per-sensor sum B, kept separately
+    np.testing.assert_allclose(np.diag(a._gram), a.state[1], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(a._gram, b._gram, rtol=1e-7, atol=1e-9 * np.abs(a._gram).max())
+
+
+def test_self_calibration_is_attached_by_the_runner(runner: TrialRunner) -> None:
+    # the cases above exercise the project's recovery, as the campaign does
+    pipe = runner.pipeline("opt-5", "combined")
+    assert isinstance(pipe.recovery, SelfCalibration)
