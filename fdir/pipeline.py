@@ -177,6 +177,11 @@ class _Falses(dict[int, BoolArray]):
 
 _NO_REJECT = _Falses()
 
+# The status codes as plain ints for the per-sample comparisons with the status array: numpy
+# looks an IntEnum operand up for its array protocol first, which costs about 3 us per
+# comparison (the result is the same).
+_OK_CODE, _SUSPECT_CODE, _FAILED_CODE = int(OK), int(SUSPECT), int(FAILED)
+
 
 def _scale_value(label: str, value: object) -> float:
     """A scale factor given by a caller: a real number, finite and > 0."""
@@ -912,7 +917,7 @@ class Pipeline:
                     used = keep
         if self._n_track:
             health = self._health
-            suspect, failed = health.status == SUSPECT, health.status == FAILED
+            suspect, failed = health.status == _SUSPECT_CODE, health.status == _FAILED_CODE
             self._classifier.add(m, u, sample.z, geo, present, suspect, failed)
             if self._count % self.classify_every == 0:
                 self._classify_all(t)
@@ -940,7 +945,7 @@ class Pipeline:
             gate = verdict is not None and not (
                 verdict.alarm or verdict.isolated or self._n_suspect or self._unisolated
             )
-            rc.track(t, m, used & (status == OK), gate)
+            rc.track(t, m, used & (status == _OK_CODE), gate)
         if rc.wants_samples():
             rec = self._record
             rec.t, rec.raw, rec.usable, rec.present = t, raw, usable, present
