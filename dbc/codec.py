@@ -33,6 +33,7 @@ from importlib import resources
 from typing import Any
 
 import cantools
+from cantools.database.conversion import LinearConversion
 from cantools.database.errors import Error as CantoolsError
 
 from dbc.crc import FrameCrc, frame_crc
@@ -314,6 +315,21 @@ class _SignalSpec:
         return float(number) if self.is_float else number
 
 
+def _linear_terms(conversion: Any) -> tuple[float, float] | None:
+    """``(offset, scale)`` when cantools turns a number into its raw value as
+    ``round((value - offset) / scale)`` (a scaled integer signal), else None.
+
+    A signal with a value table keeps its number conversion inside (cantools binds it as the
+    table conversion's ``numeric_scaled_to_raw``), so both kinds are recognised by the method's
+    owner. The packer writes that expression out with the same constants, so the raw value is
+    cantools' own to the bit and one call per signal is saved.
+    """
+    owner = getattr(conversion.numeric_scaled_to_raw, "__self__", None)
+    if type(owner) is LinearConversion and not owner.is_float:
+        return owner.offset, owner.scale
+    return None
+
+
 def _packing_source(specs: Sequence[_SignalSpec], length: int, protected: bool) -> str:
     """The text of one message's packing function (see `Packer`).
 
@@ -355,19 +371,25 @@ def _packing_source(specs: Sequence[_SignalSpec], length: int, protected: bool) 
                 *(name_path if sp.table else []),
             ]
         else:
+            terms = _linear_terms(sp.conversion)
+            to_raw = (
+                f"round(({v} - {terms[0]!r}) / {terms[1]!r})"
+                if terms is not None
+                else f"int(TO_RAW[{i}]({v}))"
+            )
             lines += [
                 f"    if {v}.__class__ is float and {low!r} <= {v} <= {high!r}:",
-                f"        c = int(TO_RAW[{i}]({v}))",
+                f"        c = {to_raw}",
                 f"        w |= (c & {mask}) << {start} if {raw_low} <= c <= {raw_high} "
                 f"else SLOW[{i}]({v})",
                 *(name_path if sp.table else []),
             ]
         lines += ["    else:", f"        w |= SLOW[{i}]({v})"]
     if protected:
+        # byte 0 is the CRC's (no signal of the values is there): put it in front of the rest
         lines += [
-            f"    payload = bytearray(w.to_bytes({length}, 'little'))",
-            "    payload[0] = CRC(payload)",
-            "    return bytes(payload)",
+            f"    payload = w.to_bytes({length}, 'little')",
+            "    return bytes((CRC(payload),)) + payload[1:]",
         ]
     else:
         lines.append(f"    return w.to_bytes({length}, 'little')")
