@@ -682,6 +682,14 @@ class ControlServer:
             except queue.Full:
                 self._drop(watcher)
 
+    @property
+    def watching(self) -> bool:
+        """Whether a watch client is connected now (the cycle asks before building a report).
+
+        Read without the lock: the watchers are a tuple replaced whole, never changed in place.
+        """
+        return bool(self._watchers)
+
     def counters(self) -> dict[str, int]:
         """The server's `COUNTER_NAMES`: clients and watchers now, the rest since start."""
         with self._lock:

@@ -450,7 +450,7 @@ class GatewayService:
             self._record(event)
             if event.kind == "recalibrated" and event.sensor >= 0:
                 self._on_recalibrated(event)
-        if self.control is not None and self.control.counters().get("watchers", 0):
+        if self.control is not None and self.control.watching:
             self.control.broadcast(self.report())
         self._heartbeat(time.monotonic(), completed=True)
         return est
@@ -645,7 +645,8 @@ class GatewayService:
             raise ControlRefused(f"the cycle did not answer within {timeout:g} s") from None
 
     def _serve_calls(self) -> None:
-        while True:
+        # asked every cycle, found empty almost always: no exception on that path
+        while not self._calls.empty():
             try:
                 fn, future = self._calls.get_nowait()
             except queue.Empty:

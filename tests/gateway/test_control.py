@@ -577,6 +577,14 @@ def test_a_watch_client_that_leaves_is_forgotten_without_reports(server: Control
     assert server.counters()["watchers_dropped"] == 0
 
 
+def test_watching_says_whether_a_watch_client_is_connected(server: ControlServer) -> None:
+    # the cycle asks this before it builds a report for the watchers
+    assert server.watching is False
+    with watch(server, 1):
+        assert server.watching is True
+    wait_until(lambda: not server.watching, DEADLINE_S, what="the watcher to go")
+
+
 def test_broadcast_skips_a_report_without_json_form(
     server: ControlServer, caplog: pytest.LogCaptureFixture
 ) -> None:
