@@ -50,6 +50,7 @@ from drivers.sample import Sample
 
 __all__ = [
     "CIA_COUNTER_MAX",
+    "QUIET",
     "AssemblyCounters",
     "ChannelNotice",
     "ChannelState",
@@ -140,8 +141,9 @@ class AssemblyCounters:
 #: OFFLINE when it closed.
 ClosedCycle = tuple[Sample, list[int]]
 
-#: What :meth:`CycleAssembler.answer` returns when the answer changed no channel's state.
-_QUIET: tuple[str, bool] = ("", False)
+#: What :meth:`CycleAssembler.answer` returns when the answer changed no channel's state (always
+#: this one object, so a caller may test it with ``is``).
+QUIET: tuple[str, bool] = ("", False)
 
 
 class _Cycle:
@@ -398,7 +400,7 @@ class CycleAssembler:
                 self.close_ready(t, out)
         if late_detail or back_online:
             return late_detail, back_online
-        return _QUIET
+        return QUIET
 
     def _outside_open_cycle(
         self, channel: int, echo: int, seen: _Cycle | None, t: float
@@ -410,18 +412,18 @@ class CycleAssembler:
         """
         if seen is None and (echo > self.counter_max or (echo == 0) != (self.counter_max == 0)):
             self.malformed[channel] += 1  # echo of a counter never sent
-            return _QUIET
+            return QUIET
         if seen is not None and t <= seen.deadline_t:
             # On time, but its cycle closed without waiting for it (it was OFFLINE, or the
             # cycle was closed early to make room): await it from now on.
             self.unawaited[channel] += 1
             if self.states[channel] is ChannelState.OFFLINE:
                 return "", self.mark_online(channel)
-            return _QUIET
+            return QUIET
         self.late[channel] += 1
         self._on_time[channel] = 0
         if seen is None or self._late_reported[channel]:
-            return _QUIET
+            return QUIET
         # Really late: it stays in its state (no ONLINE/OFFLINE flapping for a node that is
         # late every cycle), and says so once per episode.
         self._late_reported[channel] = True
@@ -485,11 +487,8 @@ class CycleAssembler:
                     offline_now.append(channel)
         if cycle.got == self.n:
             self.complete += 1
-        sample = Sample(
-            t=cycle.t,
-            raw=tuple(cycle.raw),
-            present=tuple(present),
-            seq=cycle.seq,
-            status=tuple(cycle.status),
+        # consistent by construction (`answer` files finite values with their flags)
+        sample = Sample.unchecked(
+            cycle.t, tuple(cycle.raw), tuple(present), cycle.seq, tuple(cycle.status)
         )
         return sample, offline_now

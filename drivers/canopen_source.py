@@ -49,7 +49,7 @@ import can
 import canopen
 
 from drivers import device_profile as P
-from drivers.assembly import ChannelState, ClosedCycle, CycleAssembler, EventKind
+from drivers.assembly import QUIET, ChannelState, ClosedCycle, CycleAssembler, EventKind
 from drivers.calibration import Calibration
 from drivers.can_bus import open_bus, recover_interface
 from drivers.canopen_config import SourceConfig
@@ -440,19 +440,25 @@ class CanopenSource(SampleSource):
 
     # ---------------------------------------------------------------- receive path
     def _on_tpdo(self, channel: int, data: bytearray, arrival: float) -> None:
+        # nine times per cycle: _hand_off, _want_calibration and _finish are written out here
+        # for the usual answer, which closes nothing and changes no state
         closed: list[ClosedCycle] = []
         with self._lock:
             news = self._assembly.answer(channel, data, arrival, closed)
-            self._hand_off(closed)
+            if closed:
+                self._delivery.acquire()  # `_hand_off`
         if news is None:  # malformed: counted by the assembly, nothing else to do
             return
-        late_news, back_online = news
-        if late_news:
-            self._emit(EventKind.LATE, channel, late_news)
-        if back_online:
-            self._emit(EventKind.ONLINE, channel, "answering again")
-        self._want_calibration(channel, arrival)
-        self._finish(closed)
+        if news is not QUIET:
+            late_news, back_online = news
+            if late_news:
+                self._emit(EventKind.LATE, channel, late_news)
+            if back_online:
+                self._emit(EventKind.ONLINE, channel, "answering again")
+        if self._uncalibrated[channel]:
+            self._want_calibration(channel, arrival)
+        if closed:
+            self._finish(closed)
 
     def _want_calibration(self, channel: int, now: float) -> None:
         """A node that answers but whose calibration was never read (its set-up SDO failed,

@@ -53,6 +53,32 @@ class Sample:
                     f"Sample.raw[{i}]: value {value!r} is marked present but is not finite"
                 )
 
+    @classmethod
+    def unchecked(
+        cls,
+        t: float,
+        raw: tuple[float, ...],
+        present: tuple[bool, ...],
+        seq: int,
+        status: tuple[int, ...],
+    ) -> Sample:
+        """A sample built without the checks of ``__post_init__``.
+
+        For a source whose samples are consistent by construction (the cycle assembly files
+        a value only when it is finite, with its flag, in tuples of one length), where the
+        checks would repeat, once per cycle, what was decided frame by frame. Any other
+        caller uses the constructor.
+        """
+        sample = object.__new__(cls)
+        # a frozen dataclass sets its fields this way in its own __init__
+        setattr_ = object.__setattr__
+        setattr_(sample, "t", t)
+        setattr_(sample, "raw", raw)
+        setattr_(sample, "present", present)
+        setattr_(sample, "seq", seq)
+        setattr_(sample, "status", status)
+        return sample
+
     @property
     def n(self) -> int:
         """Number of channels."""

@@ -17,7 +17,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from drivers import device_profile as P
-from drivers.assembly import ChannelState, CycleAssembler, EventKind
+from drivers.assembly import QUIET, ChannelState, ClosedCycle, CycleAssembler, EventKind
 from drivers.canopen_source import CanopenSource, SourceConfig, SourceEvent
 from drivers.errors import DriverConfigError
 from drivers.sample import Sample
@@ -60,6 +60,17 @@ def test_a_complete_cycle_closes_with_its_last_answer() -> None:
     counters = assembler.counters()
     assert counters.cycles == counters.complete == 1
     assert counters.received == (1,) * 9
+
+
+def test_an_answer_that_changes_no_state_returns_the_one_quiet_object() -> None:
+    # the CANopen source tests the answer's news with `is QUIET` on every TPDO
+    assembler = make()
+    closed: list[ClosedCycle] = []
+    assembler.open_cycle(1, 0.0, closed)
+    assert assembler.answer(0, tpdo(1.0, 1), 0.001, closed) is QUIET
+    assert assembler.answer(0, tpdo(1.0, 1), 0.002, closed) is QUIET  # a duplicate
+    assert assembler.answer(1, b"\x00", 0.002, closed) is None  # malformed
+    assert closed == []
 
 
 def test_a_missing_answer_closes_at_the_first_frame_after_the_deadline() -> None:

@@ -162,3 +162,16 @@ def test_both_sources_report_the_common_counters_first() -> None:
     for record in (CanopenCounters, SerialCounters):
         assert issubclass(record, SourceCounters)
         assert list(record.__dataclass_fields__)[:2] == common
+
+
+def test_an_unchecked_sample_equals_the_checked_one() -> None:
+    # the cycle assembly builds its samples this way, once per cycle
+    raw, present, status = (1.5, float("nan"), -2.0), (True, False, True), (0, 0, 4)
+    checked = Sample(t=3.25, raw=raw, present=present, seq=7, status=status)
+    unchecked = Sample.unchecked(3.25, raw, present, 7, status)
+    assert type(unchecked) is Sample
+    assert repr(unchecked) == repr(checked)
+    assert (unchecked.t, unchecked.raw, unchecked.present) == (3.25, raw, present)
+    assert (unchecked.seq, unchecked.status) == (7, status)
+    with pytest.raises(AttributeError):
+        unchecked.seq = 8  # type: ignore[misc]  # frozen like every sample
