@@ -296,6 +296,10 @@ class Publisher:
             dv_high = self._limits[FORCE_AXES[0], "DeltaVelocityX"][1]
             force_high = self._limits[FORCE_AXES[0], "ForceX"][1]
             self._packers = {name: codec.packer(name) for name in names}
+            # per message: its packer, frame ID and ID kind, found with one lookup per frame
+            self._heads = {
+                name: (self._packers[name], self._ids[name], self._extended[name]) for name in names
+            }
         except DbcError as error:
             raise PublishError(f"codec: {error}") from error
         self._place_signals()
@@ -354,6 +358,9 @@ class Publisher:
             (name, at(where, HEALTH, signal)) for name, signal in FLAG_SIGNALS.items()
         ]
         self._unmonitored_place = at(where, HEALTH, "FlagUnmonitored")
+        self._health_template: list[SignalValue] = [0] * self._health_len
+        for place in self._status_places:
+            self._health_template[place] = _NOT_FITTED
         covered = {
             *self._status_places,
             *self._health_places,
@@ -474,10 +481,10 @@ class Publisher:
             row[at_dv] = dv[k]
             out.append((axis_message, row))
 
-        health: list[SignalValue] = [0] * self._health_len
-        statuses = estimate.status
-        for k, place in enumerate(self._status_places):
-            health[place] = statuses[k] if k < n else _NOT_FITTED
+        # NOT_FITTED in the status places beyond the layout's sensors, 0 elsewhere until set
+        health: list[SignalValue] = self._health_template.copy()
+        for place, status in zip(self._status_places, estimate.status, strict=False):
+            health[place] = status
         at_counter, at_mode, at_tolerance, at_detectable, at_used = self._health_places
         health[at_counter] = counter
         health[at_mode] = estimate.mode
@@ -600,17 +607,31 @@ class Publisher:
             The estimate does not fit the frames (the message names the field, the value and
             the limit); the counters and the delta-velocity do not advance.
         """
+        # one loop from rows to messages: this runs once per sample
+        heads = self._heads
+        messages: list[can.Message] = []
+        append = messages.append
         try:
             cycle = self._cycle(estimate)
-            packers = self._packers
-            payloads = [(name, packers[name](row)) for name, row in cycle.rows]
+            for name, row in cycle.rows:
+                pack, frame_id, extended = heads[name]
+                data = pack(row)
+                append(
+                    can.Message(
+                        arbitration_id=frame_id,
+                        is_extended_id=extended,
+                        data=data,
+                        dlc=len(data),
+                        is_fd=False,
+                    )
+                )
         except DbcError as error:
             raise PublishError(f"t={estimate.t!r}: {error}") from error
         self.not_integrated += int(not cycle.integrated)
         self._integrator.carry = cycle.carry
         self._counter = (self._counter + 1) % self._modulus
         self._event_counter = (self._event_counter + cycle.events) % self._event_modulus
-        return self._messages(payloads)
+        return messages
 
     def publish(self, estimate: Estimate) -> int:
         """Send the frames of one sample; returns how many were sent.
