@@ -526,7 +526,8 @@ class GatewayService:
 
     def _record(self, event: Event) -> None:
         self.events.append(event)
-        logger.info("event %s", _describe_event(self.array.labels, event))
+        if logger.isEnabledFor(logging.INFO):  # the description is built only to be logged
+            logger.info("event %s", _describe_event(self.array.labels, event))
 
     # -- scale factors: the pipeline proposes, the device decides ------------------------------
 
