@@ -58,6 +58,7 @@ from drivers.errors import DeviceError, DriverConfigError, SourceStateError
 from drivers.sample import Sample
 from drivers.sdo_store import SdoScaleStore
 from drivers.source import DropOldestQueue, SampleSource, check_timeout
+from drivers.stop_signal import StopSignal
 from drivers.supervision import HeartbeatVerdict, NodeSupervisor
 
 __all__ = [
@@ -244,7 +245,7 @@ class CanopenSource(SampleSource):
         self._uncalibrated: list[bool] = [False] * n
         self._calibration_asked: list[float] = [0.0] * n
         # threads
-        self._stop = threading.Event()
+        self._stop = StopSignal()  # the SYNC thread sleeps on it once per cycle
         self._wake = threading.Condition(self._lock)
         self._delivery = threading.Lock()  # taken under _lock, released after delivery
         self._grace = cfg.close_grace_s
