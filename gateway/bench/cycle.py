@@ -24,11 +24,14 @@ thread's CPU clock (``time.thread_time``):
 Beside each part, the baseline of issue 16 measured the same way: python-can's ``recv`` of
 the ten frames of a cycle (SYNC and nine TPDO1) to a listener that only counts them;
 ``np.linalg.lstsq`` of the nine measurements; python-can's ``send`` of the five frames, made
-beforehand, to the same peers. Printed: each part and its baseline in microseconds per
-cycle, the sum of the parts (decode + step + publish) beside the sum of the baselines, and
-the ratio (issue 16: at most 2.5x the baselines, and at most 100 us per cycle on this kind of
-machine unloaded). A benchmark: a goal not met is printed "NOT met" and the exit code stays
-0; it exits 1 only on a wrong result (a cycle that did not close with its nine answers).
+beforehand, to the same peers. One more line, outside the sums, times that send again when
+the peers' python-can notifier threads sleep between two cycles and each burst wakes them, as
+in the running service (the only figure here with other threads at work). Printed: each part
+and its baseline in microseconds per cycle, the sum of the parts (decode + step + publish)
+beside the sum of the baselines, and the ratio (issue 16: at most 2.5x the baselines, and at
+most 100 us per cycle on this kind of machine unloaded). A benchmark: a goal not met is
+printed "NOT met" and the exit code stays 0; it exits 1 only on a wrong result (a cycle that
+did not close with its nine answers).
 """
 
 from __future__ import annotations
@@ -54,6 +57,9 @@ RATE_HZ = 682.0
 #: Runs per figure (the best is kept) and samples stepped before each timed run.
 RUNS = 5
 WARMUP = 500
+#: Bursts of frames sent to sleeping peers, and the pause that lets their threads sleep, s.
+WOKEN_BURSTS = 300
+WOKEN_PAUSE_S = 0.001
 
 
 @dataclass(frozen=True)
@@ -66,6 +72,7 @@ class Parts:
     can_receive_us: float
     lstsq_us: float
     can_send_us: float
+    can_send_woken_us: float = float("nan")
 
     @property
     def ours_us(self) -> float:
@@ -99,6 +106,19 @@ def _virtual(channel: str) -> Any:
     return can.Bus(
         interface="virtual", channel=channel, receive_own_messages=False, ignore_config=True
     )
+
+
+def _counting_listener() -> Any:
+    """A python-can listener that only counts the frames it is handed."""
+    import can
+
+    class Counting(can.Listener):
+        frames = 0
+
+        def on_message_received(self, msg: can.Message) -> None:
+            self.frames += 1
+
+    return Counting()
 
 
 def _drain(bus: Any) -> None:
@@ -178,13 +198,7 @@ def measure(cycles: int, peers: int) -> tuple[Parts, list[str]]:
         # the python-can baseline of receiving: SYNC + nine TPDO1 to a counting listener
         base_rx, base_sender = bus("base"), bus("base")
 
-        class Counting(can.Listener):
-            frames = 0
-
-            def on_message_received(self, msg: can.Message) -> None:
-                self.frames += 1
-
-        counting = Counting()
+        counting = _counting_listener()
         sync = can.Message(arbitration_id=P.SYNC_COB_ID, is_extended_id=False, data=b"\x01")
 
         def queue_base(_: int) -> None:
@@ -261,11 +275,40 @@ def measure(cycles: int, peers: int) -> tuple[Parts, list[str]]:
                 send(frame)
 
         can_send_us = _best_us(can_send, cycles, drain_peers)
-        parts = Parts(receive_us, step_us, publish_us, can_receive_us, lstsq_us, can_send_us)
+        woken_us = _woken_send_us(prepared[:WOKEN_BURSTS], tx, listeners)
+        parts = Parts(
+            receive_us, step_us, publish_us, can_receive_us, lstsq_us, can_send_us, woken_us
+        )
         return parts, wrong
     finally:
         for each in buses:
             each.shutdown()
+
+
+def _woken_send_us(bursts: Sequence[list[Any]], tx: Any, peers: Sequence[Any]) -> float:
+    """python-can's send of each burst of frames to peers whose notifier threads sleep
+    between bursts (`WOKEN_PAUSE_S` apart), as the rig and the baseline listener do in
+    ``accelgw bench gateway --interface virtual``: only the bursts are timed, best of 3."""
+    import can
+
+    if not peers:
+        return float("nan")
+    notifiers = [can.Notifier(peer, [_counting_listener()]) for peer in peers]
+    try:
+        best = float("inf")
+        for _ in range(3):
+            spent = 0.0
+            for burst in bursts:
+                time.sleep(WOKEN_PAUSE_S)  # the peers' threads fall asleep again
+                start = time.thread_time()
+                for frame in burst:
+                    tx.send(frame)
+                spent += time.thread_time() - start
+            best = min(best, spent)
+        return 1e6 * best / len(bursts)
+    finally:
+        for notifier in notifiers:
+            notifier.stop()
 
 
 def describe(parts: Parts, cycles: int, peers: int) -> list[str]:
@@ -280,6 +323,7 @@ def describe(parts: Parts, cycles: int, peers: int) -> list[str]:
         ("  np.linalg.lstsq of the 9 measurements", parts.lstsq_us),
         (f"publish: Publisher.publish, 5 frames, {peers} peers", parts.publish_us),
         (f"  python-can send of the 5 frames, {peers} peers", parts.can_send_us),
+        ("  the same, waking the peers' notifier threads", parts.can_send_woken_us),
     )
     return [
         f"gateway cycle, its parts alone: {cycles} cycles each, best of {RUNS}, CPU of one "

@@ -31,7 +31,7 @@ def test_a_short_run_reports_each_part_beside_its_baseline(
         "step",
         "publish",
     ]
-    assert len(parts) == 6
+    assert len(parts) == 7  # and the send to peers woken by each burst
     assert lines[-3].startswith("decode + step + publish ") and "ratio" in lines[-3]
     assert lines[-2].startswith("goal (issue 16): at most 2.5x")
     assert lines[-1] == "result: correct, every cycle closed with its nine answers"
