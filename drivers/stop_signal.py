@@ -3,8 +3,9 @@
 The CANopen source's SYNC thread sleeps once per SYNC cycle, hundreds of times a second.
 `threading.Event.wait` allocates a lock and goes through a `threading.Condition` on every
 call; `StopSignal.wait` sleeps on one lock that is held until the signal is set, which costs
-the sleeping thread about a quarter less CPU per sleep on the project's 2-core VM (19 against
-26 us for a 0.5 ms sleep, docs/benchmarks.md, "The gateway cycle, part by part").
+the sleeping thread about a fifth less CPU per sleep on the project's 2-core VM (8.8 against
+11 us for a 0.5 ms sleep; the command is in docs/benchmarks.md, "The gateway cycle, part by
+part").
 """
 
 from __future__ import annotations
