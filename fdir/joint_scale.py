@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -160,16 +161,42 @@ def consistent(fit: JointFit, faulty: tuple[int, ...]) -> bool:
     return bool(float(res.x[-1]) <= 1e-9 * float(np.max(tol)))
 
 
-def explains(fit: JointFit, candidate: int) -> bool:
-    """May ``candidate`` be named the culprit? (the rule of the module docstring)."""
-    sensors = [int(i) for i in np.flatnonzero(fit.active)]
+def explains(fit: JointFit, candidate: int, out: Sequence[int] = ()) -> bool:
+    """May ``candidate`` be named the culprit? (the rule of the module docstring).
+
+    ``out``: sensors already out of service; every explanation may take them as faulty.
+    """
+    known = tuple(int(i) for i in out if i != candidate)
+    sensors = [int(i) for i in np.flatnonzero(fit.active) if int(i) not in known]
     others = [i for i in sensors if i != candidate]
-    if consistent(fit, (candidate,)):
+
+    def fits(*faulty: int) -> bool:
+        return consistent(fit, faulty + known)
+
+    if fits(candidate):
         # and no other sensor alone explains the window as well: while the excitation leaves
         # that much free (a burn along one axis, a coast), naming one of them is a guess
-        return not any(consistent(fit, (k,)) for k in others)
-    if not any(consistent(fit, (candidate, k)) for k in others):
+        return not any(fits(k) for k in others)
+    if not any(fits(candidate, k) for k in others):
         return False
-    if any(consistent(fit, (k,)) for k in others):
+    if any(fits(k) for k in others):
         return False
-    return not any(consistent(fit, pair) for pair in itertools.combinations(others, 2))
+    return not any(fits(*pair) for pair in itertools.combinations(others, 2))
+
+
+def culprits(fit: JointFit, out: Sequence[int] = ()) -> list[int]:
+    """Every sensor `explains` would let be named (the same rule, for all sensors at once).
+
+    The one sensor that alone explains the window; or, when none does, the sensors common to
+    every pair that does; otherwise none.
+    """
+    known = tuple(int(i) for i in out)
+    sensors = [int(i) for i in np.flatnonzero(fit.active) if int(i) not in known]
+    singles = [k for k in sensors if consistent(fit, (k, *known))]
+    if singles:
+        return singles if len(singles) == 1 else []
+    pairs = [p for p in itertools.combinations(sensors, 2) if consistent(fit, (*p, *known))]
+    if not pairs:
+        return []
+    common = set(pairs[0]).intersection(*pairs[1:])
+    return sorted(common)

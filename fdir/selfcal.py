@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from fdir.analysis import ambiguity_dimension
 from fdir.arraycal import ArrayCalConfig, ArrayCalibrator, ScaleFactorProposal
 from fdir.errors import ConfigurationError, FdirError
 from fdir.geometry import FloatArray
@@ -267,12 +268,22 @@ class ReferenceSample:
     structural : int
         Scale-error combinations of the reference that no excitation reveals (its
         ambiguity dimension: 1, the common scale error, unless sensors are parallel).
+    redundant : bool
+        False when the reference is three sensors: nothing can check it (the other fields
+        are then empty).
+    others_out : int
+        Sensors out of service besides the one being calibrated. With none, a three-sensor
+        reference is the whole rest of a four-sensor layout after its one fault, and eq. 6
+        takes it for healthy as the single-fault model does; with any, two faults are in play
+        already and an unchecked reference is not trusted.
     """
 
     x: FloatArray
     z: FloatArray
     projector: FloatArray
     structural: int
+    redundant: bool = True
+    others_out: int = 0
 
 
 @dataclass(frozen=True)
@@ -284,13 +295,13 @@ class ReferenceCheck:
     projector: FloatArray  # (n, n)
     structural: int
     dof: int
+    others_out: int
 
     @classmethod
     def build(
         cls, h: FloatArray, reference: npt.NDArray[np.bool_], sigma: FloatArray
     ) -> ReferenceCheck:
         """The check of the sensors ``reference`` (they span 3-D: `reference_row` said so)."""
-        from fdir.analysis import ambiguity_dimension
 
         n = h.shape[0]
         idx = np.flatnonzero(reference)
@@ -304,12 +315,16 @@ class ReferenceCheck:
         projector = np.zeros((n, n))
         projector[np.ix_(idx, idx)] = np.eye(idx.size) - hw @ np.linalg.pinv(hw)
         structural = ambiguity_dimension(hg, range(idx.size))
-        return cls(fit, inv_sigma, projector, structural, int(idx.size) - 3)
+        others_out = n - int(idx.size) - 1
+        return cls(fit, inv_sigma, projector, structural, int(idx.size) - 3, others_out)
 
-    def sample(self, h: FloatArray, m: FloatArray) -> ReferenceSample | None:
-        """The reference sample of the measurements m (m/s^2); None without redundancy."""
+    def sample(self, h: FloatArray, m: FloatArray) -> ReferenceSample:
+        """The reference sample of the measurements m (m/s^2)."""
         if self.dof <= 0:
-            return None
+            empty = np.zeros(0)
+            return ReferenceSample(
+                empty, empty, np.zeros((0, 0)), 0, redundant=False, others_out=self.others_out
+            )
         x = (h @ (self.fit @ m)) * self.inv_sigma
         z = self.projector @ (m * self.inv_sigma)
         return ReferenceSample(x, z, self.projector, self.structural)
@@ -534,7 +549,14 @@ class SelfCalibrator:
         bank = self._ref_cur
         if bank is None:
             n = ref.x.shape[0]
-            bank = self._ref_cur = [np.zeros((n, n)), np.zeros(n), ref.structural]
+            bank = self._ref_cur = [np.zeros((n, n)), np.zeros(n), ref.structural, 0]
+        if not ref.redundant:
+            if ref.others_out > 0:
+                bank[3] += 1  # a sample whose reference nothing could check, two faults in play
+            return
+        if bank[0].shape[0] != ref.x.shape[0]:
+            n = ref.x.shape[0]
+            bank[0], bank[1] = np.zeros((n, n)), np.zeros(n)
         bank[0] += np.outer(ref.x, ref.x) * ref.projector
         bank[1] += ref.x * ref.z
         bank[2] = max(int(bank[2]), ref.structural)
@@ -552,11 +574,20 @@ class SelfCalibrator:
         banks = [b for b in (self._ref_cur, self._ref_old) if b is not None]
         if not banks:
             return ""
+        if any(int(b[3]) > 0 for b in banks):
+            return (
+                "the reference set is three sensors and another sensor is out of service too: "
+                "nothing checks that the reference holds no fault (an operator may apply the "
+                "fit by force)"
+            )
         gram = sum(b[0] for b in banks)
         g = sum(b[1] for b in banks)
         structural = max(int(b[2]) for b in banks)
         cfg = self.config
-        precision = (cfg.admissible_error - cfg.healthy_error) / 8.0
+        # a direction counts as seen when the window measures it to a quarter of the gap
+        # between the healthy and the admissible error (175 ppm by default): a second fault
+        # of twice the admissible error there stands out of the band e0 + reference_z se
+        precision = (cfg.admissible_error - cfg.healthy_error) / 4.0
         fit = joint_fit(gram, g, np.ones(g.shape[0]), cfg.healthy_error, cfg.reference_z, precision)
         unseen = fit.free.shape[1] - structural
         if unseen > 0:

@@ -36,7 +36,6 @@ from drivers.sample import Sample
 from drivers.simulated_node import SimulatedRig
 from fdir import Scenario, SensorArray
 from fdir.estimate import Estimate, Event
-from fdir.flight_profile import GRAVITY, FlightProfile, Segment
 from fdir.presets import DEFAULT_PRESET
 from fdir.scenario import Fault
 from gateway.client import ControlClient
@@ -44,6 +43,7 @@ from gateway.commands.journal import format_record
 from gateway.config import GatewayConfig
 from gateway.journal import read_journal
 from gateway.service import GatewayService
+from gateway.simulate import flight_profile
 
 logger = logging.getLogger(__name__)
 
@@ -145,16 +145,8 @@ def fault_sensors(array: SensorArray, config: DemoConfig) -> tuple[str, str]:
 
 
 def demo_flight(array: SensorArray, config: DemoConfig) -> Scenario:
-    """The demo's flight: a burn along +x, lateral pulses, two injected faults."""
+    """The demo's flight (`gateway.simulate.flight_profile`) with two injected faults."""
     scale_sensor, stuck_sensor = fault_sensors(array, config)
-    d = config.duration_s
-    segments = [
-        Segment("burn", 2.0, d - 6.0, (1.0, 0.0, 0.0), 2.0 * GRAVITY, lateral=0.03, ramp=1.0),
-        Segment("translation", 0.20 * d, 0.1 * d, (0.0, 1.0, 0.0), 0.4, ramp=0.3),
-        Segment("translation", 0.35 * d, 0.1 * d, (0.0, 0.0, 1.0), 0.4, ramp=0.3),
-        Segment("translation", 0.50 * d, 0.1 * d, (0.0, -1.0, 0.0), 0.3, ramp=0.3),
-        Segment("translation", 0.65 * d, 0.1 * d, (0.0, 0.0, -1.0), 0.3, ramp=0.3),
-    ]
     faults = [
         Fault.scale_step(scale_sensor, config.scale_fault_at_s, config.scale_fault_size),
         Fault.stuck(stuck_sensor, config.stuck_at_s),
@@ -163,7 +155,7 @@ def demo_flight(array: SensorArray, config: DemoConfig) -> Scenario:
         array,
         seed=config.seed,
         rate_hz=config.rate_hz,
-        profile=FlightProfile(segments, d),
+        profile=flight_profile(config.duration_s),
         faults=faults,
     )
 

@@ -232,15 +232,18 @@ def bus_options(
 def flight_profile(duration_s: float) -> FlightProfile:
     """The demo's short, busy flight: a 2 g burn along +x and lateral pulses on y and z.
 
-    Every axis is excited, so a scale-factor error on any sensor is observable.
+    Every axis is excited, so a scale-factor error on any sensor is observable, and so are
+    the scale errors of the sensors an eq. 6 recalibration takes for its reference (it waits
+    until the window has seen them: `fdir.selfcal`, "reference observed"); the lateral pulses
+    of 1.5-2 m/s^2 are what a translation manoeuvre gives.
     """
     d = duration_s
     segments = [
         Segment("burn", 2.0, d - 6.0, (1.0, 0.0, 0.0), 2.0 * GRAVITY, lateral=0.03, ramp=1.0),
-        Segment("translation", 0.20 * d, 0.1 * d, (0.0, 1.0, 0.0), 0.4, ramp=0.3),
-        Segment("translation", 0.35 * d, 0.1 * d, (0.0, 0.0, 1.0), 0.4, ramp=0.3),
-        Segment("translation", 0.50 * d, 0.1 * d, (0.0, -1.0, 0.0), 0.3, ramp=0.3),
-        Segment("translation", 0.65 * d, 0.1 * d, (0.0, 0.0, -1.0), 0.3, ramp=0.3),
+        Segment("translation", 0.20 * d, 0.1 * d, (0.0, 1.0, 0.0), 2.0, ramp=0.3),
+        Segment("translation", 0.35 * d, 0.1 * d, (0.0, 0.0, 1.0), 2.0, ramp=0.3),
+        Segment("translation", 0.50 * d, 0.1 * d, (0.0, -1.0, 0.0), 1.5, ramp=0.3),
+        Segment("translation", 0.65 * d, 0.1 * d, (0.0, 0.0, -1.0), 1.5, ramp=0.3),
     ]
     return FlightProfile(segments, d)
 

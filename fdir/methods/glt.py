@@ -16,6 +16,11 @@ On the whitened parity vector p (r = |G| - 3 components, unit variance when heal
   passes with r - 2 degrees of freedom (or r = 2, where every pair fits exactly: unisolated);
 - a culprit is named only when its statistic beats every other hypothesis by the isolation
   margin; otherwise the fault is reported unisolated (detected, culprit unknown);
+- and only when its hypothesis also fits the episode's mean: over the ``mean_samples`` samples
+  or more that a confirmation waits for, the mean parity's part off the sensor's column is
+  chi-square with r - 1 degrees of freedom times 1/N when the sensor alone is off by a
+  constant amount; a double offset whose parity lies a fraction of a sigma from a third
+  sensor's column (every single sample lets it pass) fails here;
 - and only when its hypothesis also fits the episode: from the first alarm until
   ``fit_samples`` quiet samples in a row, the test keeps the last ``fit_samples`` samples'
   remainders ``D - T_j`` (and ``D - D_S`` per pair). Under "sensor j alone is faulty, by any
@@ -71,6 +76,13 @@ class GLT(DiagnosisMethod):
         200 Hz; 1 = the per-sample test alone).
     fit_level : float
         Probability that a true hypothesis fails the episode fit (default 1e-3).
+    mean_samples : int
+        Samples of an episode before a culprit may be confirmed, so that its mean parity is
+        tested (default 100: 0.5 s at 200 Hz; 1 = no mean test).
+    mean_level : float
+        Probability that a true hypothesis fails the mean test in a given sample (default
+        0.01; a failure only delays the confirmation: the test is repeated every sample). On
+        100 samples a constant remainder of 0.26 sigma fails it.
     """
 
     def __init__(self, context: MethodContext, options: Mapping[str, Any] | None = None) -> None:
@@ -82,12 +94,17 @@ class GLT(DiagnosisMethod):
             self.take_option("fit_samples", 40, minimum=1, maximum=100_000, integer=True)
         )
         self.fit_level = self.take_option("fit_level", 1e-3, minimum=1e-12, maximum=0.5)
+        self.mean_level = self.take_option("mean_level", 0.01, minimum=1e-12, maximum=0.5)
+        self.mean_samples = int(
+            self.take_option("mean_samples", 100, minimum=1, maximum=100_000, integer=True)
+        )
         self.finish_options()
         self._thr: FloatArray = np.array([th.chi2_value(k) for k in range(len(th.chi2))])
         self._inv_thr: FloatArray = np.where(np.isfinite(self._thr), 1.0 / self._thr, 0.0)
         # per-sample allowance of healthy scale errors: sum_i w_ii (e0 u_i / sigma_i)^2
         self._allow_gain: FloatArray = (th.healthy_scale_error / context.sigma) ** 2
         self._quantiles: dict[int, FloatArray] = {}
+        self._mean_quantiles: dict[int, float] = {}
         self._mean_limits: dict[tuple[int, int], tuple[float, float]] = {}
         self._fit = _FitWindow(self.fit_samples)
         self._z_fit = _normal_isf(self.fit_level)
@@ -113,14 +130,46 @@ class GLT(DiagnosisMethod):
         fit = self._fit
         if sensor not in fit.named:
             return True
-        if fit.count < self.fit_samples:
+        if fit.count < self.fit_samples or fit.seen < self.mean_samples:
             return False
-        if sensor in fit.window_now:
-            return True
         dof = fit.dof
-        if self._fits(sensor, False, dof):
+        single = self._mean_fits(sensor, dof)
+        if sensor in fit.window_now and single:
+            return True
+        if single and self._fits(sensor, False, dof):
             return True
         return any(self._fits(q, True, dof) for q in fit.named_pairs.get(sensor, ()) if dof > 2)
+
+    def _mean_fits(self, sensor: int, dof: int) -> bool:
+        """Does "sensor alone is off by a constant amount" fit the episode's mean parity?
+
+        An offset stays where it is, so the mean parity of the episode lies on the sensor's
+        column within noise (``N |mean remainder|^2`` is chi-square with r - 1 degrees of
+        freedom) plus what healthy scale errors may move it. A double offset whose parity
+        lies a fraction of a sigma from a third sensor's column passes every single sample
+        and the sums of remainders, but not this once the episode is ``mean_samples`` long.
+        A scale fault's or a drift's amount varies, yet its mean lies on the column as well.
+        """
+        rest = dof - 1
+        if rest <= 0 or self.mean_samples <= 1:
+            return True
+        fit = self._fit
+        q = self._mean_quantile(rest)
+        if fit.mean_remainder(sensor) > q + fit.mean_allowance():
+            return False
+        # the calm samples alone: a burn's allowance must not buy back what the coast showed
+        if fit.calm_seen < self.mean_samples:
+            return True
+        return fit.mean_remainder(sensor, True) <= q + fit.mean_allowance(True)
+
+    def _mean_quantile(self, dof: int) -> float:
+        """``chi2_inv(1 - mean_level, dof)`` (cached)."""
+        from scipy.stats import chi2
+
+        q = self._mean_quantiles.get(dof)
+        if q is None:
+            q = self._mean_quantiles[dof] = float(chi2.isf(self.mean_level, dof))
+        return q
 
     def _quantile(self, count: int, dof: int) -> float:
         """``chi2_inv(1 - fit_level, count dof)`` for count = 1 .. fit_samples (cached)."""
@@ -193,7 +242,7 @@ class GLT(DiagnosisMethod):
         if d <= thr:
             return self._quiet(s, t, d, geo, allow, thr, evidence)
         if not fit.active or fit.mask != geo.mask:
-            fit.open(geo.mask, self.context.n, int(geo.pair_i.shape[0]), dof)
+            fit.open(geo.mask, self.context.n, int(geo.pair_i.shape[0]), dof, geo.w)
         fit.quiet = 0
         self._remember(s, t, d, geo, allow)
         v = self.isolate(s.z, d, geo, thr, evidence)
@@ -292,7 +341,7 @@ class GLT(DiagnosisMethod):
     ) -> None:
         """Push this sample's remainders of every hypothesis into the fit window."""
         if self._fit.mask != geo.mask:
-            self._fit.open(geo.mask, self.context.n, int(geo.pair_i.shape[0]), geo.dof)
+            self._fit.open(geo.mask, self.context.n, int(geo.pair_i.shape[0]), geo.dof, geo.w)
         z = s.z
         zi, zj = z[geo.pair_i], z[geo.pair_j]
         g = geo.pair_g
@@ -417,6 +466,14 @@ class _FitWindow:
         self.episode_single: FloatArray = np.zeros(0)
         self.episode_pairs: FloatArray = np.zeros(0)
         self.episode_allow = 0.0
+        # and the sums of p, z and the allowance's square root, for the episode's mean parity
+        self.episode_p: FloatArray = np.zeros(0)
+        self.episode_z: FloatArray = np.zeros(0)
+        self.episode_root_allow = 0.0
+        self.calm_p: FloatArray = np.zeros(0)
+        self.calm_z: FloatArray = np.zeros(0)
+        self.calm_root_allow = 0.0
+        self.w: FloatArray = np.zeros(0)
         # the same over the calm samples (allowance below CALM_ALLOWANCE)
         self.calm_seen = 0
         self.calm_single: FloatArray = np.zeros(0)
@@ -428,8 +485,15 @@ class _FitWindow:
         self.z: FloatArray = np.zeros((size, 0))
         self.allow: FloatArray = np.zeros(size)
 
-    def open(self, mask: int, n: int, pairs: int, dof: int) -> None:
+    def open(self, mask: int, n: int, pairs: int, dof: int, w: FloatArray) -> None:
         self.active = True
+        self.episode_p = np.zeros(max(dof, 0))
+        self.episode_z = np.zeros(n)
+        self.episode_root_allow = 0.0
+        self.calm_p = np.zeros(max(dof, 0))
+        self.calm_z = np.zeros(n)
+        self.calm_root_allow = 0.0
+        self.w = w
         self.mask = mask
         self.count = 0
         self.quiet = 0
@@ -480,11 +544,17 @@ class _FitWindow:
         self.episode_single += single
         self.episode_pairs += pairs
         self.episode_allow += allow
+        self.episode_p += p
+        self.episode_z += z
+        self.episode_root_allow += math.sqrt(max(allow, 0.0))
         if allow <= CALM_ALLOWANCE:
             self.calm_seen += 1
             self.calm_single += single
             self.calm_pairs += pairs
             self.calm_allow += allow
+            self.calm_p += p
+            self.calm_z += z
+            self.calm_root_allow += math.sqrt(max(allow, 0.0))
 
     def total(self, pair: bool) -> FloatArray:
         rows = (self.pairs if pair else self.single)[: self.count]
@@ -500,6 +570,23 @@ class _FitWindow:
 
     def allowance(self) -> float:
         return float(self.allow[: self.count].sum())
+
+    def mean_remainder(self, column: int, calm: bool = False) -> float:
+        """``N |mean p|^2 - N mean(z_j)^2 / w_jj`` over the episode (or its calm samples): the
+        mean parity's part off sensor j's column, chi-square with r - 1 degrees of freedom
+        when j alone is off by a constant amount (any amount)."""
+        k = max(self.calm_seen if calm else self.seen, 1)
+        sp, sz = (self.calm_p, self.calm_z) if calm else (self.episode_p, self.episode_z)
+        wj = float(self.w[column])
+        along = float(sz[column]) ** 2 / wj if wj > 0.0 else 0.0
+        return max(float(sp @ sp) - along, 0.0) / k
+
+    def mean_allowance(self, calm: bool = False) -> float:
+        """What healthy scale errors may add to `mean_remainder`: they move the mean parity by
+        at most the mean of each sample's allowance radius, ``N (mean sqrt(A))^2``."""
+        if calm:
+            return self.calm_root_allow**2 / max(self.calm_seen, 1)
+        return self.episode_root_allow**2 / max(self.seen, 1)
 
     def energy(self) -> float:
         """``sum_k D_k`` over the samples held."""

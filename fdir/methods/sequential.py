@@ -83,7 +83,7 @@ import numpy as np
 import numpy.typing as npt
 
 from fdir.geometry import FloatArray
-from fdir.joint_scale import JointFit, explains, joint_fit
+from fdir.joint_scale import JointFit, culprits, explains, joint_fit
 from fdir.methods import register_method
 from fdir.methods.base import Block, DiagnosisMethod, MethodContext, ParitySample, Verdict
 from fdir.reconstruction import COVER_TOLERANCE, SubsetGeometry
@@ -139,6 +139,9 @@ class Sequential(DiagnosisMethod):
         takes for healthy (default 1; `fdir.joint_scale`). As the window grows the band
         tends to e0 itself, which every healthy sensor keeps by definition; a small z vetoes
         a wrong culprit sooner and delays a right one only while the estimates are noisy.
+    joint_every : int
+        Batches of an alarm between two tries of the joint fit to name a culprit the
+        leave-one-out estimates do not (default 125: 2.5 s at 200 Hz and 4 samples a batch).
     """
 
     def __init__(self, context: MethodContext, options: Mapping[str, Any] | None = None) -> None:
@@ -152,6 +155,8 @@ class Sequential(DiagnosisMethod):
         self.min_excitation = self.take_option("min_excitation", 0.1, minimum=0.0)
         self.hold = int(self.take_option("hold", 25, minimum=1, integer=True))
         self.joint_z = self.take_option("joint_z", 1.0, minimum=0.0)
+        self.joint_every = int(self.take_option("joint_every", 125, minimum=1, integer=True))
+        self._joint_wait = 0
         self.finish_options()
         n = context.n
         self.lam = math.exp(-1.0 / (window * context.rate_hz))
@@ -167,6 +172,7 @@ class Sequential(DiagnosisMethod):
         self._terms: dict[int, tuple[FloatArray, FloatArray, FloatArray, FloatArray]] = {}
         self._leaks: dict[int, FloatArray] = {}
         self._twins: dict[int, npt.NDArray[np.bool_]] = {}
+        self._member_flags: dict[int, npt.NDArray[np.bool_]] = {}
         # sensors of the current set whose parity column is parallel to another's
         self._twinned: npt.NDArray[np.bool_] = np.zeros(n, dtype=bool)
         self._inv_sigma: FloatArray = 1.0 / context.sigma
@@ -201,6 +207,7 @@ class Sequential(DiagnosisMethod):
         self._last = self._quiet
         self._latched = -1
         self._candidate, self._streak = -1, 0
+        self._joint_wait = 0
 
     def _geometry_terms(
         self, geo: SubsetGeometry
@@ -368,8 +375,13 @@ class Sequential(DiagnosisMethod):
     def _isolate(self, g: FloatArray, gmax: float, evidence: FloatArray) -> Verdict:
         e, se, _glr = self.estimates()
         glr, glr_bias = self.excess()
+        # a sensor out of the set keeps its window sums (its history) but is no candidate,
+        # nor a rival: it is out already, and its stale sums would outweigh the next culprit
+        in_set = self._members(self._batch_mask)
+        glr = np.where(in_set, glr, 0.0)
+        glr_bias = np.where(in_set, glr_bias, 0.0)
         st = self.state
-        decisive = self._window_flags(st[0], st[1], st[2], st[9]) & self._window_detects
+        decisive = self._window_flags(st[0], st[1], st[2], st[9]) & self._window_detects & in_set
         held = self._latched
         if held >= 0:
             rivals = np.concatenate([np.delete(glr, held), self._offset_rivals(glr_bias, held)])
@@ -404,7 +416,41 @@ class Sequential(DiagnosisMethod):
                 return Verdict(gmax, self.h, evidence, True, (j,), (float(e[j]),), "scale")
         else:
             self._candidate, self._streak = -1, 0
+        named = self._joint_culprit(g > self.h) if self._candidate < 0 else -1
+        if named >= 0:
+            self._latched = named
+            self._candidate, self._streak = -1, 0
+            return Verdict(gmax, self.h, evidence, True, (named,), (float(e[named]),), "scale")
         return Verdict(gmax, self.h, evidence, True)
+
+    def _joint_culprit(self, fired: npt.NDArray[np.bool_]) -> int:
+        """A culprit the joint fit names when the leave-one-out estimates name none, or -1.
+
+        Two faults leak into every other sensor's leave-one-out estimate, and a healthy
+        sensor's can then rival the faulty ones so that none wins by the margin; the joint
+        fit does not have that leak. Tried every ``joint_every`` batches of an alarm (it
+        solves a few dozen small feasibility problems), it names the sensor of
+        `fdir.joint_scale.culprits` farthest outside its band.
+        """
+        self._joint_wait -= 1
+        if self._joint_wait > 0:
+            return -1
+        self._joint_wait = self.joint_every
+        in_set = self._members(self._batch_mask)
+        out = [int(i) for i in np.flatnonzero(~in_set)]
+        fit = self.joint_fit()
+        # a culprit's own error must be measured (no free direction moves it), beyond its band
+        # and beyond the minimum-error midpoint, and its own CUSUM must have fired
+        moved = np.abs(fit.free).max(axis=1, initial=0.0) > 1e-9 * max(
+            float(np.abs(fit.free).max(initial=0.0)), 1e-300
+        )
+        size = np.abs(fit.estimate)
+        sure = fired & in_set & ~moved & (size > fit.tolerance) & (size > self.midpoint)
+        found = [j for j in culprits(fit, out) if sure[j]]
+        if not found:
+            return -1
+        excess = size / np.where(np.isfinite(fit.tolerance), fit.tolerance, np.inf)
+        return max(found, key=lambda j: float(excess[j]))
 
     def joint_fit(self) -> JointFit:
         """The window's joint estimate of every sensor's scale error (`fdir.joint_scale`)."""
@@ -413,6 +459,14 @@ class Sequential(DiagnosisMethod):
         kappa = np.where(b > 0.0, b2 / np.where(b > 0.0, b, 1.0), 0.0)
         return joint_fit(self._gram, st[0], kappa, self.e0, self.joint_z, self._se_ref)
 
+    def _members(self, mask: int) -> npt.NDArray[np.bool_]:
+        """The sensors of the set ``mask`` as flags (cached)."""
+        flags = self._member_flags.get(mask)
+        if flags is None:
+            flags = np.array([(mask >> i) & 1 == 1 for i in range(self._n)], dtype=bool)
+            self._member_flags[mask] = flags
+        return flags
+
     def _joint_explains(self, j: int) -> bool:
         """Does naming j agree with the joint fit? If not, start the streak again.
 
@@ -420,8 +474,11 @@ class Sequential(DiagnosisMethod):
         third sensor's estimate the largest. The joint fit names j only when the single
         fault {j} leaves every other sensor within its healthy band, or when j belongs to
         every pair that does and no fault set without j does (`fdir.joint_scale.explains`).
+        Sensors already out of the set (their history is still in the window) need not be
+        healthy in any explanation.
         """
-        if explains(self.joint_fit(), j):
+        out = [int(i) for i in np.flatnonzero(~self._members(self._batch_mask))]
+        if explains(self.joint_fit(), j, out):
             return True
         self._candidate, self._streak = -1, 0
         return False

@@ -46,6 +46,20 @@ def test_two_scale_faults_never_blame_a_healthy_sensor(
     assert res.outcome in ("correct", "unisolated")
 
 
+# (layout, trial): two offsets of 10 and 15 sigma at once in a coast, on layouts that isolate
+# one additive fault but not two; their parity lies 2 to 5 degrees from a third sensor's column
+BIAS_PAIRS_NEAR_A_THIRD_COLUMN = [("seed-5", 2), ("seed-6", 2), ("opt-5", 1), ("opt-5", 4)]
+
+
+@pytest.mark.parametrize(("layout", "trial"), BIAS_PAIRS_NEAR_A_THIRD_COLUMN)
+def test_two_offsets_near_a_third_column_are_not_blamed_on_it(
+    runner: TrialRunner, layout: str, trial: int
+) -> None:
+    res = runner.fault_trials(layout, "bias2", 10.0, trial, SEED, ["combined"])[0]
+    assert [b for b in res.blamed if b not in res.faulty] == [], res
+    assert res.outcome == "unisolated"
+
+
 def test_a_reference_with_a_second_fault_writes_no_scale_factor(runner: TrialRunner) -> None:
     # opt-5, faults on sensors 2 and 3 at the start of the burn along x: the parity of the
     # pair lies along sensor 0's column, the GLT takes sensor 0 (still a wrong blame, see

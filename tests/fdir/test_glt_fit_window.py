@@ -33,10 +33,9 @@ def _coast(preset: str, faults: list[Fault], seed: int, duration: float = 4.0) -
     )
 
 
-def _confirmed(sc: Scenario, fit_samples: int) -> list[tuple[int, float]]:
-    pipe = Pipeline(
-        sc.array, noise_sigma=SIGMA, method="glt", method_options={"fit_samples": fit_samples}
-    )
+def _confirmed(sc: Scenario, fit_samples: int, mean_samples: int = 100) -> list[tuple[int, float]]:
+    options = {"fit_samples": fit_samples, "mean_samples": mean_samples}
+    pipe = Pipeline(sc.array, noise_sigma=SIGMA, method="glt", method_options=options)
     res = pipe.run(sc.t, sc.raw, sc.present)
     return [(e.sensor, e.t) for e in res.events if e.kind == "confirmed"]
 
@@ -46,7 +45,8 @@ def test_a_double_fault_is_not_blamed_on_a_third_sensor(seed: int) -> None:
     faults = [Fault.bias_step("y'", 1.0, 10 * SIGMA), Fault.bias_step("y''", 1.0, 15 * SIGMA)]
     sc = _coast("structural-9", faults, seed)
     # the per-sample test alone blames y (sensor 3), which is healthy
-    assert 3 in [j for j, _t in _confirmed(sc, fit_samples=1)]
+    assert 3 in [j for j, _t in _confirmed(sc, fit_samples=1, mean_samples=1)]
+    assert 3 not in [j for j, _t in _confirmed(sc, fit_samples=40, mean_samples=1)]
     assert 3 not in [j for j, _t in _confirmed(sc, fit_samples=40)]
 
 
@@ -56,9 +56,9 @@ def test_a_single_fault_is_confirmed_once_the_window_has_tested_it(preset: str) 
     confirmed = _confirmed(sc, fit_samples=40)
     assert [j for j, _t in confirmed] == [2]
     delay = confirmed[0][1] - 1.0
-    # not before the episode's 40th sample (39 intervals after its first, at 200 Hz), and
-    # soon after it
-    assert 39 / 200.0 - 1e-9 <= delay < 0.5
+    # not before the episode's 100th sample (99 intervals after its first, at 200 Hz: the
+    # mean test's `mean_samples`), and soon after it
+    assert 99 / 200.0 - 1e-9 <= delay < 1.0
 
 
 def test_fit_window_options_are_validated() -> None:

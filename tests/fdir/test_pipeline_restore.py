@@ -39,7 +39,10 @@ def _run_until(pipe: Pipeline, t_end: float, start: int = 0) -> tuple[int, list[
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    ("t_restore", "status_before"), [(21.0, "FAILED"), (25.0, "CALIBRATING"), (33.0, "OK")]
+    # 20.6 s: just after the eq. 6 window opened (the GLT confirms 0.5 s after the onset, when
+    # the classifier already calls it "scale"); 25 s: well into the window; 33 s: recalibrated
+    ("t_restore", "status_before"),
+    [(20.6, "CALIBRATING"), (25.0, "CALIBRATING"), (33.0, "OK")],
 )
 def test_restore_puts_the_sensor_back_to_failed_scale_and_it_recalibrates_again(
     t_restore: float, status_before: str
