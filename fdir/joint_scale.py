@@ -166,22 +166,7 @@ def explains(fit: JointFit, candidate: int, out: Sequence[int] = ()) -> bool:
 
     ``out``: sensors already out of service; every explanation may take them as faulty.
     """
-    known = tuple(int(i) for i in out if i != candidate)
-    sensors = [int(i) for i in np.flatnonzero(fit.active) if int(i) not in known]
-    others = [i for i in sensors if i != candidate]
-
-    def fits(*faulty: int) -> bool:
-        return consistent(fit, faulty + known)
-
-    if fits(candidate):
-        # and no other sensor alone explains the window as well: while the excitation leaves
-        # that much free (a burn along one axis, a coast), naming one of them is a guess
-        return not any(fits(k) for k in others)
-    if not any(fits(candidate, k) for k in others):
-        return False
-    if any(fits(k) for k in others):
-        return False
-    return not any(fits(*pair) for pair in itertools.combinations(others, 2))
+    return candidate in culprits(fit, [i for i in out if i != candidate])
 
 
 def culprits(fit: JointFit, out: Sequence[int] = ()) -> list[int]:

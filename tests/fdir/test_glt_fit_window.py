@@ -149,3 +149,11 @@ def test_the_window_mean_needs_a_constant_offset_not_two_spikes() -> None:
     offset = [per_sample(40.0)] + [per_sample(4.0)] * 59
     named = _offset_samples(pipe, offset)
     assert not any(named[:39]) and all(named[39:])
+
+
+def test_mean_test_options_are_validated() -> None:
+    ctx = Pipeline(SensorArray.preset("seed-9")).context
+    with pytest.raises(ConfigurationError, match="mean_samples: 0 is below the minimum 1"):
+        GLT(ctx, {"mean_samples": 0})
+    with pytest.raises(ConfigurationError, match=r"mean_level: 0\.9 is above the maximum 0\.5"):
+        GLT(ctx, {"mean_level": 0.9})

@@ -471,3 +471,14 @@ def test_a_reference_holding_a_second_fault_is_refused() -> None:
 def test_a_reference_seen_along_one_axis_only_cannot_be_checked() -> None:
     assert "cannot be checked yet" in _reference_fit(True, 1)
     assert "cannot be checked yet" in _reference_fit(False, 1)
+
+
+def test_reference_settings_are_validated() -> None:
+    from fdir.selfcal import SelfCalConfig
+
+    with pytest.raises(ConfigurationError, match="reference_z"):
+        SelfCalConfig(reference_z=0.0)
+    with pytest.raises(
+        ConfigurationError, match=r"healthy_error: 0\.7 must be finite, >= 0 and < 0\.5"
+    ):
+        SelfCalConfig(healthy_error=0.7)
