@@ -38,6 +38,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from fdir.analysis import ambiguity_dimension
 from fdir.geometry import FloatArray
 
 #: Normalised eigenvalues of G below this fraction of the largest are free directions.
@@ -185,3 +186,63 @@ def culprits(fit: JointFit, out: Sequence[int] = ()) -> list[int]:
         return []
     common = set(pairs[0]).intersection(*pairs[1:])
     return sorted(common)
+
+
+def certain_culprits(fit: JointFit, out: Sequence[int] = ()) -> list[int]:
+    """The sensors that belong to every fault set of one or two sensors that explains the window.
+
+    `culprits` prefers one fault to two: a single consistent sensor is named even when a pair
+    without it explains the window as well. Where double faults must not be guessed (a burn
+    along one axis sees each scale error in one direction only, and on a five-sensor layout
+    any pair then fits the parity exactly), a culprit must be common to every explanation.
+    """
+    known = tuple(int(i) for i in out)
+    sensors = [int(i) for i in np.flatnonzero(fit.active) if int(i) not in known]
+    singles = {k for k in sensors if consistent(fit, (k, *known))}
+    if len(singles) > 1:
+        return []
+    common: set[int] | None = set(singles) if singles else None
+    for pair in itertools.combinations(sensors, 2):
+        if singles & set(pair):
+            continue  # a superset of a consistent single: consistent, and it holds that single
+        if common is not None and not common & set(pair):
+            if consistent(fit, (*pair, *known)):
+                return []
+            continue
+        if consistent(fit, (*pair, *known)):
+            common = set(pair) if common is None else common & set(pair)
+            if not common:
+                return []
+    return sorted(common) if common else []
+
+
+def named_culprits(fit: JointFit, structural: int, out: Sequence[int] = ()) -> list[int]:
+    """The culprits a window may name, by how much its excitation has measured.
+
+    ``structural`` is the number of scale-error combinations no excitation reveals on the
+    window's sensors (`fdir.analysis.ambiguity_dimension`: the common error, and one per axis
+    of parallel sensors). When the window leaves no other direction free, a single fault that
+    explains it is preferred to a pair (`culprits`): a pair can then mimic it only by a
+    coincidence of its sizes. When the excitation left more free (a burn along one axis),
+    pairs fit for want of data, not by coincidence, and only `certain_culprits` may be named.
+    """
+    if fit.free.shape[1] > structural:
+        return certain_culprits(fit, out)
+    return culprits(fit, out)
+
+
+class StructuralAmbiguity:
+    """``ambiguity_dimension`` of a layout's sensor sets, computed once per set."""
+
+    def __init__(self, h: npt.ArrayLike) -> None:
+        self._h = np.asarray(h, dtype=np.float64)
+        self._known: dict[tuple[int, ...], int] = {}
+
+    def of(self, sensors: npt.NDArray[np.bool_]) -> int:
+        """The dimension for the sensors flagged in ``sensors``."""
+        key = tuple(int(i) for i in np.flatnonzero(sensors))
+        value = self._known.get(key)
+        if value is None:
+            rows = self._h[list(key)]
+            value = self._known[key] = ambiguity_dimension(rows, range(len(key)))
+        return value

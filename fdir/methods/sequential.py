@@ -83,7 +83,7 @@ import numpy as np
 import numpy.typing as npt
 
 from fdir.geometry import FloatArray
-from fdir.joint_scale import JointFit, culprits, explains, joint_fit
+from fdir.joint_scale import JointFit, StructuralAmbiguity, joint_fit, named_culprits
 from fdir.methods import register_method
 from fdir.methods.base import Block, DiagnosisMethod, MethodContext, ParitySample, Verdict
 from fdir.reconstruction import COVER_TOLERANCE, SubsetGeometry
@@ -164,6 +164,7 @@ class Sequential(DiagnosisMethod):
         self.e1 = th.admissible_scale_error
         self.midpoint = 0.5 * (self.e0 + self.e1)
         self._se_ref = (self.e1 - self.e0) / 8.0
+        self._structural = StructuralAmbiguity(context.array.H)
         self._window_detects = True
         self.z_window = th.z_window
         self._k1 = self.e1 + self.e0
@@ -446,7 +447,8 @@ class Sequential(DiagnosisMethod):
         )
         size = np.abs(fit.estimate)
         sure = fired & in_set & ~moved & (size > fit.tolerance) & (size > self.midpoint)
-        found = [j for j in culprits(fit, out) if sure[j]]
+        structural = self._structural.of(fit.active)
+        found = [j for j in named_culprits(fit, structural, out) if sure[j]]
         if not found:
             return -1
         excess = size / np.where(np.isfinite(fit.tolerance), fit.tolerance, np.inf)
@@ -478,7 +480,9 @@ class Sequential(DiagnosisMethod):
         healthy in any explanation.
         """
         out = [int(i) for i in np.flatnonzero(~self._members(self._batch_mask))]
-        if explains(self.joint_fit(), j, out):
+        fit = self.joint_fit()
+        structural = self._structural.of(fit.active)
+        if j in named_culprits(fit, structural, [i for i in out if i != j]):
             return True
         self._candidate, self._streak = -1, 0
         return False

@@ -1,8 +1,9 @@
 """Double faults of the campaign that once had a healthy sensor blamed or recalibrated.
 
 Each case is one seeded fault flight of the evaluation campaign (seed 1), rerun through the
-default method as the campaign runs it. In the campaign of 2026-12-17 every one of them blamed
-a healthy sensor; the right answer is both faulty sensors, or UNISOLATED.
+default method as the campaign runs it. In the campaign of 2026-12-17 (one of them: of
+2026-12-18) every one of them blamed a healthy sensor; the right answer is both faulty
+sensors, or UNISOLATED.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ SEQUENTIAL_TOOK_A_THIRD_SENSOR = [
     ("structural-9", 2),  # two sensors of one axis: the third one of that axis was named
     ("structural-9", 4),
     ("structural-9", 5),
+    ("structural-9", 1),  # 2026-12-18: with an axis barely excited, one pair was not ruled out
     ("opt-4", 2),
     ("opt-6", 1),  # ... and the wrong one was recalibrated by +3127 ppm
     ("seed-5", 2),

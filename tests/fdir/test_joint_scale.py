@@ -14,7 +14,7 @@ import pytest
 
 from fdir import parity
 from fdir.geometry import SensorArray
-from fdir.joint_scale import JointFit, consistent, explains, joint_fit
+from fdir.joint_scale import JointFit, certain_culprits, consistent, culprits, explains, joint_fit
 
 E0 = 3e-4
 SIGMA = 2e-3
@@ -162,3 +162,52 @@ def test_consistency_agrees_with_a_brute_force_search(layout: str, seed: int) ->
     fit = joint_fit(gram, g, np.ones(n), E0, Z, PRECISION)
     for faulty in [(), *((k,) for k in range(n)), tuple(int(i) for i in pair)]:
         assert consistent(fit, faulty) == brute_consistent(fit, faulty), faulty
+
+
+def test_along_one_axis_a_single_fault_is_no_culprit_while_a_pair_without_it_explains() -> None:
+    # opt-5 in a burn along x: any pair fits the parity, so the one healthy sensor whose single
+    # fault explains the window is a guess that `culprits` makes and `certain_culprits` does not
+    h = SensorArray.preset("opt-5").H
+    e = np.zeros(5)
+    e[[2, 3]] = [2e-3, 3e-3]
+    fit = fit_of(h, e, axes=1)
+    assert consistent(fit, (2, 3))
+    assert culprits(fit) == [0]  # sensor 0 alone explains it too: a guess
+    assert consistent(fit, (0,))
+    assert certain_culprits(fit) == []
+    # with the three axes excited, the pair is found and nobody else
+    rich = fit_of(h, e)
+    assert set(certain_culprits(rich)) <= {2, 3}
+
+
+def certain_by_enumeration(fit: JointFit, n: int) -> list[int]:
+    """The definition: the sensors common to every consistent fault set of one or two."""
+    sets = [
+        set(s)
+        for size in (1, 2)
+        for s in itertools.combinations(range(n), size)
+        if fit.active[list(s)].all() and consistent(fit, s)
+    ]
+    return sorted(set.intersection(*sets)) if sets else []
+
+
+@pytest.mark.parametrize("layout", ["seed-6", "opt-5", "structural-9", "seed-9"])
+@pytest.mark.parametrize("axes", [1, 2, 3])
+@pytest.mark.parametrize("seed", [1, 2])
+def test_certain_culprits_are_common_to_every_explanation(
+    layout: str, axes: int, seed: int
+) -> None:
+    h = SensorArray.preset(layout).H
+    n = h.shape[0]
+    rng = np.random.default_rng(seed)
+    for faults in (1, 2):
+        e: np.ndarray = np.asarray(rng.normal(scale=1e-4, size=n))
+        bad = rng.choice(n, size=faults, replace=False)
+        e[bad] += rng.choice([-1, 1], size=faults) * rng.uniform(1e-3, 3e-3, size=faults)
+        gram, g = normal_equations(h, e, samples=200, seed=seed, axes=axes)
+        g = g + rng.normal(size=n) * np.sqrt(np.diag(gram))
+        fit = joint_fit(gram, g, np.ones(n), E0, Z, PRECISION)
+        found = certain_culprits(fit)
+        assert found == certain_by_enumeration(fit, n)
+        # never a sensor outside the true fault set
+        assert set(found) <= {int(i) for i in bad}
