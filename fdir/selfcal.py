@@ -113,7 +113,13 @@ class SelfCalConfig:
     min_excitation : float
         Smallest excitation integral ``sum u^2 dt`` (centred when fitting a bias), (m/s^2)^2 s.
     max_window_s : float
-        Longest window, s (the window holds between half of it and all of it; 600).
+        Window while the excitation is enough, s (the window holds between half of it and all
+        of it; 600).
+    longest_window_s : float
+        Longest window while the excitation is scarce, s (3600): a bank that alone could not
+        reach the standard-error limit is merged into the older one instead of replacing it,
+        so a rarely excited axis (a lateral sensor) keeps every pass of excitation it saw
+        until together they are enough.
     model : str
         "scale+bias" fits ``f = K u + b`` (needs ``u`` to vary), "scale" fits ``f = K u``
         (works on a steady burn, but an offset leaks into K), "auto" (default) takes the first
@@ -144,6 +150,7 @@ class SelfCalConfig:
     min_excitation_rms: float = 0.1
     min_excitation: float = 1.0
     max_window_s: float = 600.0
+    longest_window_s: float = 3600.0
     model: str = "auto"
     reference_z: float = 6.0
     healthy_error: float = 3e-4
@@ -163,6 +170,12 @@ class SelfCalConfig:
         _check_positive("min_excitation_rms", self.min_excitation_rms)
         _check_positive("min_excitation", self.min_excitation)
         _check_positive("max_window_s", self.max_window_s, 86_400.0)
+        _check_positive("longest_window_s", self.longest_window_s, 7 * 86_400.0)
+        if self.longest_window_s < self.max_window_s:
+            raise ConfigurationError(
+                f"longest_window_s: {self.longest_window_s!r} s must be >= max_window_s "
+                f"({self.max_window_s!r} s)"
+            )
         if self.model not in _MODELS:
             raise ConfigurationError(f"model: {self.model!r} is not one of {', '.join(_MODELS)}")
         _check_positive("reference_z", self.reference_z)
@@ -182,6 +195,11 @@ class SelfCalConfig:
     def max_window_samples(self) -> int:
         """Longest window in samples."""
         return round(self.max_window_s * self.rate_hz)
+
+    @property
+    def longest_window_samples(self) -> int:
+        """Longest window in samples, while the excitation is scarce."""
+        return round(self.longest_window_s * self.rate_hz)
 
     @property
     def max_rel_std(self) -> float:
@@ -330,6 +348,15 @@ class ReferenceCheck:
         return ReferenceSample(x, z, self.projector, self.structural)
 
 
+def _merged_reference(old: list[Any] | None, new: list[Any] | None) -> list[Any] | None:
+    """The reference set's normal equations of two banks as one ([G, g, structural, unchecked])."""
+    if old is None or new is None:
+        return new if old is None else old
+    if old[0].shape != new[0].shape:
+        return new  # the reference set changed between the banks: the newer one stands
+    return [old[0] + new[0], old[1] + new[1], max(int(old[2]), int(new[2])), old[3] + new[3]]
+
+
 class SelfCalibrator:
     """Running eq. 6 fit for one sensor: ``f = K u (+ b)`` over a bounded window.
 
@@ -405,11 +432,33 @@ class SelfCalibrator:
         if reference is not None:
             self._add_reference(reference)
         if c[0] >= self._bank:
-            self._old = c
-            self._cur = [0.0] * 6
-            self._ref_old = self._ref_cur
-            self._ref_cur = None
+            self._close_bank()
         return True
+
+    def _close_bank(self) -> None:
+        """The current bank is full: it replaces the old one, or joins it while scarce.
+
+        A bank whose excitation alone would give a standard error within the limit replaces
+        the old bank (the window then holds between half of ``max_window_s`` and all of it,
+        and follows a drifting scale factor). A bank that could not is merged into the old
+        one, up to ``longest_window_s``: throwing it away would throw away the only passes of
+        excitation a rarely excited axis gets, and its fit would never be precise enough.
+        """
+        c, o = self._cur, self._old
+        cfg = self.config
+        n = c[0]
+        centred = c[2] - c[1] * c[1] / n - n * self.reference_sigma**2
+        # the bank's own precision law: std(K)/K = sqrt(sigma^2 + sigma_u^2) / sqrt(sum u^2)
+        noise = math.hypot(self.sensor_sigma, self.reference_sigma)
+        enough = centred > 0.0 and noise <= cfg.max_rel_std * math.sqrt(centred)
+        if enough or n + o[0] > cfg.longest_window_samples:
+            self._old = c
+            self._ref_old = self._ref_cur
+        else:
+            self._old = [a + b for a, b in zip(o, c, strict=True)]
+            self._ref_old = _merged_reference(self._ref_old, self._ref_cur)
+        self._cur = [0.0] * 6
+        self._ref_cur = None
 
     def add_many(self, u: npt.ArrayLike, f: npt.ArrayLike) -> int:
         """Add a sequence of samples (shape (N,) each); returns how many were used."""

@@ -229,6 +229,34 @@ def test_window_is_bounded_and_forgets() -> None:
     assert cal.samples == 0
 
 
+@pytest.mark.parametrize("longest_s", [10.0, 3600.0])
+def test_a_scarcely_excited_axis_keeps_every_bank_until_together_they_are_enough(
+    longest_s: float,
+) -> None:
+    # banks of 1000 samples at 1.2 m/s^2 rms: one bank gives about 59 ppm against the 25 ppm
+    # limit; six of them are enough. A window that forgets (longest = the plain window) never is
+    cfg = SelfCalConfig(max_window_s=10.0, min_samples=100, longest_window_s=longest_s)
+    cal = SelfCalibrator(0, 1.0, SIGMA, 1e-3, cfg)
+    rng = np.random.default_rng(8)
+    u = 1.2 * np.sqrt(2.0) * np.sin(np.arange(9000) / 30.0)
+    cal.add_many(u, 1.003 * u + rng.normal(0, SIGMA, u.size))
+    res = cal.result()
+    if longest_s == 3600.0:
+        assert cal.samples == 9000
+        assert res.accepted, res.reason
+        assert res.k == pytest.approx(1.003, abs=1e-4)
+    else:
+        assert cal.samples <= 3000
+        assert not res.accepted and res.reason.startswith("standard error")
+
+
+def test_a_window_longer_than_the_longest_is_refused_with_the_limit() -> None:
+    with pytest.raises(
+        ConfigurationError, match=r"longest_window_s: 60.0 s must be >= max_window_s"
+    ):
+        SelfCalConfig(longest_window_s=60.0)
+
+
 def test_non_finite_samples_are_skipped() -> None:
     cal = SelfCalibrator(0, 1.0, SIGMA, 1e-3)
     assert not cal.add(math.nan, 1.0)
@@ -363,6 +391,7 @@ def test_short_or_weak_windows_are_refused_with_reasons() -> None:
         ("min_excitation_rms", -0.1),
         ("min_excitation", math.inf),
         ("max_window_s", 1.0),
+        ("longest_window_s", math.nan),
         ("model", "linear"),
         ("assumed_bias", -1.0),
     ],

@@ -11,7 +11,7 @@ from fdir.flight_profile import GRAVITY, FlightProfile, Segment
 from fdir.geometry import SensorArray
 from fdir.pipeline import Pipeline
 from fdir.scenario import ErrorModel, Fault, Scenario
-from fdir.selfcal import CalibrationRefused, SelfCalibration
+from fdir.selfcal import CalibrationRefused, SelfCalConfig, SelfCalibration
 from tests.fdir.helpers import RATE, SIGMA
 
 
@@ -259,3 +259,32 @@ def test_continuous_calibration_over_a_60_minute_flight() -> None:
     assert np.all(np.abs(err) < 3.0 * est.scale_std), (err * 1e6, est.scale_std * 1e6)
     burn_sensors = [array.index(s) for s in ("x", "x'", "S1", "S3")]
     assert np.all(np.abs(err[burn_sensors]) < 20e-6)
+
+
+@pytest.mark.parametrize("longest_s", [10.0, 600.0])
+def test_a_scarcely_excited_sensor_is_recalibrated_once_its_passes_add_up(longest_s: float) -> None:
+    # y under +-1 m/s^2 pulses needs about 50 s of them for the 25 ppm limit; the window is
+    # 10 s while the excitation would be enough. Merging the banks that were not enough keeps
+    # every pass (up to longest_window_s); a window that forgets them never gets there
+    segs: list[Segment] = []
+    for k in range(int(150 // 2.5)):
+        sgn = 1.0 if k % 2 == 0 else -1.0
+        segs.append(Segment("translation", 2.5 * k, 2.5, (0.0, sgn, 0.0), 1.0, ramp=0.2))
+        segs.append(Segment("translation", 2.5 * k + 0.6, 1.2, (sgn, 0.0, 0.0), 1.0, ramp=0.2))
+        segs.append(Segment("translation", 2.5 * k + 1.2, 1.2, (0.0, 0.0, sgn), 1.0, ramp=0.2))
+    array = SensorArray.preset("seed-9")
+    j = array.index("y")
+    scen = Scenario(
+        array, seed=4, profile=FlightProfile(segs, 150.0), faults=[Fault.scale_step(j, 10.0, 5e-3)]
+    )
+    cfg = SelfCalConfig(max_window_s=10.0, min_samples=1000, longest_window_s=longest_s)
+    pipe = Pipeline(array, scen.scale_factors, SIGMA, RATE, recovery=SelfCalibration(cfg))
+    res = pipe.run(scen.t, scen.raw, scen.present)
+    assert [e.sensor for e in res.events_of("confirmed")] == [j]
+    recal = res.events_of("recalibrated", j)
+    if longest_s == 10.0:
+        assert recal == [] and pipe.status[j] == "CALIBRATING"
+        return
+    assert len(recal) == 1 and pipe.status[j] == "OK"
+    assert recal[0].t - 10.0 > 30.0  # more than three plain windows of pulses were needed
+    assert abs(recal[0].new / _true_k(scen, j, recal[0].t, 5e-3) - 1.0) < 100e-6
