@@ -21,6 +21,7 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from evaluation.isolability import isolable
 from evaluation.runner import RECOVERY_METHODS, LimitResult, TrialRunner, recovery_name
 from evaluation.scoring import TrialResult
 from evaluation.statistics import paired_counts, sign_test_p, summarise
@@ -226,11 +227,21 @@ def wrong_blame_costs(
     return out
 
 
+def isolable_trials(trials: Iterable[TrialResult]) -> list[TrialResult]:
+    """The fault trials whose fault the layout's geometry can isolate (`evaluation.isolability`)."""
+    return [r for r in trials if r.faulty and isolable(r.layout, r.fault, r.faulty)]
+
+
 def comparisons(trials: Sequence[TrialResult], plan: Plan) -> list[dict[str, Any]]:
-    """The default method against each peer, per cell, paired on the same flights."""
+    """The default method against each peer, per cell, paired on the same flights.
+
+    Only the flights whose fault is isolable count: where the geometry cannot tell the
+    culprit, a method that names one guesses, and its lucky guesses are no better isolation.
+    """
     out: list[dict[str, Any]] = []
     if PROJECT_METHOD not in plan.methods:
         return out
+    trials = isolable_trials(trials)
     for peer in PEER_METHODS:
         if peer not in plan.methods:
             continue
@@ -262,6 +273,7 @@ def acceptance(
     cells: Sequence[dict[str, Any]],
     comps: Sequence[dict[str, Any]],
     plan: Plan,
+    trials: Sequence[TrialResult] = (),
 ) -> dict[str, Any]:
     """The acceptance points of the evaluation issue, each with its numbers and verdict."""
     out: dict[str, Any] = {}
@@ -322,6 +334,15 @@ def acceptance(
             "p_wrong": wrong / n if n else 0.0,
             "holds": n > 0 and wrong / n <= 0.005,
         }
+    if trials:
+        ours_trials = [r for r in trials if r.method == PROJECT_METHOD and r.faulty]
+        fine = {id(r) for r in isolable_trials(ours_trials)}
+        guesses = [r for r in ours_trials if id(r) not in fine]
+        out["no_wrong_isolation_where_not_isolable"] = {
+            "trials": len(guesses),
+            "wrong": sum(1 for r in guesses if r.outcome == "wrong"),
+            "holds": not any(r.outcome == "wrong" for r in guesses),
+        }
     if comps:
         wins = [c for c in comps if c["peer_better"]]
         out["default_never_worse_than_peers"] = {
@@ -355,7 +376,7 @@ def build_document(
         "false_alarms": fa_rows,
         "cells": cells,
         "comparisons": comps,
-        "acceptance": acceptance(limits, fa_rows, cells, comps, plan),
+        "acceptance": acceptance(limits, fa_rows, cells, comps, plan, trials),
         "wrong_blame_costs": wrong_blame_costs(fa, trials, plan),
         "trials": [r.to_dict() for r in trials],
     }

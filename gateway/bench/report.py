@@ -376,6 +376,8 @@ def _peer_section(doc: dict[str, Any]) -> list[str]:
         f"## {PROJECT_METHOD} against the peer baselines ({', '.join(PEER_METHODS)})",
         "",
         "Paired on the same flights: trials where only one of the two isolated correctly. "
+        "Only the flights whose fault the layout's geometry can isolate count "
+        "(evaluation.isolability: elsewhere a named culprit is a guess). "
         "A peer 'wins' a cell when it has more such trials; 'significant' when the exact "
         "sign test gives p < 0.05.",
         "",

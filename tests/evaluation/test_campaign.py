@@ -5,6 +5,7 @@ from __future__ import annotations
 from evaluation.campaign import (
     Plan,
     acceptance,
+    comparisons,
     plan_units,
     run_unit,
     sort_results,
@@ -170,3 +171,22 @@ def test_wrong_isolation_acceptance_counts_the_default_on_fault_cells() -> None:
     assert (point["trials"], point["wrong"], point["holds"]) == (300, 1, True)  # 0.33 %
     cells[0].update(trials=400, counts={"correct": 397, "wrong": 3})  # 0.75 %
     assert acceptance([], [], cells, [], plan)["wrong_isolations_le_0p5pct"]["holds"] is False
+
+
+def test_peers_are_compared_on_isolable_flights_and_guesses_may_not_be_wrong() -> None:
+    # seed-4 cannot isolate an offset: px4's lucky culprit there is no better isolation, and
+    # the default's wrong one there fails its own acceptance point
+    plan = _plan(methods=("combined", "px4"))
+    trials = [
+        _result("combined", "seed-4", 0, outcome="unisolated", faulty=[1], blamed=[]),
+        _result("px4", "seed-4", 0, outcome="correct", faulty=[1], blamed=[1]),
+        _result("combined", "seed-9", 0, outcome="unisolated"),
+        _result("px4", "seed-9", 0, outcome="correct"),
+    ]
+    comps = comparisons(trials, plan)
+    assert [(c["layout"], c["peer_only_correct"]) for c in comps] == [("seed-9", 1)]
+    point = acceptance([], [], [], comps, plan, trials)["no_wrong_isolation_where_not_isolable"]
+    assert (point["trials"], point["wrong"], point["holds"]) == (1, 0, True)
+    trials[0] = _result("combined", "seed-4", 0, outcome="wrong", faulty=[1], blamed=[3])
+    point = acceptance([], [], [], comps, plan, trials)["no_wrong_isolation_where_not_isolable"]
+    assert (point["wrong"], point["holds"]) == (1, False)
