@@ -6,8 +6,8 @@ does (its resources are released on the way out), with exit code 128 + the signa
 Every command logs through one setup (gateway.logsetup), chosen with ``--log-level``.
 
 Importing this module limits the BLAS library to one thread (`limit_blas_threads`) unless the
-user chose a thread count: it must happen before numpy loads, so numpy (through fdir) is only
-imported after it.
+user chose a thread count: it must happen before numpy loads. This module imports neither
+fdir nor numpy itself; a subcommand that needs them loads them when it runs.
 """
 
 from __future__ import annotations
@@ -265,12 +265,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(arguments)
     if getattr(args, "func", None) is None:  # parsed by a listing entry: parse with its module
         args = build_parser(args.command).parse_args(arguments)
-    from fdir.errors import FdirError  # numpy loads with it: after limit_blas_threads
-
     with LoggingSetup(args.log_level or DEFAULT_LEVEL), stop_signals_interrupt():
         try:
             result: int = args.func(args)
-        except (UsageError, FdirError) as error:
+        except UsageError as error:
             print(error_line(args.command, error), file=sys.stderr)
             return EXIT_USAGE
         except BrokenPipeError:  # output piped into head: not an error of ours
@@ -279,7 +277,23 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 128 + stop.signum
         except KeyboardInterrupt:
             return 130
+        except Exception as error:
+            if not _is_fdir_error(error):
+                raise
+            print(error_line(args.command, error), file=sys.stderr)
+            return EXIT_USAGE
     return result
+
+
+def _is_fdir_error(error: Exception) -> bool:
+    """Whether ``error`` is fdir's refusal of bad input (`fdir.errors.FdirError`).
+
+    Asked without importing fdir: its package loads numpy, which the operator commands
+    (``status``, ``scale``, ...) never need and which costs them most of their start-up
+    (seconds under emulation). Only a command that imported fdir can have raised its error.
+    """
+    errors = sys.modules.get("fdir.errors")
+    return errors is not None and isinstance(error, errors.FdirError)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -42,7 +42,7 @@ DEFERRED_IMPORTS: Mapping[str, str] = {
 #: needs, and numpy only after the BLAS thread count is set (tests/gateway/test_cli_blas.py).
 #: A deferred import there still counts for the cycle and direction rules.
 DEFERRING_MODULES: Mapping[str, str] = {
-    "gateway.cli": "numpy (through fdir.errors) only after limit_blas_threads",
+    "gateway.cli": "importlib.metadata only for --version (about 0.1 s to load and read)",
     "gateway.commands.": "a subcommand's dependencies load when it runs, not when --help lists it",
     "gateway.bench.": "`accelgw bench` imports every target to list its options; each loads "
     "its own dependencies when it runs",

@@ -1,9 +1,15 @@
-"""The CLI runs numpy's BLAS on one thread unless the user chose a count; --help loads no numpy."""
+"""The CLI runs numpy's BLAS on one thread unless the user chose a count; --help and the
+operator commands load no numpy."""
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
+from pathlib import Path
+from unittest import mock
+
+import pytest
 
 from gateway import cli
 from tests.helpers import run_probe
@@ -77,3 +83,34 @@ def test_help_loads_no_numpy() -> None:
         "print('numpy' in sys.modules)\n"
     )
     assert run_probe(probe).strip() == "False"
+
+
+def test_operator_commands_load_neither_numpy_nor_scipy(tmp_path: Path) -> None:
+    """`accelgw status` and `scale get` (here without a daemon) start without numpy or scipy:
+    under software emulation (the vcan tier's VM) numpy alone costs such a command seconds."""
+    probe = (
+        "import contextlib, io, sys\n"
+        "from gateway import cli\n"
+        "codes = []\n"
+        f"for args in (['status', '--socket', {str(tmp_path / 'none.sock')!r}],\n"
+        f"             ['scale', 'get', 'S1', '--socket', {str(tmp_path / 'none.sock')!r}]):\n"
+        "    with contextlib.redirect_stderr(io.StringIO()):\n"
+        "        codes.append(cli.main(args))\n"
+        "print(codes, sorted(m for m in ('numpy', 'scipy') if m in sys.modules))\n"
+    )
+    assert run_probe(probe).strip() == "[3, 3] []"
+
+
+def test_an_fdir_refusal_is_still_one_line_and_exit_2(capsys: pytest.CaptureFixture[str]) -> None:
+    """Without importing fdir for it, main() still tells fdir's refusal of bad input apart."""
+    from fdir.errors import ConfigurationError
+
+    def refuse(args: object) -> int:
+        raise ConfigurationError("window: 0 is below its limit 1")
+
+    namespace = argparse.Namespace(func=refuse, command="analyze", log_level=None)
+    with mock.patch.object(argparse.ArgumentParser, "parse_args", return_value=namespace):
+        assert cli.main(["analyze"]) == cli.EXIT_USAGE
+    assert capsys.readouterr().err.strip() == (
+        "accelgw analyze: error: window: 0 is below its limit 1"
+    )
