@@ -20,6 +20,7 @@ so that a loaded machine gives slow passes rather than failures.
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import json
 import math
@@ -255,19 +256,25 @@ class Processes:
         argv: Sequence[str],
         env: dict[str, str] | None = None,
         pipe: bool = False,
+        stdin_file: Path | None = None,
     ) -> Process:
         """Any command (candump, a client script) in a new process, logged like `start`.
 
-        ``pipe``: its stdin is a pipe this process holds open (closed when this process ends),
-        else /dev/null.
+        ``pipe``: its stdin is a pipe this process holds open (closed when this process ends);
+        ``stdin_file``: its stdin reads that file; neither: /dev/null.
         """
         out, err = self._logs(name)
-        with out.open("wb") as stdout, err.open("wb") as stderr:
+        with contextlib.ExitStack() as files:
+            stdout = files.enter_context(out.open("wb"))
+            stderr = files.enter_context(err.open("wb"))
+            stdin: Any = subprocess.PIPE if pipe else subprocess.DEVNULL
+            if stdin_file is not None:
+                stdin = files.enter_context(stdin_file.open("rb"))
             popen = subprocess.Popen(
                 list(argv),
                 cwd=REPO_ROOT,
                 env=self.environment(env),
-                stdin=subprocess.PIPE if pipe else subprocess.DEVNULL,
+                stdin=stdin,
                 stdout=stdout,
                 stderr=stderr,
             )
@@ -303,9 +310,11 @@ class Processes:
         """Run one operator command to its end: exit code, stdout, stderr."""
         return self.finish(self.start(args[0], args), timeout)
 
-    def run_command(self, name: str, *argv: str, timeout: float = 60.0) -> tuple[int, str, str]:
+    def run_command(
+        self, name: str, *argv: str, timeout: float = 60.0, stdin_file: Path | None = None
+    ) -> tuple[int, str, str]:
         """Run any command to its end (`start_command`): exit code, stdout, stderr."""
-        return self.finish(self.start_command(name, argv), timeout)
+        return self.finish(self.start_command(name, argv, stdin_file=stdin_file), timeout)
 
     def finish(self, process: Process, timeout: float) -> tuple[int, str, str]:
         """Wait ``timeout`` (times the factor) for ``process`` to end; killed if it does not."""
@@ -514,8 +523,10 @@ def start_rig(
     faults: Sequence[str] = (),
     duration: float = 60.0,
     rate_hz: float = RATE_HZ,
+    wait: bool = True,
 ) -> Process:
-    """``accelgw simulate --loop`` on the test's bus; returns once it said it is ready."""
+    """``accelgw simulate --loop`` on the test's bus; returns once it said it is ready
+    (at once with ``wait=False``: `wait_until_ready` then waits for it)."""
     args = [
         "simulate",
         *bus.rig_args(),
@@ -530,13 +541,19 @@ def start_rig(
     for fault in faults:
         args += ["--fault", fault]
     rig = processes.start("simulate", args)
+    if wait:
+        wait_until_ready(rig, processes.scale)
+    return rig
+
+
+def wait_until_ready(rig: Process, scale: float) -> None:
+    """Until ``accelgw simulate`` printed its ready line (its nodes booted)."""
 
     def ready() -> bool:
         assert rig.alive(), f"accelgw simulate exited with {rig.returncode}"
         return "ready:" in rig.output()
 
-    wait_for(ready, 60 * processes.scale, "the rig's ready line")
-    return rig
+    wait_for(ready, 60 * scale, "the rig's ready line")
 
 
 def status(sock: Path, timeout: float = 5.0) -> dict[str, Any] | None:

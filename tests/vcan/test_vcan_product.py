@@ -7,13 +7,21 @@ this order (the last test stops the daemon):
 1. ``cansend`` injects a TPDO of the wrong length and a SYNC from a second producer: the
    daemon counts and logs them, and goes on cycling (``accelgw status``);
 2. ``accelgw scale set`` writes a scale factor; once the daemon stopped, a canopen
-   ``RemoteNode`` in its own process reads it from the node's object dictionary by SDO.
+   ``RemoteNode`` in its own process reads it from the node's object dictionary by SDO;
+3. the ``cantools decode`` command line (the console script installed with cantools, not the
+   project's codec) decodes the gateway's frames from candump's capture of the whole run.
+
+With ``ACCELGW_VCAN_CAPTURE=FILE`` the capture is copied to FILE at the module's end.
 
 The SYNC rate is 10 Hz: the VM that provides vcan0 runs under software emulation.
 """
 
 from __future__ import annotations
 
+import itertools
+import os
+import re
+import shutil
 import signal
 import struct
 import sys
@@ -31,10 +39,11 @@ from tests.multiprocess.harness import (
     Processes,
     daemon_config,
     socket_path,
-    start_daemon,
     start_rig,
     status,
     wait_for,
+    wait_until_ready,
+    wait_until_serving,
 )
 
 RATE_HZ = 10.0
@@ -43,6 +52,9 @@ S2_NODE = 8  # seed-9: x x' y y' z z' S1 S2 S3, nodes 1..9
 TPDO_NODE_1, SYNC_ID = 0x181, 0x080
 
 HERE = Path(__file__).resolve().parent
+DBC = HERE.parent.parent / "dbc" / "accelgw.dbc"
+#: S2's place in the seed-9 layout: the Sensor signal of its ScaleFactorEvent
+S2_INDEX = 7
 
 
 @dataclass
@@ -72,12 +84,16 @@ def product(
     tmp = tmp_path_factory.mktemp("product")
     (tmp / "logs").mkdir()
     processes = Processes(tmp / "logs", scale)
+    capture: Path | None = None
     try:
         # stdbuf: candump's stdout is a file, line-buffered so the capture is readable as it grows
         candump = processes.start_command(
             "candump", ["stdbuf", "-oL", "candump", "-L", vcan_bus.channel]
         )
-        rig = start_rig(processes, tmp, vcan_bus, duration=FLIGHT_S, rate_hz=RATE_HZ)
+        capture = candump.stdout
+        # the rig's and the daemon's imports (most of their start-up under emulation) run side
+        # by side: the daemon reads a node's set-up once it answers, whenever it booted
+        rig = start_rig(processes, tmp, vcan_bus, duration=FLIGHT_S, rate_hz=RATE_HZ, wait=False)
         # SDO answers and TPDOs come late from a rig starved of CPU: wait longer for them,
         # and fewer heartbeats to handle (the tier's factor is 10 or more in the VM)
         source = (
@@ -88,11 +104,15 @@ def product(
         config = daemon_config(
             tmp, vcan_bus, scale=scale, policy="manual", rate_hz=RATE_HZ, source=source
         )
-        daemon = start_daemon(processes, config, socket_path(tmp))
-        assert isinstance(daemon, Process)
+        daemon = processes.start("run", ["run", "--config", str(config)])
+        wait_until_ready(rig, scale)
+        wait_until_serving(daemon, socket_path(tmp), scale)
         yield ProductRun(processes, tmp, vcan_bus, candump, rig, daemon)
     finally:
         processes.stop_all()
+        keep = os.environ.get("ACCELGW_VCAN_CAPTURE")
+        if keep and capture is not None:
+            shutil.copyfile(capture, keep)
 
 
 @pytest.fixture
@@ -169,3 +189,65 @@ def test_remote_node_reads_the_scale_factor_the_daemon_wrote(run: ProductRun) ->
     assert code == 0, err
     (expected,) = struct.unpack("<f", struct.pack("<f", 1.001))
     assert float(out.strip()) == expected
+
+
+def _gateway_messages() -> dict[int, str]:
+    """CAN id -> message name of every frame the DBC defines, read from the DBC's text."""
+    found = re.findall(r"^BO_ (\d+) (\w+):", DBC.read_text(), flags=re.MULTILINE)
+    return {int(frame_id): name for frame_id, name in found}
+
+
+def _signals(decoded: str) -> dict[str, str]:
+    """``Name(A: 1, B: OK)`` -> {"A": "1", "B": "OK"} (cantools' --single-line format)."""
+    body = decoded[decoded.index("(") + 1 : decoded.rindex(")")]
+    return dict(part.split(": ", 1) for part in body.split(", "))
+
+
+def test_cantools_command_line_decodes_the_gateways_frames(run: ProductRun) -> None:
+    """The whole run as candump captured it (the daemon stopped in the test before)."""
+    cantools = Path(sys.executable).with_name("cantools")
+    assert cantools.exists(), f"{cantools}: cantools' console script is not installed"
+    # candump goes on capturing the nodes' heartbeats: decode the capture as it is now
+    snapshot = run.tmp / "capture-after-the-daemon.log"
+    shutil.copyfile(run.capture, snapshot)
+    captured = snapshot.read_text().splitlines()
+    code, out, err = run.processes.run_command(
+        "cantools-decode",
+        str(cantools),
+        "decode",
+        "--single-line",
+        str(DBC),
+        stdin_file=snapshot,
+        timeout=120,
+    )
+    assert code == 0, err
+    decoded = out.splitlines()
+    assert len(decoded) == len(captured) > 0  # one line per frame, each echoed before "::"
+    messages = _gateway_messages()
+    seen: dict[str, list[dict[str, str]]] = {name: [] for name in messages.values()}
+    for line in decoded:
+        frame, _, text = line.partition(" :: ")
+        frame_id = int(frame.split()[-1].split("#")[0], 16)
+        if frame_id not in messages:
+            continue  # the nodes' frames, SYNC, cansend's
+        name = messages[frame_id]
+        # a frame of the wrong length or id reads "wrong data size" or "Unknown frame id"
+        assert text.startswith(f"{name}("), line
+        seen[name].append(_signals(text))
+    for name in ("SpecificForceX", "SpecificForceY", "SpecificForceZ", "Health", "Diagnosis"):
+        assert len(seen[name]) >= 2 * RATE_HZ, (name, len(seen[name]))  # every cycle's
+        counters = [int(signals["Counter"]) for signals in seen[name]]
+        steps = sum((b - a) % 16 == 1 for a, b in itertools.pairwise(counters))
+        assert steps >= 0.9 * (len(counters) - 1), (name, counters[:40])
+    # the flight reaches the gateway: nominal cycles with every sensor OK, a finite force
+    every_sensor_ok = [h for h in seen["Health"] if all(h[f"Status{i}"] == "OK" for i in range(9))]
+    assert any(h["Mode"] == "NOMINAL" for h in every_sensor_ok), seen["Health"][-3:]
+    valid = [f for f in seen["SpecificForceX"] if f["Valid"] == "VALID"]
+    assert valid and all(abs(float(f["ForceX"].split()[0])) < 50.0 for f in valid)
+    # the operator's write of the test before, as a bench tool reads it off the bus
+    events = [e for e in seen["ScaleFactorEvent"] if int(e["Sensor"]) == S2_INDEX]
+    assert [e["Reason"] for e in events] == ["MANUAL"], seen["ScaleFactorEvent"]
+    (written,) = struct.unpack("<f", struct.pack("<f", 1.001))
+    assert float(events[0]["ScaleFactor"].split()[0]) == pytest.approx(written, rel=1e-6)
+    olds = [o for o in seen["ScaleFactorOld"] if int(o["Sensor"]) == S2_INDEX]
+    assert [float(o["OldScaleFactor"].split()[0]) for o in olds] == [1.0], olds
