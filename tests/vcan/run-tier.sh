@@ -84,9 +84,9 @@ shares=()
 for dir in "$runtime" "$venv_prefix" "$root"; do
     shares+=("$(realpath "$dir")")
 done
-# parents before what lies inside them (a clean clone's .venv is inside the tree)
-mapfile -t shares < <(printf '%s\n' "${shares[@]}" | awk '{ print length($0) "\t" $0 }' |
-    sort -n -u | cut -f2-)
+# each once, parents before what lies inside them (a clean clone's .venv is inside the tree)
+mapfile -t shares < <(printf '%s\n' "${shares[@]}" |
+    awk '!seen[$0]++ { print length($0) "\t" $0 }' | sort -n -s -k1,1 | cut -f2-)
 qemu_opts=""
 guest_mounts=""
 n=0
