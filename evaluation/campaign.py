@@ -335,9 +335,11 @@ def acceptance(
             "holds": n > 0 and wrong / n <= 0.005,
         }
     if trials:
-        ours_trials = [r for r in trials if r.method == PROJECT_METHOD and r.faulty]
-        fine = {id(r) for r in isolable_trials(ours_trials)}
-        guesses = [r for r in ours_trials if id(r) not in fine]
+        guesses = [
+            r
+            for r in trials
+            if r.method == PROJECT_METHOD and r.faulty and not isolable(r.layout, r.fault, r.faulty)
+        ]
         out["no_wrong_isolation_where_not_isolable"] = {
             "trials": len(guesses),
             "wrong": sum(1 for r in guesses if r.outcome == "wrong"),

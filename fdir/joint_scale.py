@@ -203,17 +203,13 @@ def certain_culprits(fit: JointFit, out: Sequence[int] = ()) -> list[int]:
         return []
     common: set[int] | None = set(singles) if singles else None
     for pair in itertools.combinations(sensors, 2):
-        if singles & set(pair):
-            continue  # a superset of a consistent single: consistent, and it holds that single
-        if common is not None and not common & set(pair):
-            if consistent(fit, (*pair, *known)):
-                return []
+        # a pair holding the consistent single is consistent and keeps it in common
+        if singles & set(pair) or not consistent(fit, (*pair, *known)):
             continue
-        if consistent(fit, (*pair, *known)):
-            common = set(pair) if common is None else common & set(pair)
-            if not common:
-                return []
-    return sorted(common) if common else []
+        common = set(pair) if common is None else common & set(pair)
+        if not common:
+            return []  # two explanations share no sensor: no more feasibility problems
+    return sorted(common or ())
 
 
 def named_culprits(fit: JointFit, structural: int, out: Sequence[int] = ()) -> list[int]:
