@@ -629,8 +629,11 @@ class SelfCalibrator:
                 "nothing checks that the reference holds no fault (an operator may apply the "
                 "fit by force)"
             )
-        gram = sum(b[0] for b in banks)
-        g = sum(b[1] for b in banks)
+        # the banks in order, as sum() adds them (the same bits), typed as arrays
+        gram: FloatArray = banks[0][0]
+        g: FloatArray = banks[0][1]
+        for b in banks[1:]:
+            gram, g = gram + b[0], g + b[1]
         structural = max(int(b[2]) for b in banks)
         cfg = self.config
         # a direction counts as seen when the window measures it to a quarter of the gap
