@@ -162,6 +162,56 @@ def consistent(fit: JointFit, faulty: tuple[int, ...]) -> bool:
     return bool(float(res.x[-1]) <= 1e-9 * float(np.max(tol)))
 
 
+def error_range(fit: JointFit, sensor: int, out: Sequence[int] = ()) -> tuple[float, float] | None:
+    """The range of ``sensor``'s scale error over every explanation in which it alone is faulty.
+
+    The free directions let an explanation add ``N c`` to the joint estimate; those that keep
+    every other measured sensor (but the ones in ``out``) inside its healthy band move
+    ``sensor``'s own error over an interval, returned as ``(low, high)``. None when no such
+    explanation exists (the single fault of ``sensor`` is not consistent). Without free
+    directions the interval is the estimate itself. The minimum-norm estimate is one point
+    of it, and where the common error of every sensor is free (four sensors: a uniform scale
+    error moves no parity) it is not the faulty sensor's error: it spreads the fault over
+    all of them.
+    """
+    rows = fit.active.copy()
+    rows[[sensor, *out]] = False
+    e, tol, free = fit.estimate[rows], fit.tolerance[rows], fit.free[rows]
+    own_e = float(fit.estimate[sensor])
+    own = fit.free[sensor]
+    m = free.shape[1]
+    if m == 0 or not np.any(fit.free):
+        return (own_e, own_e) if bool(np.all(np.abs(e) <= tol)) else None
+    if m == 1:
+        col = free[:, 0]
+        scale = float(np.abs(fit.free[:, 0]).max())
+        fixed = np.abs(col) < 1e-12 * scale
+        if np.any(np.abs(e[fixed]) > tol[fixed]):
+            return None
+        a, ev, tv = col[~fixed], e[~fixed], tol[~fixed]
+        if a.size == 0:
+            return (-math.inf, math.inf) if abs(float(own[0])) >= 1e-12 * scale else (own_e, own_e)
+        lo = float(np.minimum((-tv - ev) / a, (tv - ev) / a).max())
+        hi = float(np.maximum((-tv - ev) / a, (tv - ev) / a).min())
+        if lo > hi:
+            return None
+        ends = (own_e + float(own[0]) * lo, own_e + float(own[0]) * hi)
+        return (min(ends), max(ends))
+    from scipy.optimize import linprog
+
+    # the extremes of own . c over the polytope |e_i + N_i c| <= tol_i
+    a_ub = np.vstack([free, -free])
+    b_ub = np.concatenate([tol - e, tol + e])
+    bounds = [(None, None)] * m
+    extremes: list[float] = []
+    for sign in (1.0, -1.0):
+        res = linprog(sign * own, A_ub=a_ub, b_ub=b_ub, bounds=bounds, method="highs")
+        if res.status == 2:
+            return None
+        extremes.append(own_e + sign * float(res.fun) if res.status == 0 else -sign * math.inf)
+    return (min(extremes), max(extremes))
+
+
 def explains(fit: JointFit, candidate: int, out: Sequence[int] = ()) -> bool:
     """May ``candidate`` be named the culprit? (the rule of the module docstring).
 

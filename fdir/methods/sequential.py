@@ -71,6 +71,16 @@ and no other explanation overtakes it
 (the window estimates hover around their thresholds while a drift crosses them). Two
 sensors whose ``u`` sequences are proportional over the window (a burn along one axis only)
 cannot be told apart, and are not.
+
+When the leave-one-out estimates name nobody, the joint fit of every scale error may
+(`fdir.joint_scale`): a sensor whose single fault explains the window (or that belongs to every
+pair that does) is named when its error lies beyond its band and the midpoint in *every*
+explanation that keeps the other sensors healthy, not only in the minimum-norm estimate. A
+uniform error of all sensors moves no parity; on four sensors the window leaves it free, and
+the minimum-norm estimate spreads one sensor's fault over all four. With one parity dimension
+the leave-one-out estimates are one scalar residual regressed on each reading, so the
+best-excited sensor's estimate and CUSUM stand out whoever is faulty, and there only the joint
+fit isolates.
 """
 
 from __future__ import annotations
@@ -83,7 +93,13 @@ import numpy as np
 import numpy.typing as npt
 
 from fdir.geometry import FloatArray
-from fdir.joint_scale import JointFit, StructuralAmbiguity, joint_fit, named_culprits
+from fdir.joint_scale import (
+    JointFit,
+    StructuralAmbiguity,
+    error_range,
+    joint_fit,
+    named_culprits,
+)
 from fdir.methods import register_method
 from fdir.methods.base import Block, DiagnosisMethod, MethodContext, ParitySample, Verdict
 from fdir.reconstruction import COVER_TOLERANCE, SubsetGeometry
@@ -431,7 +447,10 @@ class Sequential(DiagnosisMethod):
         sensor's can then rival the faulty ones so that none wins by the margin; the joint
         fit does not have that leak. Tried every ``joint_every`` batches of an alarm (it
         solves a few dozen small feasibility problems), it names the sensor of
-        `fdir.joint_scale.culprits` farthest outside its band.
+        `fdir.joint_scale.named_culprits` farthest outside its band: its error must lie
+        beyond its band and the minimum-error midpoint in every explanation that keeps the
+        other sensors healthy (`_least_error`), and its own CUSUM must have fired (any CUSUM
+        with one parity dimension, where they all watch the same residual).
         """
         self._joint_wait -= 1
         if self._joint_wait > 0:
@@ -440,19 +459,49 @@ class Sequential(DiagnosisMethod):
         in_set = self._members(self._batch_mask)
         out = [int(i) for i in np.flatnonzero(~in_set)]
         fit = self.joint_fit()
-        # a culprit's own error must be measured (no free direction moves it), beyond its band
-        # and beyond the minimum-error midpoint, and its own CUSUM must have fired
-        moved = np.abs(fit.free).max(axis=1, initial=0.0) > 1e-9 * max(
-            float(np.abs(fit.free).max(initial=0.0)), 1e-300
-        )
-        size = np.abs(fit.estimate)
-        sure = fired & in_set & ~moved & (size > fit.tolerance) & (size > self.midpoint)
         structural = self._structural.of(fit.active)
-        found = [j for j in named_culprits(fit, structural, out) if sure[j]]
-        if not found:
+        if not self._window_detects:
+            # one parity dimension: every CUSUM watches the same scalar residual, and which of
+            # them fires says that something is wrong, not which sensor (on four sensors the
+            # best-excited sensor's fires first whoever is faulty); the joint fit tells them
+            fired = np.full_like(fired, bool(fired.any()))
+        # a culprit's own CUSUM must have fired, and its own error must lie beyond its band and
+        # beyond the minimum-error midpoint in every explanation that names it alone
+        # the joint fit knows scale errors only: an offset of another sensor that explains the
+        # window better than j's scale error (the leave-one-out rivals) leaves j unnamed
+        scale_excess, offset_excess = self.excess()
+        offset_excess = np.where(in_set, offset_excess, 0.0)
+        excess: dict[int, float] = {}
+        for j in named_culprits(fit, structural, out):
+            if not (fired[j] and in_set[j]):
+                continue
+            if float(self._offset_rivals(offset_excess, j).max(initial=0.0)) >= scale_excess[j]:
+                continue
+            size = self._least_error(fit, j, out)
+            if size > float(fit.tolerance[j]) and size > self.midpoint:
+                excess[j] = size / float(fit.tolerance[j])
+        if not excess:
             return -1
-        excess = size / np.where(np.isfinite(fit.tolerance), fit.tolerance, np.inf)
-        return max(found, key=lambda j: float(excess[j]))
+        return max(excess, key=lambda j: excess[j])
+
+    @staticmethod
+    def _least_error(fit: JointFit, j: int, out: list[int]) -> float:
+        """The smallest size sensor j's scale error takes in the window's explanations.
+
+        When j alone explains the window, the smallest |e_j| over the free directions that
+        keep every other sensor healthy (`fdir.joint_scale.error_range`: on four sensors the
+        common error of all of them is free, and the minimum-norm estimate spreads j's fault
+        over every sensor). When only pairs with j do, j's minimum-norm estimate, provided no
+        free direction moves it (else 0: its error is not measured).
+        """
+        bounds = error_range(fit, j, out)
+        if bounds is not None:
+            lo, hi = bounds
+            return 0.0 if lo <= 0.0 <= hi else min(abs(lo), abs(hi))
+        scale = max(float(np.abs(fit.free).max(initial=0.0)), 1e-300)
+        if float(np.abs(fit.free[j]).max(initial=0.0)) > 1e-9 * scale:
+            return 0.0
+        return abs(float(fit.estimate[j]))
 
     def joint_fit(self) -> JointFit:
         """The window's joint estimate of every sensor's scale error (`fdir.joint_scale`)."""

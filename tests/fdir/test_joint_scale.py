@@ -14,7 +14,15 @@ import pytest
 
 from fdir import parity
 from fdir.geometry import SensorArray
-from fdir.joint_scale import JointFit, certain_culprits, consistent, culprits, explains, joint_fit
+from fdir.joint_scale import (
+    JointFit,
+    certain_culprits,
+    consistent,
+    culprits,
+    error_range,
+    explains,
+    joint_fit,
+)
 
 E0 = 3e-4
 SIGMA = 2e-3
@@ -211,3 +219,73 @@ def test_certain_culprits_are_common_to_every_explanation(
         assert found == certain_by_enumeration(fit, n)
         # never a sensor outside the true fault set
         assert set(found) <= {int(i) for i in bad}
+
+
+def brute_range(
+    fit: JointFit, sensor: int, steps: int = 4001
+) -> tuple[tuple[float, float] | None, float]:
+    """Sensor's error over a grid of the free directions that keep every other one healthy,
+    and how far the grid's coarseness may put it from the exact range."""
+    rows = fit.active.copy()
+    rows[sensor] = False
+    e, tol, free = fit.estimate[rows], fit.tolerance[rows], fit.free[rows]
+    m = free.shape[1]
+    assert m <= 2, "the brute force searches at most two free directions"
+    if m == 0:
+        ok = bool(np.all(np.abs(e) <= tol))
+        return ((float(fit.estimate[sensor]),) * 2 if ok else None), 0.0
+    span = 4.0 * float(np.abs(fit.estimate).max() + tol.max()) / float(np.abs(free).max())
+    grid = np.linspace(-span, span, steps if m == 1 else 801)
+    # a thin feasible sliver may hold no grid point near its tip: three steps of slack
+    slack = 3.0 * float(grid[1] - grid[0]) * float(np.abs(fit.free[sensor]).sum())
+    values = [
+        float(fit.estimate[sensor] + fit.free[sensor] @ np.array(c))
+        for c in itertools.product(grid, repeat=m)
+        if np.all(np.abs(e + free @ np.array(c)) <= tol * (1 + 1e-6))
+    ]
+    return ((min(values), max(values)) if values else None), slack
+
+
+@pytest.mark.parametrize(
+    ("layout", "axes"), [("opt-4", 3), ("opt-4", 2), ("opt-5", 3), ("seed-6", 2)]
+)
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_error_range_agrees_with_a_brute_force_search(layout: str, axes: int, seed: int) -> None:
+    h = SensorArray.preset(layout).H
+    n = h.shape[0]
+    rng = np.random.default_rng(seed)
+    e: np.ndarray = np.asarray(rng.normal(scale=1e-4, size=n))
+    bad = int(rng.integers(n))
+    e[bad] += float(rng.choice([-1, 1])) * rng.uniform(1e-3, 3e-3)
+    gram, g = normal_equations(h, e, samples=200, seed=seed, axes=axes)
+    g = g + rng.normal(size=n) * np.sqrt(np.diag(gram))
+    fit = joint_fit(gram, g, np.ones(n), E0, Z, PRECISION)
+    assert fit.free.shape[1] >= 1  # the common error at least: the case the range is for
+    for sensor in range(n):
+        got = error_range(fit, sensor)
+        want, slack = brute_range(fit, sensor)
+        assert (got is None) == (want is None), sensor
+        if got is not None and want is not None:
+            # the exact range holds the grid's, by at most the grid's slack beyond it
+            assert got[0] <= want[0] + 1e-12 and got[1] >= want[1] - 1e-12
+            assert got[0] >= want[0] - slack and got[1] <= want[1] + slack
+
+
+def test_on_four_sensors_the_range_not_the_minimum_norm_estimate_measures_the_culprit() -> None:
+    # the common error of the four sensors is free: the minimum-norm estimate spreads a 2e-3
+    # fault of sensor 0 over all four (sensor 0 then looks smaller than its band allows), while
+    # the explanations that keep sensors 1-3 healthy put it at 2e-3 within their bands
+    h = SensorArray.preset("opt-4").H
+    e = np.zeros(4)
+    e[0] = 2e-3
+    fit = fit_of(h, e)
+    assert fit.free.shape[1] == 1
+    assert culprits(fit) == [0]
+    assert fit.estimate[0] < 2e-3 - fit.tolerance[0]
+    bounds = error_range(fit, 0)
+    assert bounds is not None
+    lo, hi = bounds
+    assert lo <= 2e-3 <= hi
+    assert lo > 2e-3 - 2 * fit.tolerance[1:].max()
+    # no explanation with a healthy sensor 0 and one other sensor faulty alone
+    assert all(error_range(fit, j) is None for j in (1, 2, 3))
