@@ -1,7 +1,7 @@
 """Pipeline: the cost of one ``Pipeline.step`` and the batch throughput of ``Pipeline.run``.
 
 ``accelgw bench pipeline [--quick] [--preset seed-9] [--method combined] [--steps N]
-[--seconds S] [--seed K]`` measures, in this process:
+[--seconds S] [--seed K] [--presets A,B,...|opt]`` measures, in this process:
 
 1. **step**: a seeded standard flight (profile and error model of docs/fdir-runtime.md) goes
    sample by sample through ``Pipeline.step`` after a warm-up; each call is timed with
@@ -12,6 +12,11 @@
    free and again with a 0.5 % scale-factor step on one sensor (so one sensor is FAILED and
    classified for most of the flight). Reported: samples per second, wall clock and process
    CPU. The target is at least 200 000 samples/s on one core.
+3. **per layout** (``--presets``, ``opt`` for opt-4 to opt-9): the two ``run`` flights of
+   item 2 on each layout, one table row each, against the throughput goals of issue 16 (at
+   least 1 000 000 samples/s per core fault free and 500 000 on the faulty flight, for every
+   n = 4..9). The flights are shorter by default (``--seconds``) and the step timing is not
+   repeated.
 
 The scenario is generated before the clock starts; only the pipeline is timed.
 
@@ -39,6 +44,11 @@ from gateway.errors import UsageError
 #: The issue's targets.
 TARGET_STEP_US = 50.0
 TARGET_RUN_SPS = 200_000.0
+#: Issue 16's goals for Pipeline.run on every preset of 4 to 9 sensors (samples/s per core).
+GOAL_FREE_SPS = 1_000_000.0
+GOAL_FAULTY_SPS = 500_000.0
+#: ``--presets opt``.
+OPT_PRESETS = tuple(f"opt-{n}" for n in range(4, 10))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -51,6 +61,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--seconds", type=float, default=None, help="flight for run, s (1800; quick 300)"
     )
     parser.add_argument("--seed", type=int, default=9, help="scenario seed (9)")
+    parser.add_argument(
+        "--presets",
+        default=None,
+        help="comma-separated layouts (or 'opt': opt-4..opt-9) whose run throughput is "
+        "measured instead, one row each",
+    )
 
 
 def _check(args: argparse.Namespace) -> tuple[int, float]:
@@ -114,10 +130,76 @@ def time_run(pipe: Pipeline, sc: Scenario) -> tuple[dict[str, float], RunResult]
     return figures, result
 
 
+def _flights(array: SensorArray, seed: int, seconds: float) -> list[tuple[str, Scenario, set[int]]]:
+    """The fault-free flight and the one with a 0.5 % scale step on sensor 0."""
+    return [
+        ("fault free", Scenario(array, seed=seed, duration=seconds), set()),
+        (
+            "0.5 % scale step on sensor 0 at 10 % of the flight",
+            Scenario(
+                array,
+                seed=seed,
+                duration=seconds,
+                faults=[Fault.scale_step(0, 0.1 * seconds, 5e-3)],
+            ),
+            {0},
+        ),
+    ]
+
+
+def _preset_list(text: str) -> list[str]:
+    names = list(OPT_PRESETS) if text == "opt" else [p for p in text.split(",") if p]
+    if not names:
+        raise UsageError("--presets: no layout given (a comma-separated list, or 'opt')")
+    return names
+
+
+def run_presets(args: argparse.Namespace, seconds: float) -> int:
+    """One row per layout: both run flights against issue 16's goals."""
+    names = _preset_list(args.presets)
+    arrays = [SensorArray.preset(name) for name in names]
+    print(
+        f"pipeline run per layout: method {args.method}, seed {args.seed}, {seconds:g} s "
+        f"flights; Python {platform.python_version()}, numpy {np.__version__}, "
+        f"{os.cpu_count()} cores, load average {_load():.1f}"
+    )
+    print(f"{'layout':10s} {'fault free':>14s} {'faulty':>14s}  samples/s per core (events)")
+    status = 0
+    missed = []
+    for array in arrays:
+        row = []
+        for _label, flight, faulty in _flights(array, args.seed, seconds):
+            pipe = Pipeline(array, flight.scale_factors, 2e-3, flight.rate_hz, method=args.method)
+            rt, result = time_run(pipe, flight)
+            goal = GOAL_FAULTY_SPS if faulty else GOAL_FREE_SPS
+            if rt["sps_cpu"] < goal:
+                missed.append(f"{array.name} {'faulty' if faulty else 'fault free'}")
+            row.append(f"{rt['sps_cpu']:>10,.0f} ({int(rt['events'])})")
+            if blamed_sensors(result) - faulty:
+                status = 1
+                row[-1] += " WRONG"
+        print(f"{array.name:10s} {row[0]:>14s} {row[1]:>14s}")
+    print(
+        f"goal (issue 16): >= {GOAL_FREE_SPS:,.0f} fault free and >= {GOAL_FAULTY_SPS:,.0f} "
+        f"faulty per core: {'met' if not missed else 'NOT met: ' + '; '.join(missed)}"
+    )
+    if status:
+        print("result: WRONG, a healthy sensor blamed (rows marked WRONG)")
+    else:
+        print("result: correct, no healthy sensor blamed")
+    return status
+
+
+def _load() -> float:
+    return os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+
+
 def run(args: argparse.Namespace) -> int:
     steps, seconds = _check(args)
+    if args.presets is not None:
+        return run_presets(args, seconds if args.seconds is not None else min(seconds, 600.0))
     array = SensorArray.preset(args.preset)
-    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    load = _load()
     print(
         f"pipeline benchmark: {array.name} ({array.n} sensors), method {args.method}, "
         f"seed {args.seed}; Python {platform.python_version()}, numpy {np.__version__}, "
@@ -134,19 +216,7 @@ def run(args: argparse.Namespace) -> int:
     )
     print(f"target median <= {TARGET_STEP_US:g} us: {'met' if ok_step else 'NOT met'}")
     status = 0
-    flights: list[tuple[str, Scenario, set[int]]] = [
-        ("fault free", Scenario(array, seed=args.seed, duration=seconds), set()),
-        (
-            "0.5 % scale step on sensor 0 at 10 % of the flight",
-            Scenario(
-                array,
-                seed=args.seed,
-                duration=seconds,
-                faults=[Fault.scale_step(0, 0.1 * seconds, 5e-3)],
-            ),
-            {0},
-        ),
-    ]
+    flights = _flights(array, args.seed, seconds)
     for label, flight, faulty in flights:
         pipe = Pipeline(array, flight.scale_factors, 2e-3, flight.rate_hz, method=args.method)
         rt, result = time_run(pipe, flight)
