@@ -213,6 +213,7 @@ class Sequential(DiagnosisMethod):
         self._quiet = Verdict(0.0, self.h, np.zeros(n))
         self._last = self._quiet
         self._latched = -1
+        self._latched_by_joint = False
         self._candidate, self._streak = -1, 0
 
     def reset(self) -> None:
@@ -223,6 +224,7 @@ class Sequential(DiagnosisMethod):
         self._quiet = Verdict(0.0, self.h, np.zeros(self._n))
         self._last = self._quiet
         self._latched = -1
+        self._latched_by_joint = False
         self._candidate, self._streak = -1, 0
         self._joint_wait = 0
 
@@ -359,6 +361,7 @@ class Sequential(DiagnosisMethod):
     def unlatch(self) -> None:
         """Forget a named culprit and the streak towards one (a caller overruled them)."""
         self._latched = -1
+        self._latched_by_joint = False
         self._candidate, self._streak = -1, 0
 
     def estimates(self) -> tuple[FloatArray, FloatArray, FloatArray]:
@@ -400,14 +403,27 @@ class Sequential(DiagnosisMethod):
         st = self.state
         decisive = self._window_flags(st[0], st[1], st[2], st[9]) & self._window_detects & in_set
         held = self._latched
-        if held >= 0:
+        if held >= 0 and self._latched_by_joint:
+            # a culprit the joint fit named stays named while the alarm lasts and the joint
+            # fit, asked again every `joint_every` batches, still names it (the leave-one-out
+            # ranking that did not name it would drop it at once: with one parity dimension
+            # the best-excited sensor leads it whoever is faulty)
+            if self._keeps_joint_culprit(held, g):
+                return Verdict(gmax, self.h, evidence, True, (held,), (float(e[held]),), "scale")
+        elif held >= 0:
             rivals = np.concatenate([np.delete(glr, held), self._offset_rivals(glr_bias, held)])
             fired = g[held] > self.h or bool(decisive[held])
             if fired and glr[held] >= float(rivals.max(initial=0.0)):
                 # a culprit once named stays named while its own CUSUM stays above h (or its
                 # window estimate stays decisive) and it is still the best explanation
                 return Verdict(gmax, self.h, evidence, True, (held,), (float(e[held]),), "scale")
+            if not self._window_detects and held in self._joint_candidates(g > self.h):
+                # one parity dimension: the ranking is no judge (see above), the joint fit is
+                self._latched_by_joint = True
+                self._joint_wait = self.joint_every
+                return Verdict(gmax, self.h, evidence, True, (held,), (float(e[held]),), "scale")
         self._latched = -1
+        self._latched_by_joint = False
         # the culprit is the sensor whose scale error lies farthest outside the healthy band
         # (the CUSUMs are detectors with worst-case leak bounds and are not compared)
         j = int(np.argmax(glr))
@@ -436,6 +452,7 @@ class Sequential(DiagnosisMethod):
         named = self._joint_culprit(g > self.h) if self._candidate < 0 else -1
         if named >= 0:
             self._latched = named
+            self._latched_by_joint = True
             self._candidate, self._streak = -1, 0
             return Verdict(gmax, self.h, evidence, True, (named,), (float(e[named]),), "scale")
         return Verdict(gmax, self.h, evidence, True)
@@ -456,6 +473,24 @@ class Sequential(DiagnosisMethod):
         if self._joint_wait > 0:
             return -1
         self._joint_wait = self.joint_every
+        excess = self._joint_candidates(fired)
+        if not excess:
+            return -1
+        return max(excess, key=lambda j: excess[j])
+
+    def _keeps_joint_culprit(self, held: int, g: FloatArray) -> bool:
+        """Does the culprit the joint fit named stay named in this batch?"""
+        fired = g > self.h
+        if not (fired.any() if not self._window_detects else fired[held]):
+            return False
+        self._joint_wait -= 1
+        if self._joint_wait > 0:
+            return True
+        self._joint_wait = self.joint_every
+        return held in self._joint_candidates(fired)
+
+    def _joint_candidates(self, fired: npt.NDArray[np.bool_]) -> dict[int, float]:
+        """The sensors the joint fit may name now, each with its error over its band."""
         in_set = self._members(self._batch_mask)
         out = [int(i) for i in np.flatnonzero(~in_set)]
         fit = self.joint_fit()
@@ -480,9 +515,7 @@ class Sequential(DiagnosisMethod):
             size = self._least_error(fit, j, out)
             if size > float(fit.tolerance[j]) and size > self.midpoint:
                 excess[j] = size / float(fit.tolerance[j])
-        if not excess:
-            return -1
-        return max(excess, key=lambda j: excess[j])
+        return excess
 
     @staticmethod
     def _least_error(fit: JointFit, j: int, out: list[int]) -> float:

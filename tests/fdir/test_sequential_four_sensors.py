@@ -38,20 +38,33 @@ def _flight(faulty: int | None, size: float, seed: int) -> tuple[Pipeline, np.nd
     return pipe, m
 
 
-def _named(faulty: int | None, size: float, seed: int) -> set[tuple[int, ...]]:
+def _verdicts(faulty: int | None, size: float, seed: int) -> list[tuple[int, ...]]:
+    """The culprits named in each sample."""
     pipe, m = _flight(faulty, size, seed)
     geo = pipe.geometry.get(pipe.geometry.full_mask)
     seq = Sequential(pipe.context)
-    verdicts = [
-        seq.step(ParitySample.from_measurements(geo, row, k / RATE)) for k, row in enumerate(m)
+    return [
+        seq.step(ParitySample.from_measurements(geo, row, k / RATE)).isolated
+        for k, row in enumerate(m)
     ]
-    return {v.isolated for v in verdicts if v.isolated}
+
+
+def _named(faulty: int | None, size: float, seed: int) -> set[tuple[int, ...]]:
+    return {v for v in _verdicts(faulty, size, seed) if v}
 
 
 @pytest.mark.parametrize("faulty", [0, 1, 2, 3])
 @pytest.mark.parametrize("size", [2e-3, -2.5e-3])
 def test_a_scale_fault_on_four_sensors_is_named_and_nobody_else(faulty: int, size: float) -> None:
-    assert _named(faulty, size, seed=faulty + 1) == {(faulty,)}
+    verdicts = _verdicts(faulty, size, seed=faulty + 1)
+    assert {v for v in verdicts if v} == {(faulty,)}
+    # once named it stays named (while the alarm lasts: its CUSUM may dip below h for a batch
+    # as it first crosses): the leave-one-out ranking, which the best-excited sensor leads
+    # whoever is faulty, must not drop a culprit the joint fit named. It did, after one batch,
+    # and the Pipeline then counted an intermittent fault of one episode per 2.5 s
+    first = next(k for k, v in enumerate(verdicts) if v)
+    named = sum(v == (faulty,) for v in verdicts[first:])
+    assert named >= 0.95 * len(verdicts[first:])
 
 
 def test_a_fault_free_flight_names_nobody() -> None:
