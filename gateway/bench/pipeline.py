@@ -163,7 +163,7 @@ def run_presets(args: argparse.Namespace, seconds: float) -> int:
         f"flights; Python {platform.python_version()}, numpy {np.__version__}, "
         f"{os.cpu_count()} cores, load average {_load():.1f}"
     )
-    print(f"{'layout':10s} {'fault free':>14s} {'faulty':>14s}  samples/s per core (events)")
+    print(f"{'layout':12s} {'fault free':>14s} {'faulty':>14s}  samples/s per core (events)")
     status = 0
     missed = []
     for array in arrays:
@@ -178,7 +178,7 @@ def run_presets(args: argparse.Namespace, seconds: float) -> int:
             if blamed_sensors(result) - faulty:
                 status = 1
                 row[-1] += " WRONG"
-        print(f"{array.name:10s} {row[0]:>14s} {row[1]:>14s}")
+        print(f"{array.name:12s} {row[0]:>14s} {row[1]:>14s}")
     print(
         f"goal (issue 16): >= {GOAL_FREE_SPS:,.0f} fault free and >= {GOAL_FAULTY_SPS:,.0f} "
         f"faulty per core: {'met' if not missed else 'NOT met: ' + '; '.join(missed)}"
