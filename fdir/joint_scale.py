@@ -116,6 +116,25 @@ def joint_fit(
     return JointFit(active, estimate, tolerance, free)
 
 
+def _free_interval(
+    col: FloatArray, e: FloatArray, tol: FloatArray, scale: float
+) -> tuple[float, float] | None:
+    """The values of c with ``|e_i + col_i c| <= tol_i`` for every row: an interval, or None.
+
+    Rows whose ``col_i`` is below ``1e-12 scale`` do not move with c and must hold as they
+    are; when no row moves, every c does (the interval is unbounded).
+    """
+    fixed = np.abs(col) < 1e-12 * scale
+    if np.any(np.abs(e[fixed]) > tol[fixed]):
+        return None
+    a, ev, tv = col[~fixed], e[~fixed], tol[~fixed]
+    if a.size == 0:
+        return (-math.inf, math.inf)
+    lo = float(np.minimum((-tv - ev) / a, (tv - ev) / a).max())
+    hi = float(np.maximum((-tv - ev) / a, (tv - ev) / a).min())
+    return (lo, hi) if lo <= hi else None
+
+
 def consistent(fit: JointFit, faulty: tuple[int, ...]) -> bool:
     """Can every measured sensor outside ``faulty`` be healthy, given the free directions?
 
@@ -134,13 +153,7 @@ def consistent(fit: JointFit, faulty: tuple[int, ...]) -> bool:
         return bool(np.all(np.abs(e) <= tol))
     if free.shape[1] == 1:
         col = free[:, 0]
-        fixed = np.abs(col) < 1e-12 * float(np.abs(col).max())
-        if np.any(np.abs(e[fixed]) > tol[fixed]):
-            return False
-        a, ev, tv = col[~fixed], e[~fixed], tol[~fixed]
-        lo = np.minimum((-tv - ev) / a, (tv - ev) / a)
-        hi = np.maximum((-tv - ev) / a, (tv - ev) / a)
-        return bool(float(lo.max()) <= float(hi.min()))
+        return _free_interval(col, e, tol, float(np.abs(col).max())) is not None
     from scipy.optimize import linprog
 
     # minimise s subject to -tol - s <= e + N c <= tol + s, s >= 0: feasible iff s = 0
@@ -183,19 +196,15 @@ def error_range(fit: JointFit, sensor: int, out: Sequence[int] = ()) -> tuple[fl
     if m == 0 or not np.any(fit.free):
         return (own_e, own_e) if bool(np.all(np.abs(e) <= tol)) else None
     if m == 1:
-        col = free[:, 0]
         scale = float(np.abs(fit.free[:, 0]).max())
-        fixed = np.abs(col) < 1e-12 * scale
-        if np.any(np.abs(e[fixed]) > tol[fixed]):
+        interval = _free_interval(free[:, 0], e, tol, scale)
+        if interval is None:
             return None
-        a, ev, tv = col[~fixed], e[~fixed], tol[~fixed]
-        if a.size == 0:
-            return (-math.inf, math.inf) if abs(float(own[0])) >= 1e-12 * scale else (own_e, own_e)
-        lo = float(np.minimum((-tv - ev) / a, (tv - ev) / a).max())
-        hi = float(np.maximum((-tv - ev) / a, (tv - ev) / a).min())
-        if lo > hi:
-            return None
-        ends = (own_e + float(own[0]) * lo, own_e + float(own[0]) * hi)
+        lo, hi = interval
+        step = float(own[0])
+        if math.isinf(lo) and abs(step) < 1e-12 * scale:
+            return (own_e, own_e)  # nothing bounds c, and c does not move this sensor
+        ends = (own_e + step * lo, own_e + step * hi)
         return (min(ends), max(ends))
     from scipy.optimize import linprog
 

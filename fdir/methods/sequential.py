@@ -403,12 +403,15 @@ class Sequential(DiagnosisMethod):
         st = self.state
         decisive = self._window_flags(st[0], st[1], st[2], st[9]) & self._window_detects & in_set
         held = self._latched
+        joint_fired = self._joint_fired(g)
         if held >= 0 and self._latched_by_joint:
             # a culprit the joint fit named stays named while the alarm lasts and the joint
             # fit, asked again every `joint_every` batches, still names it (the leave-one-out
             # ranking that did not name it would drop it at once: with one parity dimension
             # the best-excited sensor leads it whoever is faulty)
-            if self._keeps_joint_culprit(held, g):
+            if joint_fired[held] and (
+                not self._joint_due() or held in self._joint_candidates(joint_fired, glr, glr_bias)
+            ):
                 return Verdict(gmax, self.h, evidence, True, (held,), (float(e[held]),), "scale")
         elif held >= 0:
             rivals = np.concatenate([np.delete(glr, held), self._offset_rivals(glr_bias, held)])
@@ -417,7 +420,9 @@ class Sequential(DiagnosisMethod):
                 # a culprit once named stays named while its own CUSUM stays above h (or its
                 # window estimate stays decisive) and it is still the best explanation
                 return Verdict(gmax, self.h, evidence, True, (held,), (float(e[held]),), "scale")
-            if not self._window_detects and held in self._joint_candidates(g > self.h):
+            if not self._window_detects and held in self._joint_candidates(
+                joint_fired, glr, glr_bias
+            ):
                 # one parity dimension: the ranking is no judge (see above), the joint fit is
                 self._latched_by_joint = True
                 self._joint_wait = self.joint_every
@@ -449,7 +454,9 @@ class Sequential(DiagnosisMethod):
                 return Verdict(gmax, self.h, evidence, True, (j,), (float(e[j]),), "scale")
         else:
             self._candidate, self._streak = -1, 0
-        named = self._joint_culprit(g > self.h) if self._candidate < 0 else -1
+        named = -1
+        if self._candidate < 0 and self._joint_due():
+            named = self._joint_culprit(joint_fired, glr, glr_bias)
         if named >= 0:
             self._latched = named
             self._latched_by_joint = True
@@ -457,55 +464,62 @@ class Sequential(DiagnosisMethod):
             return Verdict(gmax, self.h, evidence, True, (named,), (float(e[named]),), "scale")
         return Verdict(gmax, self.h, evidence, True)
 
-    def _joint_culprit(self, fired: npt.NDArray[np.bool_]) -> int:
+    def _joint_culprit(
+        self, fired: npt.NDArray[np.bool_], scale_excess: FloatArray, offset_excess: FloatArray
+    ) -> int:
         """A culprit the joint fit names when the leave-one-out estimates name none, or -1.
 
         Two faults leak into every other sensor's leave-one-out estimate, and a healthy
         sensor's can then rival the faulty ones so that none wins by the margin; the joint
-        fit does not have that leak. Tried every ``joint_every`` batches of an alarm (it
-        solves a few dozen small feasibility problems), it names the sensor of
+        fit does not have that leak. Asked every ``joint_every`` batches of an alarm
+        (`_joint_due`: it solves a few dozen small feasibility problems), it names the sensor of
         `fdir.joint_scale.named_culprits` farthest outside its band: its error must lie
         beyond its band and the minimum-error midpoint in every explanation that keeps the
         other sensors healthy (`_least_error`), and its own CUSUM must have fired (any CUSUM
         with one parity dimension, where they all watch the same residual).
         """
-        self._joint_wait -= 1
-        if self._joint_wait > 0:
-            return -1
-        self._joint_wait = self.joint_every
-        excess = self._joint_candidates(fired)
+        excess = self._joint_candidates(fired, scale_excess, offset_excess)
         if not excess:
             return -1
         return max(excess, key=lambda j: excess[j])
 
-    def _keeps_joint_culprit(self, held: int, g: FloatArray) -> bool:
-        """Does the culprit the joint fit named stay named in this batch?"""
-        fired = g > self.h
-        if not (fired.any() if not self._window_detects else fired[held]):
-            return False
+    def _joint_due(self) -> bool:
+        """Is the joint fit to be asked in this batch? (every ``joint_every`` batches)"""
         self._joint_wait -= 1
         if self._joint_wait > 0:
-            return True
+            return False
         self._joint_wait = self.joint_every
-        return held in self._joint_candidates(fired)
+        return True
 
-    def _joint_candidates(self, fired: npt.NDArray[np.bool_]) -> dict[int, float]:
-        """The sensors the joint fit may name now, each with its error over its band."""
+    def _joint_fired(self, g: FloatArray) -> npt.NDArray[np.bool_]:
+        """The sensors whose alarm lets the joint fit name them.
+
+        Each sensor's own CUSUM; with one parity dimension any CUSUM: every CUSUM then
+        watches the same scalar residual, and which of them fires says that something is
+        wrong, not which sensor (on four sensors the best-excited sensor's fires first
+        whoever is faulty); the joint fit tells them apart.
+        """
+        fired = g > self.h
+        if not self._window_detects:
+            fired = np.full_like(fired, bool(fired.any()))
+        return fired
+
+    def _joint_candidates(
+        self, fired: npt.NDArray[np.bool_], scale_excess: FloatArray, offset_excess: FloatArray
+    ) -> dict[int, float]:
+        """The sensors the joint fit may name now, each with its error over its band.
+
+        ``fired`` from `_joint_fired`; ``scale_excess`` and ``offset_excess`` the window's
+        `excess`, zero for the sensors out of the set (as `_isolate` ranks them).
+        """
         in_set = self._members(self._batch_mask)
         out = [int(i) for i in np.flatnonzero(~in_set)]
         fit = self.joint_fit()
         structural = self._structural.of(fit.active)
-        if not self._window_detects:
-            # one parity dimension: every CUSUM watches the same scalar residual, and which of
-            # them fires says that something is wrong, not which sensor (on four sensors the
-            # best-excited sensor's fires first whoever is faulty); the joint fit tells them
-            fired = np.full_like(fired, bool(fired.any()))
-        # a culprit's own CUSUM must have fired, and its own error must lie beyond its band and
-        # beyond the minimum-error midpoint in every explanation that names it alone
-        # the joint fit knows scale errors only: an offset of another sensor that explains the
+        # a culprit's alarm must have fired, and its own error must lie beyond its band and
+        # beyond the minimum-error midpoint in every explanation that names it alone; the
+        # joint fit knows scale errors only: an offset of another sensor that explains the
         # window better than j's scale error (the leave-one-out rivals) leaves j unnamed
-        scale_excess, offset_excess = self.excess()
-        offset_excess = np.where(in_set, offset_excess, 0.0)
         excess: dict[int, float] = {}
         for j in named_culprits(fit, structural, out):
             if not (fired[j] and in_set[j]):
