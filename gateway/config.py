@@ -217,6 +217,12 @@ class FdirConfig:
     healthy_scale_error: float = _key(
         3e-4, "largest scale-factor error of a healthy sensor", _number(0.0, 0.5)
     )
+    pair_scale_limit: float = _key(
+        1e-2,
+        "5 sensors in service: an offset that 2 others' scale errors up to this explain"
+        " is unisolated (0: off)",
+        _number(0.0, 1.0),
+    )
     confirm_samples: int = _key(
         5, "blamed samples that confirm a fault", _number(1, 100_000, integer=True)
     )

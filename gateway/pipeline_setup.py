@@ -7,6 +7,7 @@ reproduce the live run's events; so both build it here.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -31,6 +32,7 @@ def pipeline_from_config(
         noise_sigma=fdir.noise_sigma,
         rate_hz=rate_hz,
         method=fdir.method,
+        method_options=_method_options(fdir),
         false_alarm_budget=fdir.false_alarm_budget,
         admissible_error=fdir.admissible_error,
         admissible_scale_error=fdir.admissible_scale_error,
@@ -39,3 +41,13 @@ def pipeline_from_config(
         clear_samples=fdir.clear_samples,
         recovery=SelfCalibration() if fdir.self_calibration else None,
     )
+
+
+def _method_options(fdir: FdirConfig) -> dict[str, Any]:
+    """The table's options of the GLT, where the method has one (``glt``, ``combined``)."""
+    glt = {"pair_scale_limit": fdir.pair_scale_limit}
+    if fdir.method == "glt":
+        return glt
+    if fdir.method == "combined":
+        return {"glt": glt}
+    return {}

@@ -40,7 +40,12 @@ On the whitened parity vector p (r = |G| - 3 components, unit variance when heal
   and fit tests of the single-sample stage on ``T_win_j = (sum z_j)^2 / (N w_jj)``, and only
   when the samples scatter around their mean like noise (an offset is constant; two large
   spikes of other sensors in the window are not). It names the culprit in quiet samples as
-  well, and keeps the episode open while it does.
+  well, and keeps the episode open while it does;
+- and, with two parity dimensions (five sensors), only when no pair of scale faults on two
+  other sensors, each within ``pair_scale_limit`` under the input of the time, explains the
+  parity (sample or window mean) as well: there any two columns span the parity space, and
+  such a pair is what two scale faults starting together under a burn along one axis look
+  like (`GLT.scale_pair_rivals`).
 """
 
 from __future__ import annotations
@@ -83,6 +88,13 @@ class GLT(DiagnosisMethod):
         Probability that a true hypothesis fails the mean test in a given sample (default
         0.01; a failure only delays the confirmation: the test is repeated every sample). On
         100 samples a constant remainder of 0.26 sigma fails it.
+    pair_scale_limit : float
+        The largest scale-factor error (relative) of each sensor of a rival pair of scale
+        faults (default 10 times the ThresholdSet's admissible scale error: 1e-2). With two
+        parity dimensions any two columns span the parity space, so a pair of scale faults on
+        other sensors explains a single offset's parity exactly; a culprit is not named while
+        such a pair, each error within this limit under the input of the time, does (see
+        `GLT.scale_pair_rivals`). 0 gives the single-fault preference back.
     """
 
     def __init__(self, context: MethodContext, options: Mapping[str, Any] | None = None) -> None:
@@ -97,6 +109,9 @@ class GLT(DiagnosisMethod):
         self.mean_level = self.take_option("mean_level", 0.01, minimum=1e-12, maximum=0.5)
         self.mean_samples = int(
             self.take_option("mean_samples", 100, minimum=1, maximum=100_000, integer=True)
+        )
+        self.pair_scale_limit = self.take_option(
+            "pair_scale_limit", 10.0 * th.admissible_scale_error, minimum=0.0, maximum=1.0
         )
         self.finish_options()
         self._thr: FloatArray = np.array([th.chi2_value(k) for k in range(len(th.chi2))])
@@ -245,7 +260,7 @@ class GLT(DiagnosisMethod):
             fit.open(geo.mask, self.context.n, int(geo.pair_i.shape[0]), dof, geo.w)
         fit.quiet = 0
         self._remember(s, t, d, geo, allow)
-        v = self.isolate(s.z, d, geo, thr, evidence)
+        v = self.isolate(s.z, s.u, d, geo, thr, evidence)
         if v.isolated:
             return v
         w = self._window_verdict(geo, d, thr, evidence)
@@ -331,6 +346,8 @@ class GLT(DiagnosisMethod):
             return None
         if fit.seen > fit.count and not self._fits(j, False, dof):
             return None  # the samples before the window rejected "j alone"
+        if self.scale_pair_rivals(zs / count, fit.mean_input(), geo, j):
+            return None
         fit.named.add(j)
         fit.window_now.add(j)
         size = float(self.context.sigma[j] * zs[j] * geo.inv_w[j] / count)
@@ -346,12 +363,51 @@ class GLT(DiagnosisMethod):
         zi, zj = z[geo.pair_i], z[geo.pair_j]
         g = geo.pair_g
         ds = g[:, 0] * zi * zi + 2.0 * g[:, 1] * zi * zj + g[:, 2] * zj * zj
-        self._fit.push(d - t, d - ds, allow, s.p, z)
+        self._fit.push(d - t, d - ds, allow, s.p, z, s.u)
+
+    def scale_pair_rivals(self, z: FloatArray, u: FloatArray, geo: SubsetGeometry, j: int) -> bool:
+        """Do two scale faults on sensors other than ``j`` explain ``z`` as well as ``j`` does?
+
+        With two parity dimensions (five sensors in service) any two independent columns
+        span the parity space: the pair (a, b) explains every parity exactly, with offsets
+        ``[b_a, b_b] = sigma * G_S^-1 [z_a, z_b]`` (m/s^2). Those offsets are scale faults of
+        ``b_a / u_a`` and ``b_b / u_b`` under the input ``u`` of the time, so where each is
+        within `pair_scale_limit` the data cannot tell "j is off" from "a and b changed
+        scale", and naming j would be a guess (two scale faults starting together under a
+        burn along one axis look exactly like one offset). Where the input moves (a coast
+        after the burn, a turn) the scale pair's parity follows it and an offset's does not,
+        and j is named then. With three or more parity dimensions a pair spans a plane of
+        the parity space, which contains j's column only by coincidence: no rival.
+        ``z`` and ``u`` are one sample's, or a window's means.
+        """
+        if geo.dof != 2 or self.pair_scale_limit <= 0.0 or geo.pair_i.shape[0] == 0:
+            return False
+        a, b = geo.pair_i, geo.pair_j
+        g = geo.pair_g
+        sigma = self.context.sigma
+        za, zb = z[a], z[b]
+        size_a = sigma[a] * (g[:, 0] * za + g[:, 1] * zb)
+        size_b = sigma[b] * (g[:, 1] * za + g[:, 2] * zb)
+        limit = self.pair_scale_limit
+        rival = (
+            (a != j)
+            & (b != j)
+            & (np.abs(size_a) <= limit * np.abs(u[a]))
+            & (np.abs(size_b) <= limit * np.abs(u[b]))
+        )
+        return bool(rival.any())
 
     def isolate(
-        self, z: FloatArray, d: float, geo: SubsetGeometry, thr: float, evidence: FloatArray
+        self,
+        z: FloatArray,
+        u: FloatArray,
+        d: float,
+        geo: SubsetGeometry,
+        thr: float,
+        evidence: FloatArray,
     ) -> Verdict:
-        """The isolation stage for a sample whose chi-square ``d`` exceeded ``thr``."""
+        """The isolation stage for a sample whose chi-square ``d`` exceeded ``thr``; ``u`` is
+        the input along every sensor's axis (``ParitySample.u``)."""
         dof = geo.dof
         sigma = self.context.sigma
         t = z * z * geo.inv_w
@@ -361,7 +417,12 @@ class GLT(DiagnosisMethod):
         if single_fits or self.max_faults < 2 or geo.pair_i.shape[0] == 0:
             others = np.delete(t, j)
             second = float(others.max()) if others.size else 0.0
-            if single_fits and tj - second >= self.margin and self._fits(j, False, dof):
+            if (
+                single_fits
+                and tj - second >= self.margin
+                and self._fits(j, False, dof)
+                and not self.scale_pair_rivals(z, u, geo, j)
+            ):
                 self._fit.named.add(j)
                 size = float(sigma[j] * z[j] * geo.inv_w[j])
                 return Verdict(d, thr, evidence, True, (j,), (size,))
@@ -444,8 +505,8 @@ class _FitWindow:
     """The last ``size`` samples of an alarm episode, for the window tests of the GLT.
 
     ``single`` (size, n) holds ``D - T_j``, ``pairs`` (size, q) ``D - D_S``, ``allow`` (size,)
-    the healthy-error allowance of each sample, ``parity`` (size, r) and ``z`` (size, n) the
-    samples' p and z; ``named`` the sensors the episode blamed, ``named_pairs`` the pairs
+    the healthy-error allowance of each sample, ``parity`` (size, r), ``z`` and ``u`` (size, n)
+    the samples' p, z and input; ``named`` the sensors the episode blamed, ``named_pairs`` the pairs
     (indices into the set's pair list) it named each of them with, ``window_now`` the sensors
     the window mean named in the latest sample; ``dof`` the parity dimensions of the set.
     """
@@ -483,6 +544,7 @@ class _FitWindow:
         self.pairs: FloatArray = np.zeros((size, 0))
         self.parity: FloatArray = np.zeros((size, 0))
         self.z: FloatArray = np.zeros((size, 0))
+        self.u: FloatArray = np.zeros((size, 0))
         self.allow: FloatArray = np.zeros(size)
 
     def open(self, mask: int, n: int, pairs: int, dof: int, w: FloatArray) -> None:
@@ -513,6 +575,7 @@ class _FitWindow:
         if self.single.shape[1] != n:
             self.single = np.zeros((self.size, n))
             self.z = np.zeros((self.size, n))
+            self.u = np.zeros((self.size, n))
         if self.pairs.shape[1] != pairs:
             self.pairs = np.zeros((self.size, pairs))
         if self.parity.shape[1] != max(dof, 0):
@@ -529,7 +592,13 @@ class _FitWindow:
         self.window_now = set()
 
     def push(
-        self, single: FloatArray, pairs: FloatArray, allow: float, p: FloatArray, z: FloatArray
+        self,
+        single: FloatArray,
+        pairs: FloatArray,
+        allow: float,
+        p: FloatArray,
+        z: FloatArray,
+        u: FloatArray,
     ) -> None:
         k = self._next
         self.window_now = set()
@@ -538,6 +607,7 @@ class _FitWindow:
         self.allow[k] = allow
         self.parity[k] = p
         self.z[k] = z
+        self.u[k] = u
         self._next = (k + 1) % self.size
         self.count = min(self.count + 1, self.size)
         self.seen += 1
@@ -567,6 +637,11 @@ class _FitWindow:
         pm: FloatArray = self.parity[:k].mean(axis=0)
         zs: FloatArray = self.z[:k].sum(axis=0)
         return pm, zs
+
+    def mean_input(self) -> FloatArray:
+        """The mean input along every sensor's axis over the samples held."""
+        out: FloatArray = self.u[: self.count].mean(axis=0)
+        return out
 
     def allowance(self) -> float:
         return float(self.allow[: self.count].sum())

@@ -2,8 +2,8 @@
 
 Each case is one seeded fault flight of the evaluation campaign (seed 1), rerun through the
 default method as the campaign runs it. In the campaign of 2026-12-17 (one of them: of
-2026-12-18) every one of them blamed a healthy sensor; the right answer is both faulty
-sensors, or UNISOLATED.
+2026-12-18; six: of 2026-12-25) every one of them blamed a healthy sensor; the right answer
+is both faulty sensors, or UNISOLATED.
 """
 
 from __future__ import annotations
@@ -48,6 +48,30 @@ def test_two_scale_faults_never_blame_a_healthy_sensor(
     assert res.outcome in ("correct", "unisolated")
 
 
+# (layout, trial): two scale faults of 2x and 3x the admissible error at once under the burn
+# along x, on five sensors (two parity dimensions: any pair of columns spans the parity, and
+# the pair looked like one offset of a third sensor, which the GLT named: the campaign of
+# 2026-12-25 at f725be7)
+SCALE_PAIRS_LIKE_ONE_OFFSET = [
+    ("opt-5", 0),
+    ("opt-5", 1),
+    ("opt-5", 2),
+    ("opt-5", 3),
+    ("opt-5", 5),
+    ("seed-5", 1),
+]
+
+
+@pytest.mark.parametrize(("layout", "trial"), SCALE_PAIRS_LIKE_ONE_OFFSET)
+def test_two_scale_faults_on_five_sensors_are_not_taken_for_one_offset(
+    runner: TrialRunner, layout: str, trial: int
+) -> None:
+    res = runner.fault_trials(layout, "scale2", 2.0, trial, SEED, ["combined"])[0]
+    assert [b for b in res.blamed if b not in res.faulty] == [], res
+    assert res.healthy_out_at_end == [], res
+    assert res.outcome in ("correct", "unisolated")
+
+
 # (layout, trial): two offsets of 10 and 15 sigma at once in a coast, on layouts that isolate
 # one additive fault but not two; their parity lies 2 to 5 degrees from a third sensor's column
 BIAS_PAIRS_NEAR_A_THIRD_COLUMN = [("seed-5", 2), ("seed-6", 2), ("opt-5", 1), ("opt-5", 4)]
@@ -64,10 +88,10 @@ def test_two_offsets_near_a_third_column_are_not_blamed_on_it(
 
 def test_a_reference_with_a_second_fault_writes_no_scale_factor(runner: TrialRunner) -> None:
     # opt-5, faults on sensors 2 and 3 at the start of the burn along x: the parity of the
-    # pair lies along sensor 0's column, the GLT takes sensor 0 (still a wrong blame, see
-    # docs/evaluation.md), and the reference {1, 2, 3, 4} that eq. 6 then uses is consistent
-    # all through the burn; it was recalibrated by -1092 ppm. The reference check sees the
-    # pair once another axis is excited.
+    # pair lies along sensor 0's column, the GLT took sensor 0 (a wrong blame until the
+    # scale-pair rival, see above), and the reference {1, 2, 3, 4} that eq. 6 then used is
+    # consistent all through the burn; it was recalibrated by -1092 ppm. The reference check
+    # sees the pair once another axis is excited.
     res = runner.fault_trials("opt-5", "scale2", 2.0, 2, SEED, ["combined"])[0]
     assert res.healthy_recalibrations == []
 
