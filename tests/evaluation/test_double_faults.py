@@ -26,7 +26,8 @@ def runner() -> TrialRunner:
 
 
 # (layout, trial): two scale faults of 2x and 3x the admissible error at once
-SEQUENTIAL_TOOK_A_THIRD_SENSOR = [
+SCALE_PAIRS_THAT_BLAMED_A_HEALTHY_SENSOR = [
+    # the sequential test took a third sensor
     ("structural-9", 2),  # two sensors of one axis: the third one of that axis was named
     ("structural-9", 4),
     ("structural-9", 5),
@@ -35,24 +36,9 @@ SEQUENTIAL_TOOK_A_THIRD_SENSOR = [
     ("opt-6", 1),  # ... and the wrong one was recalibrated by +3127 ppm
     ("seed-5", 2),
     ("seed-6", 3),
-]
-
-
-@pytest.mark.parametrize(("layout", "trial"), SEQUENTIAL_TOOK_A_THIRD_SENSOR)
-def test_two_scale_faults_never_blame_a_healthy_sensor(
-    runner: TrialRunner, layout: str, trial: int
-) -> None:
-    res = runner.fault_trials(layout, "scale2", 2.0, trial, SEED, ["combined"])[0]
-    assert [b for b in res.blamed if b not in res.faulty] == [], res
-    assert res.healthy_recalibrations == []
-    assert res.outcome in ("correct", "unisolated")
-
-
-# (layout, trial): two scale faults of 2x and 3x the admissible error at once under the burn
-# along x, on five sensors (two parity dimensions: any pair of columns spans the parity, and
-# the pair looked like one offset of a third sensor, which the GLT named: the campaign of
-# 2026-12-25 at f725be7)
-SCALE_PAIRS_LIKE_ONE_OFFSET = [
+    # 2026-12-25: under the burn along x on five sensors (two parity dimensions: any pair of
+    # columns spans the parity) the pair looked like one offset of a third sensor, and the
+    # GLT named it
     ("opt-5", 0),
     ("opt-5", 1),
     ("opt-5", 2),
@@ -62,12 +48,13 @@ SCALE_PAIRS_LIKE_ONE_OFFSET = [
 ]
 
 
-@pytest.mark.parametrize(("layout", "trial"), SCALE_PAIRS_LIKE_ONE_OFFSET)
-def test_two_scale_faults_on_five_sensors_are_not_taken_for_one_offset(
+@pytest.mark.parametrize(("layout", "trial"), SCALE_PAIRS_THAT_BLAMED_A_HEALTHY_SENSOR)
+def test_two_scale_faults_never_blame_a_healthy_sensor(
     runner: TrialRunner, layout: str, trial: int
 ) -> None:
     res = runner.fault_trials(layout, "scale2", 2.0, trial, SEED, ["combined"])[0]
     assert [b for b in res.blamed if b not in res.faulty] == [], res
+    assert res.healthy_recalibrations == []
     assert res.healthy_out_at_end == [], res
     assert res.outcome in ("correct", "unisolated")
 
