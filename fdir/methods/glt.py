@@ -374,10 +374,12 @@ class GLT(DiagnosisMethod):
         ``b_a / u_a`` and ``b_b / u_b`` under the input ``u`` of the time, so where each is
         within `pair_scale_limit` the data cannot tell "j is off" from "a and b changed
         scale", and naming j would be a guess (two scale faults starting together under a
-        burn along one axis look exactly like one offset). Where the input moves (a coast
-        after the burn, a turn) the scale pair's parity follows it and an offset's does not,
-        and j is named then. With three or more parity dimensions a pair spans a plane of
-        the parity space, which contains j's column only by coincidence: no rival.
+        burn along one axis look exactly like one offset, or one scale fault, of j). Where
+        the input moves (a coast after the burn, a turn) the scale pair's parity follows it
+        and an offset's does not, and an offset of j is named then; a scale fault of j
+        follows the input as the pair does, until another axis is excited. With three or
+        more parity dimensions a pair spans a plane of the parity space, which contains j's
+        column only by coincidence: no rival.
         ``z`` and ``u`` are one sample's, or a window's means.
         """
         if geo.dof != 2 or self.pair_scale_limit <= 0.0 or geo.pair_i.shape[0] == 0:

@@ -13,8 +13,11 @@ process, side by side:
    E2E CRC (`dbc.e2e.FrameCrc`) and the ``can.Message``. The baseline's frames are checked
    to be the publisher's, byte for byte, before anything is timed.
 
-Both are the best of five runs of the whole flight, in microseconds of process CPU per sample;
-the ratio publisher / baseline is printed with the issue's target (at most 3x). A benchmark
+Both run the whole flight in turn, seven rounds of one publisher run then one baseline run,
+in microseconds of process CPU per sample. The ratio judged against the issue's target (at
+most 3x) is the median of the seven rounds' ratios: this machine's speed drifts by half
+between processes and within one (a run of the same flight took 22 or 36 us), and two runs
+side by side see the same drift where two best-of-five series minutes apart do not. A benchmark
 reports: a target not met (a busy machine) is printed as "NOT met" and the exit code stays 0;
 only frames that differ between the two exit 1.
 """
@@ -23,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import time
 from collections.abc import Callable, Sequence
 
@@ -107,14 +111,27 @@ def baseline(packed: Sequence[list[_Frame]]) -> list[list[can.Message]]:
     return out
 
 
-def _best_us(run: Callable[[], object], samples: int) -> float:
-    """Best of five runs, microseconds of process CPU per sample."""
-    best = float("inf")
-    for _ in range(5):
-        start = time.process_time()
-        run()
-        best = min(best, time.process_time() - start)
-    return 1e6 * best / samples
+#: Rounds of the side-by-side timing (each: one publisher run, then one baseline run).
+ROUNDS = 7
+
+
+def _cpu_us(run: Callable[[], object], samples: int) -> float:
+    """One run, microseconds of process CPU per sample."""
+    start = time.process_time()
+    run()
+    return 1e6 * (time.process_time() - start) / samples
+
+
+def side_by_side(
+    first: Callable[[], object], second: Callable[[], object], samples: int, rounds: int = ROUNDS
+) -> tuple[list[float], list[float]]:
+    """Per-sample CPU of ``first`` and ``second``, timed in turn, ``rounds`` times each."""
+    a: list[float] = []
+    b: list[float] = []
+    for _ in range(rounds):
+        a.append(_cpu_us(first, samples))
+        b.append(_cpu_us(second, samples))
+    return a, b
 
 
 def run(args: argparse.Namespace) -> int:
@@ -135,17 +152,26 @@ def run(args: argparse.Namespace) -> int:
         for a, b in zip(ours, theirs, strict=True)
     )
     frames = sum(len(f) for f in ours)
-    publisher_us = _best_us(publish_all, len(items))
-    baseline_us = _best_us(lambda: baseline(packed), len(items))
-    ratio = publisher_us / baseline_us
+    ours_us, base_us = side_by_side(publish_all, lambda: baseline(packed), len(items))
+    ratios = sorted(a / b for a, b in zip(ours_us, base_us, strict=True))
+    ratio = statistics.median(ratios)
     met = "met" if ratio <= TARGET_RATIO else "NOT met"
     print(
         f"publisher: {len(items)} samples of seed-9 ({frames} frames), {os.cpu_count()} cores; "
-        "best of 5, process CPU"
+        f"{ROUNDS} rounds side by side, process CPU"
     )
-    print(f"  Publisher.frames   {publisher_us:7.1f} us/sample")
-    print(f"  hand-packed bytes  {baseline_us:7.1f} us/sample (same payloads, CRC, can.Message)")
-    print(f"  ratio {ratio:.2f}x (target at most {TARGET_RATIO:g}x: {met})")
+    print(
+        f"  Publisher.frames   best {min(ours_us):7.1f}  median {statistics.median(ours_us):7.1f}"
+        " us/sample"
+    )
+    print(
+        f"  hand-packed bytes  best {min(base_us):7.1f}  median {statistics.median(base_us):7.1f}"
+        " us/sample (same payloads, CRC, can.Message)"
+    )
+    print(
+        f"  ratio, median of the rounds {ratio:.2f}x (rounds {ratios[0]:.2f}x to "
+        f"{ratios[-1]:.2f}x; target at most {TARGET_RATIO:g}x: {met})"
+    )
     if differ:
         print(f"result: WRONG, {differ} samples whose frames differ from the hand-packed ones")
         return 1

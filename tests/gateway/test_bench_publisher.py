@@ -40,3 +40,12 @@ def test_a_sample_count_outside_the_limits_is_a_usage_error(
 ) -> None:
     assert cli.main(["bench", "publisher", "--samples", "5"]) == 2
     assert "--samples: value 5 outside [100, 100000]" in capsys.readouterr().err
+
+
+def test_the_two_runs_alternate_round_by_round() -> None:
+    calls: list[str] = []
+    ours, theirs = publisher.side_by_side(
+        lambda: calls.append("publisher"), lambda: calls.append("baseline"), 10, rounds=3
+    )
+    assert calls == ["publisher", "baseline"] * 3
+    assert len(ours) == len(theirs) == 3 and min(ours + theirs) >= 0.0
