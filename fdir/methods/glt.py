@@ -259,8 +259,8 @@ class GLT(DiagnosisMethod):
         if not fit.active or fit.mask != geo.mask:
             fit.open(geo.mask, self.context.n, int(geo.pair_i.shape[0]), dof, geo.w)
         fit.quiet = 0
-        self._remember(s, t, d, geo, allow)
-        v = self.isolate(s.z, s.u, d, geo, thr, evidence)
+        ds = self._remember(s, t, d, geo, allow)
+        v = self.isolate(s, t, ds, thr, evidence)
         if v.isolated:
             return v
         w = self._window_verdict(geo, d, thr, evidence)
@@ -355,15 +355,14 @@ class GLT(DiagnosisMethod):
 
     def _remember(
         self, s: ParitySample, t: FloatArray, d: float, geo: SubsetGeometry, allow: float
-    ) -> None:
-        """Push this sample's remainders of every hypothesis into the fit window."""
+    ) -> FloatArray:
+        """Push this sample's remainders of every hypothesis into the fit window; returns the
+        pairs' statistics ``D_S`` (`_pair_statistics`)."""
         if self._fit.mask != geo.mask:
             self._fit.open(geo.mask, self.context.n, int(geo.pair_i.shape[0]), geo.dof, geo.w)
-        z = s.z
-        zi, zj = z[geo.pair_i], z[geo.pair_j]
-        g = geo.pair_g
-        ds = g[:, 0] * zi * zi + 2.0 * g[:, 1] * zi * zj + g[:, 2] * zj * zj
-        self._fit.push(d - t, d - ds, allow, s.p, z, s.u)
+        ds = _pair_statistics(s.z, geo)
+        self._fit.push(d - t, d - ds, allow, s.p, s.z, s.u)
+        return ds
 
     def scale_pair_rivals(self, z: FloatArray, u: FloatArray, geo: SubsetGeometry, j: int) -> bool:
         """Do two scale faults on sensors other than ``j`` explain ``z`` as well as ``j`` does?
@@ -385,11 +384,7 @@ class GLT(DiagnosisMethod):
         if geo.dof != 2 or self.pair_scale_limit <= 0.0 or geo.pair_i.shape[0] == 0:
             return False
         a, b = geo.pair_i, geo.pair_j
-        g = geo.pair_g
-        sigma = self.context.sigma
-        za, zb = z[a], z[b]
-        size_a = sigma[a] * (g[:, 0] * za + g[:, 1] * zb)
-        size_b = sigma[b] * (g[:, 1] * za + g[:, 2] * zb)
+        size_a, size_b = _pair_offsets(z, geo, self.context.sigma)
         limit = self.pair_scale_limit
         rival = (
             (a != j)
@@ -400,19 +395,13 @@ class GLT(DiagnosisMethod):
         return bool(rival.any())
 
     def isolate(
-        self,
-        z: FloatArray,
-        u: FloatArray,
-        d: float,
-        geo: SubsetGeometry,
-        thr: float,
-        evidence: FloatArray,
+        self, s: ParitySample, t: FloatArray, ds: FloatArray, thr: float, evidence: FloatArray
     ) -> Verdict:
-        """The isolation stage for a sample whose chi-square ``d`` exceeded ``thr``; ``u`` is
-        the input along every sensor's axis (``ParitySample.u``)."""
+        """The isolation stage for a sample whose chi-square exceeded ``thr``, from its single
+        statistics ``t`` (``T_j``) and its pairs' ``ds`` (``D_S``, overwritten here)."""
+        z, u, d, geo = s.z, s.u, s.D, s.geo
         dof = geo.dof
         sigma = self.context.sigma
-        t = z * z * geo.inv_w
         j = int(np.argmax(t))
         tj = float(t[j])
         single_fits = dof == 1 or d - tj <= self._thr[dof - 1]
@@ -429,10 +418,7 @@ class GLT(DiagnosisMethod):
                 size = float(sigma[j] * z[j] * geo.inv_w[j])
                 return Verdict(d, thr, evidence, True, (j,), (size,))
             return Verdict(d, thr, evidence, True)
-        # two faults: D_S = g11 z_i^2 + 2 g12 z_i z_j + g22 z_j^2 over the independent pairs
-        zi, zj = z[geo.pair_i], z[geo.pair_j]
-        g = geo.pair_g
-        ds = g[:, 0] * zi * zi + 2.0 * g[:, 1] * zi * zj + g[:, 2] * zj * zj
+        # two faults: the best of the independent pairs' D_S
         best = int(np.argmax(ds))
         dbest = float(ds[best])
         rest_ok = dof == 2 or d - dbest <= self._thr[dof - 2]
@@ -443,11 +429,10 @@ class GLT(DiagnosisMethod):
             self._fit.named.update((a, b))
             self._fit.named_pairs.setdefault(a, set()).add(best)
             self._fit.named_pairs.setdefault(b, set()).add(best)
-            # sizes: [b_a, b_b] = sigma * G^-1 [z_a, z_b]
-            g11, g12, g22 = g[best]
-            size_a = float(sigma[a] * (g11 * z[a] + g12 * z[b]))
-            size_b = float(sigma[b] * (g12 * z[a] + g22 * z[b]))
-            return Verdict(d, thr, evidence, True, (a, b), (size_a, size_b))
+            size_a, size_b = _pair_offsets(z, geo, sigma)
+            return Verdict(
+                d, thr, evidence, True, (a, b), (float(size_a[best]), float(size_b[best]))
+            )
         return Verdict(d, thr, evidence, True)
 
     def scan(self, block: Block) -> tuple[int, Verdict | None]:
@@ -490,6 +475,24 @@ def detection_threshold(threshold: Any, allowance: Any) -> Any:
     an axial sensor, and the white-noise threshold alone spent many times the budget there.
     """
     return (np.sqrt(threshold) + np.sqrt(allowance)) ** 2
+
+
+def _pair_statistics(z: FloatArray, geo: SubsetGeometry) -> FloatArray:
+    """``D_S = g11 z_i^2 + 2 g12 z_i z_j + g22 z_j^2`` of every independent pair S = (i, j)."""
+    zi, zj = z[geo.pair_i], z[geo.pair_j]
+    g = geo.pair_g
+    out: FloatArray = g[:, 0] * zi * zi + 2.0 * g[:, 1] * zi * zj + g[:, 2] * zj * zj
+    return out
+
+
+def _pair_offsets(
+    z: FloatArray, geo: SubsetGeometry, sigma: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Each pair's offsets (m/s^2) that explain the parity, ``sigma G^-1 [z_i, z_j]``."""
+    i, j = geo.pair_i, geo.pair_j
+    g = geo.pair_g
+    zi, zj = z[i], z[j]
+    return sigma[i] * (g[:, 0] * zi + g[:, 1] * zj), sigma[j] * (g[:, 1] * zi + g[:, 2] * zj)
 
 
 def _normal_isf(p: float) -> float:
